@@ -1,0 +1,5 @@
+import sys
+
+from follow.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Sub-commands of the ``follow`` command line, one module each."""
