@@ -1,0 +1,46 @@
+"""OTB metrics against hand-computed values."""
+
+import numpy as np
+import pytest
+
+from tracker.eval import metrics as m
+
+GT = np.array([[0, 0, 10, 10], [10, 10, 10, 10], [np.nan] * 4, [0, 0, 4, 4]], float)
+
+
+def test_centre_error_skips_absent_frames_and_counts_missing_predictions_as_lost():
+    pred = np.array([[3, 4, 10, 10], [10, 10, 10, 10], [0, 0, 1, 1], [np.nan] * 4], float)
+    err = m.center_errors(pred, GT)
+    np.testing.assert_allclose(err, [5.0, 0.0, np.inf])
+
+
+def test_iou_hand_computed():
+    pred = np.array([[5, 0, 10, 10], [10, 10, 10, 10], [0, 0, 1, 1], [2, 2, 4, 4]], float)
+    np.testing.assert_allclose(m.ious(pred, GT), [50 / 150, 1.0, 4 / 28])
+
+
+def test_curves_and_scalars():
+    err = np.array([0.0, 10.0, 20.0, 30.0, np.inf])
+    assert m.precision_at(err, 20) == pytest.approx(0.6)
+    curve = m.precision_curve(err)
+    assert curve[0] == pytest.approx(0.2) and curve[-1] == pytest.approx(0.8)
+    ov = np.array([0.0, 0.5, 1.0])
+    s = m.success_curve(ov)
+    assert s[0] == pytest.approx(2 / 3)  # strictly greater than 0
+    assert s[10] == pytest.approx(1 / 3)  # 0.5 is not > 0.5
+    assert s[-1] == 0.0
+    # AUC = mean over 21 thresholds: 0.5 counts for t in {0..0.45} (10), 1.0 for {0..0.95} (20).
+    assert m.success_auc(ov) == pytest.approx((10 + 20) / 3 / 21)
+
+
+def test_perfect_tracker_scores_one():
+    gt = np.array([[5, 5, 20, 30]] * 7, float)
+    s = m.summarize(gt, gt)
+    assert s["precision20"] == 1.0
+    assert s["auc"] == pytest.approx(20 / 21)
+    assert s["scored_frames"] == 7
+
+
+def test_shape_mismatch_is_a_clear_error():
+    with pytest.raises(ValueError, match="pred has 2 boxes but gt has 4"):
+        m.center_errors(np.zeros((2, 4)), GT)

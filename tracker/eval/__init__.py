@@ -1,0 +1,1 @@
+"""Tracking evaluation: OTB one-pass-evaluation metrics, dataset loaders, runner, plots."""
