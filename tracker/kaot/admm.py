@@ -1,0 +1,259 @@
+"""Filter learning of KAOT/BACF by ADMM on half spectra (kaot-spec.md §4).
+
+Layout: spectra are channel-first half spectra ``(..., D, F, F//2+1)`` complex64 (the rfft2
+of real F×F maps over the last two axes); spatial filters are ``(D, F, F)`` float32. Every
+operand is the DFT of a real signal, so the half spectrum represents each per-frequency
+problem exactly (the problem at −k is the conjugate of the one at +k).
+
+The objective (§4.1) is
+
+    E(h) = ½‖y − r_0(h)‖² + ½ Σ_p S_p ‖r_p(h)‖² + (λ/2)‖h‖² + (γ/2)‖h − h̃‖²,  h = 0 off Ω,
+
+with ``r_p(h)`` the circular correlation of sample ``x_p`` with ``h``. x_0 is the model,
+x_1..x_P the context samples and h̃ the keyfilter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+
+__all__ = [
+    "rfft2",
+    "irfft2",
+    "AdmmResult",
+    "g_step_sherman_morrison",
+    "g_step_woodbury",
+    "g_step_rank1",
+    "h_step",
+    "admm_train",
+]
+
+
+def rfft2(x: np.ndarray) -> np.ndarray:
+    """Unnormalised half-spectrum DFT over the last two axes (scipy.fft, one thread)."""
+    return scipy.fft.rfft2(x, axes=(-2, -1), workers=1)
+
+
+def irfft2(x_f: np.ndarray, grid: int) -> np.ndarray:
+    """Inverse of :func:`rfft2` for an F×F grid (``s`` always passed, pitfall 3)."""
+    return scipy.fft.irfft2(x_f, s=(grid, grid), axes=(-2, -1), workers=1)
+
+
+@dataclass(frozen=True)
+class AdmmResult:
+    """Output of :func:`admm_train`.
+
+    Attributes
+    ----------
+    g_f : ndarray, (D, F, Fh) complex64
+        ĝ of the last iteration: the detection filter (§4.5, D10). Not exactly support-limited.
+    h_block : ndarray, (D, m_r, m_c) float32 or None
+        The spatial filter h of the last iteration on its support Ω (zero elsewhere, D11);
+        None when it was not asked for.
+    """
+
+    g_f: np.ndarray
+    h_block: np.ndarray | None
+
+
+def g_step_sherman_morrison(x_f: np.ndarray, q_f: np.ndarray, n_mu: float) -> np.ndarray:
+    """g-step without context (§4.3): ĝ = (q − x̂ (x̂^H q)/(‖x̂‖² + Nμ)) / (Nμ).
+
+    Parameters
+    ----------
+    x_f, q_f : ndarray, (D, F, Fh) complex
+        Model spectrum x̂_0 and right-hand side q.
+    n_mu : float
+        N·μ.
+    """
+    xq = np.sum(np.conj(x_f) * q_f, axis=0)
+    xx = np.sum((x_f.real * x_f.real + x_f.imag * x_f.imag), axis=0)
+    coef = xq / (xx + n_mu)
+    return (q_f - x_f * coef[None]) * np.float32(1.0 / n_mu)
+
+
+def context_gram(samples_f: np.ndarray) -> np.ndarray:
+    """Per-frequency Gram matrices X^H X of the stacked samples (§4.3).
+
+    ``samples_f`` is (P+1, D, F, Fh); returns (F·Fh, P+1, P+1) complex128, independent of μ.
+    """
+    p1, d = samples_f.shape[:2]
+    xk = samples_f.reshape(p1, d, -1).transpose(2, 0, 1)  # (K, P+1, D)
+    gram = np.matmul(np.conj(xk), xk.transpose(0, 2, 1))
+    return gram.astype(np.complex128)
+
+
+def g_step_woodbury(
+    samples_f: np.ndarray,
+    weights: np.ndarray,
+    q_f: np.ndarray,
+    n_mu: float,
+    gram: np.ndarray | None = None,
+) -> np.ndarray:
+    """Exact g-step with context by Woodbury (§4.3, D1).
+
+    Solves (Σ_p c_p x̂_p x̂_p^H + Nμ I) ĝ = q at every frequency via
+    z = (Nμ C⁻¹ + X^H X)⁻¹ X^H q and ĝ = (q − X z)/(Nμ), a (P+1)×(P+1) solve per frequency.
+
+    Parameters
+    ----------
+    samples_f : ndarray, (P+1, D, F, Fh) complex
+        [x̂_0, x̂_1, …, x̂_P]; x̂_0 is the model.
+    weights : ndarray, (P+1,)
+        c = [1, S_1, …, S_P], all > 0.
+    q_f : ndarray, (D, F, Fh) complex
+    n_mu : float
+    gram : ndarray, optional
+        :func:`context_gram` of ``samples_f``, to reuse across iterations.
+    """
+    p1, d = samples_f.shape[:2]
+    if gram is None:
+        gram = context_gram(samples_f)
+    xk = samples_f.reshape(p1, d, -1).transpose(2, 0, 1)  # (K, P+1, D)
+    qk = q_f.reshape(d, -1).T  # (K, D)
+    rhs = np.matmul(np.conj(xk), qk[:, :, None]).astype(np.complex128)  # (K, P+1, 1)
+    system = gram.copy()
+    diag = n_mu / np.asarray(weights, dtype=np.float64)
+    idx = np.arange(p1)
+    system[:, idx, idx] += diag
+    z = np.linalg.solve(system, rhs).astype(np.complex64)  # (K, P+1, 1)
+    xz = np.matmul(xk.transpose(0, 2, 1), z)[:, :, 0]  # (K, D)
+    g = (qk - xz) * np.float32(1.0 / n_mu)
+    return np.ascontiguousarray(g.T).reshape(q_f.shape)
+
+
+def g_step_rank1(
+    samples_f: np.ndarray, weights: np.ndarray, q_f: np.ndarray, n_mu: float
+) -> np.ndarray:
+    """[M]'s rank-1 surrogate of the context g-step (§4.9; compatibility only, not exact).
+
+    u = Σ_p c_p x̂_p, s = Σ_p c_p ‖x̂_p‖², ĝ = (q − u (u^H q)/(s + Nμ))/(Nμ).
+    """
+    w = np.asarray(weights, dtype=np.float32).reshape(-1, 1, 1, 1)
+    u = np.sum(w * samples_f, axis=0)
+    s = np.sum(w[:, :, :, :] * (samples_f.real**2 + samples_f.imag**2), axis=(0, 1))
+    uq = np.sum(np.conj(u) * q_f, axis=0)
+    return (q_f - u * (uq / (s + n_mu))[None]) * np.float32(1.0 / n_mu)
+
+
+def h_step(
+    g_f: np.ndarray,
+    zeta_f: np.ndarray | None,
+    mu: float,
+    grid: int,
+    rows: slice,
+    cols: slice,
+    lam: float,
+    gamma: float,
+    keyfilter_block: np.ndarray | None,
+) -> np.ndarray:
+    """Spatial h-step (§4.4), restricted to the support Ω.
+
+    h = Ω ⊙ (N·IDFT(μĝ + ζ̂) + γh̃) / (Nμ + λ + γ); [P] eq. (6) rescaled.
+
+    Returns
+    -------
+    ndarray, (D, m_r, m_c) float32
+        h on its support (the filter is zero elsewhere).
+    """
+    n = grid * grid
+    a_f = g_f * np.float32(mu) if zeta_f is None else g_f * np.float32(mu) + zeta_f
+    a = irfft2(a_f, grid)[:, rows, cols]
+    num = a * np.float32(n)
+    if keyfilter_block is not None and gamma != 0.0:
+        num = num + np.float32(gamma) * keyfilter_block
+    return (num * np.float32(1.0 / (n * mu + lam + gamma))).astype(np.float32, copy=False)
+
+
+def _embed(block: np.ndarray, grid: int, rows: slice, cols: slice) -> np.ndarray:
+    full = np.zeros((block.shape[0], grid, grid), dtype=np.float32)
+    full[:, rows, cols] = block
+    return full
+
+
+def admm_train(
+    model_f: np.ndarray,
+    label_f: np.ndarray,
+    grid: int,
+    rows: slice,
+    cols: slice,
+    lam: float,
+    gamma: float,
+    keyfilter_block: np.ndarray | None,
+    mu0: float = 1.0,
+    beta: float = 20.0,
+    mu_max: float = 10000.0,
+    iterations: int = 2,
+    context_f: np.ndarray | None = None,
+    context_weights: np.ndarray | None = None,
+    solver: str = "exact",
+    want_h: bool = True,
+) -> AdmmResult:
+    """Learn the filter by ADMM (§4.2–4.5), with ĝ = ĥ = ζ̂ = 0 and μ = μ₀ at the start.
+
+    Each iteration runs g-step → h-step → dual update ζ̂ ← ζ̂ + μ(ĝ − ĥ) → μ ← min(βμ, μ_max).
+    The last iteration's h-step is computed only if ``want_h`` (it is stored as keyfilter,
+    it does not affect ĝ), and its dual update is skipped (unused): both are exact shortcuts.
+
+    Parameters
+    ----------
+    model_f : ndarray, (D, F, Fh) complex64
+        Model spectrum x̄̂ (windowed features).
+    label_f : ndarray, (F, Fh) float32
+        ŷ, real because y is even (pitfall 12).
+    grid : int
+        F.
+    rows, cols : slice
+        The support Ω.
+    lam, gamma : float
+        λ and γ (§4.1); γ = 0 makes the keyfilter inert.
+    keyfilter_block : ndarray, (D, m_r, m_c) float32 or None
+        h̃ on Ω; None means h̃ = 0.
+    mu0, beta, mu_max, iterations
+        Penalty schedule and iteration count.
+    context_f : ndarray, (P, D, F, Fh) complex64, optional
+        Context spectra; None or P = 0 uses the Sherman–Morrison g-step.
+    context_weights : ndarray, (P,)
+        S_p.
+    solver : {"exact", "matlab_rank1"}
+    want_h : bool
+        Return the last iteration's h on Ω.
+    """
+    n = grid * grid
+    use_context = context_f is not None and context_f.shape[0] > 0
+    yx = model_f * label_f[None].astype(np.float32)
+    if use_context:
+        samples = np.concatenate([model_f[None], context_f], axis=0)
+        weights = np.concatenate([[1.0], np.asarray(context_weights, dtype=np.float64)])
+        gram = context_gram(samples) if solver == "exact" else None
+    mu = float(mu0)
+    zeta_f = None
+    hat_h = None
+    h_block = None
+    for it in range(iterations):
+        last = it == iterations - 1
+        if zeta_f is None:
+            q_f = yx
+        else:
+            q_f = yx - zeta_f * np.float32(n) + hat_h * np.float32(n * mu)
+        n_mu = n * mu
+        if not use_context:
+            g_f = g_step_sherman_morrison(model_f, q_f, n_mu)
+        elif solver == "exact":
+            g_f = g_step_woodbury(samples, weights, q_f, n_mu, gram)
+        else:
+            g_f = g_step_rank1(samples, weights, q_f, n_mu)
+        if last and not want_h:
+            break
+        h_block = h_step(g_f, zeta_f, mu, grid, rows, cols, lam, gamma, keyfilter_block)
+        if last:
+            break
+        hat_h = rfft2(_embed(h_block, grid, rows, cols))
+        diff = g_f - hat_h
+        zeta_f = diff * np.float32(mu) if zeta_f is None else zeta_f + diff * np.float32(mu)
+        mu = min(beta * mu, mu_max)
+    g_f = g_f.astype(np.complex64, copy=False)
+    return AdmmResult(g_f=g_f, h_block=h_block if want_h else None)

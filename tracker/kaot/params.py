@@ -1,0 +1,233 @@
+"""Parameters of the KAOT tracker and its presets (kaot-spec.md §2.1, §7.2, §7.3).
+
+One frozen dataclass holds every knob. Values derived at run time (the grid size, the
+keyfilter weight γ resolved from its share κ, the context weights) live in the tracker's
+state, never in the parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+__all__ = ["KaotParams", "UnknownParamError", "BadParamError"]
+
+FEATURE_KINDS = ("gray", "fhog", "cn")
+
+
+class BadParamError(ValueError):
+    """A parameter value is outside its documented range."""
+
+
+class UnknownParamError(BadParamError):
+    """An override names a field that ``KaotParams`` does not have."""
+
+
+@dataclass(frozen=True)
+class KaotParams:
+    """Every parameter of the KAOT tracker (hand-crafted feature configuration).
+
+    Defaults are the spec's ``kaot_hc`` preset (kaot-spec.md §7.2), i.e. the authors' MATLAB
+    run ([M], ``run_KAOT.m``) with the CNN block removed. Each field says its unit, range and
+    source.
+
+    Attributes
+    ----------
+    features : tuple of str
+        Feature kinds stacked per cell, from ``("gray", "fhog", "cn")``. "cn" is dropped
+        automatically for grayscale sequences (§3.5). Default gray+FHOG+CN, D = 42 (§3.5, [M]).
+    cell_px : int
+        Cell size of every feature, pixels; even, 2..8 (the FHOG border compensation is exact
+        only for even cells, §3.3.6). Default 4 ([M]).
+    search_area_scale : float
+        Side of the square search window relative to √(target area); 1.5..8. Default 4.5 ([M]).
+    min_sample_area_px2, max_sample_area_px2 : float
+        Bounds on the area of the *resampled* search window, px²; the current scale factor csf
+        is chosen so the window falls between them (§2.2.3). Defaults 200², 250² ([M]).
+    output_sigma_factor : float
+        Gaussian label σ relative to √(support area in cells); 0.01..0.5. Default 1/16 ([M]).
+    learning_rate : float
+        Model update rate η of x̄̂ ← (1−η)x̄̂ + ηx̂ (§4.6); 0..1. Default 0.013 ([M]; the TMM
+        variant uses 0.006).
+    admm_iterations : int
+        ADMM iterations per frame (§4.5); ≥ 1. Default 2 ([M]); part of the tracker's definition.
+    admm_mu0, admm_beta, admm_mu_max : float
+        Penalty schedule μ₀ and μ ← min(βμ, μ_max) (§4.5). Defaults 1, 20, 10000 ([M], D13).
+    admm_lambda : float
+        Ridge weight λ on the spatial filter (§4.1); ≥ 0. Default 0.01 (BACF; D3).
+    gamma : float
+        Keyfilter weight γ in the paper's h-step normalisation (§4.4, D2); ≥ 0. Default 20
+        (paper's 10 times the code's factor 2). Ignored when ``kappa`` is set.
+    kappa : float or None
+        Keyfilter *share* in ADMM iteration 1, κ = γ/(N+γ) (§4.7, §7.3), 0 ≤ κ < 1. When set,
+        γ = κN/(1−κ) is resolved at init from the grid size N. Default None (use ``gamma``).
+    keyfilter_period_frames : int
+        The keyfilter is replaced after training on frame 1 and every frame k with
+        k mod period = 0 (§5.1, D4); ≥ 1. Default 8 ([M] keystep c).
+    context : bool
+        Learn context samples (§5.3) on frame 1 and every ``context_period_frames`` frames.
+        Default True (KAOT); False for BACF.
+    context_period_frames : int
+        Context frames are k = 1 and k mod period = 0 (§5.1); ≥ 1. Default 16 = c·Period ([M]).
+    context_base_score : float
+        Constant s of the context weights S_p = s·min(w,h)/|OO_p| (§5.4, [P] eq. 10); ≥ 0.
+        Default 0.28 ([M]).
+    context_offset_factor : float
+        Context centres are pos ± factor·(h_t, w_t) (§5.3, D6); > 0. Default 1.0 (this spec;
+        [M]'s later frames effectively use 0.5).
+    context_solver : str
+        "exact" (Woodbury 9×9 solve per frequency, §4.3, D1) or "matlab_rank1" ([M]'s rank-1
+        surrogate, §4.9). Default "exact".
+    n_scales : int
+        Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
+    scale_step : float
+        Ratio between neighbouring scales; 1..1.2. Default 1.01 ([M]).
+    newton_iterations : int
+        Newton iterations of the sub-cell peak refinement (§6.5); 0..100. Default 5 ([M];
+        BACF uses 50).
+    confidence_psr_mid, confidence_psr_width : float
+        Logistic map of the peak-to-sidelobe ratio of the chosen response to the 0..1
+        confidence, c = 1/(1+exp(−(PSR − mid)/width)). Defaults fitted on the ten dev sequences
+        (scripts/dev_eval.py ``--calibrate``; see README).
+    psr_exclude_cells : int
+        Half side of the square around the peak excluded from the sidelobe statistics, cells;
+        ≥ 1. Default 5 (our choice; about the label's main lobe plus margin).
+    """
+
+    features: tuple[str, ...] = ("gray", "fhog", "cn")
+    cell_px: int = 4
+    search_area_scale: float = 4.5
+    min_sample_area_px2: float = 200.0**2
+    max_sample_area_px2: float = 250.0**2
+    output_sigma_factor: float = 1.0 / 16.0
+    learning_rate: float = 0.013
+    admm_iterations: int = 2
+    admm_mu0: float = 1.0
+    admm_beta: float = 20.0
+    admm_mu_max: float = 10000.0
+    admm_lambda: float = 0.01
+    gamma: float = 20.0
+    kappa: float | None = None
+    keyfilter_period_frames: int = 8
+    context: bool = True
+    context_period_frames: int = 16
+    context_base_score: float = 0.28
+    context_offset_factor: float = 1.0
+    context_solver: str = "exact"
+    n_scales: int = 5
+    scale_step: float = 1.01
+    newton_iterations: int = 5
+    confidence_psr_mid: float = 6.0
+    confidence_psr_width: float = 1.5
+    psr_exclude_cells: int = 5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "features", tuple(self.features))
+        if not self.features:
+            raise BadParamError("features must name at least one kind")
+        for kind in self.features:
+            if kind not in FEATURE_KINDS:
+                raise BadParamError(f"unknown feature kind {kind!r}; known: {FEATURE_KINDS}")
+        if len(set(self.features)) != len(self.features):
+            raise BadParamError(f"features lists a kind twice: {self.features}")
+        _check_int(self, "cell_px", 2, 8)
+        if self.cell_px % 2:
+            raise BadParamError(f"cell_px must be even, got {self.cell_px}")
+        _check_range(self, "search_area_scale", 1.5, 8.0)
+        _check_range(self, "min_sample_area_px2", 16.0**2, 1000.0**2)
+        _check_range(self, "max_sample_area_px2", self.min_sample_area_px2, 1000.0**2)
+        _check_range(self, "output_sigma_factor", 0.01, 0.5)
+        _check_range(self, "learning_rate", 0.0, 1.0)
+        _check_int(self, "admm_iterations", 1, 1000)
+        _check_range(self, "admm_mu0", 1e-6, 1e6)
+        _check_range(self, "admm_beta", 1.0, 1e3)
+        _check_range(self, "admm_mu_max", self.admm_mu0, 1e9)
+        _check_range(self, "admm_lambda", 0.0, 1e6)
+        _check_range(self, "gamma", 0.0, 1e9)
+        if self.kappa is not None:
+            k = float(self.kappa)
+            if not (0.0 <= k < 1.0):
+                raise BadParamError(f"kappa must lie in [0, 1), got {self.kappa!r}")
+        _check_int(self, "keyfilter_period_frames", 1, 10**6)
+        _check_int(self, "context_period_frames", 1, 10**6)
+        if not isinstance(self.context, bool):
+            raise BadParamError(f"context must be True or False, got {self.context!r}")
+        _check_range(self, "context_base_score", 0.0, 10.0)
+        _check_range(self, "context_offset_factor", 1e-3, 10.0)
+        if self.context_solver not in ("exact", "matlab_rank1"):
+            raise BadParamError(
+                f"context_solver must be 'exact' or 'matlab_rank1', got {self.context_solver!r}"
+            )
+        _check_int(self, "n_scales", 1, 15)
+        if self.n_scales % 2 == 0:
+            raise BadParamError(f"n_scales must be odd (centred on 1), got {self.n_scales}")
+        _check_range(self, "scale_step", 1.0, 1.2)
+        _check_int(self, "newton_iterations", 0, 100)
+        _check_range(self, "confidence_psr_mid", -100.0, 100.0)
+        _check_range(self, "confidence_psr_width", 1e-3, 100.0)
+        _check_int(self, "psr_exclude_cells", 1, 50)
+
+    # ----------------------------------------------------------------------------- presets
+    @classmethod
+    def paper(cls) -> KaotParams:
+        """``kaot_hc``: KAOT as run by the authors, hand-crafted features only (§7.2)."""
+        return cls()
+
+    @classmethod
+    def bacf(cls) -> KaotParams:
+        """``bacf_in_kaot``: γ = 0 and no context, on KAOT's features and sizes (§7.2).
+
+        It runs the same code as :meth:`paper`; with γ = 0 and context off the keyfilter and
+        context terms are inert, so this is BACF's objective ([P] eq. 1).
+        """
+        return cls(gamma=0.0, kappa=None, context=False)
+
+    # ----------------------------------------------------------------------------- helpers
+    def with_overrides(self, **overrides) -> KaotParams:
+        """A copy with ``overrides`` applied.
+
+        Raises
+        ------
+        UnknownParamError
+            If an override names no field (the message names it and lists the fields).
+        BadParamError
+            If a value is out of range, or both ``gamma`` and ``kappa`` are given.
+        """
+        names = {f.name for f in dataclasses.fields(self)}
+        for key in overrides:
+            if key not in names:
+                raise UnknownParamError(
+                    f"unknown KAOT parameter {key!r}; known parameters: {', '.join(sorted(names))}"
+                )
+        if "gamma" in overrides and overrides.get("kappa") is not None:
+            raise BadParamError("give the keyfilter weight as gamma or as kappa, not both")
+        if "gamma" in overrides:
+            overrides.setdefault("kappa", None)
+        return dataclasses.replace(self, **overrides)
+
+    def resolved_gamma(self, n_cells: int) -> float:
+        """The keyfilter weight γ used for a grid of ``n_cells`` = N cells.
+
+        γ = κN/(1−κ) when ``kappa`` is set (§7.3), else ``gamma``.
+        """
+        if self.kappa is None:
+            return float(self.gamma)
+        k = float(self.kappa)
+        return k * float(n_cells) / (1.0 - k)
+
+
+def _check_range(p: KaotParams, name: str, lo: float, hi: float) -> None:
+    v = getattr(p, name)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise BadParamError(f"{name} must be a finite number, got {v!r}")
+    if not (lo <= v <= hi):
+        raise BadParamError(f"{name} must lie in [{lo:g}, {hi:g}], got {v!r}")
+
+
+def _check_int(p: KaotParams, name: str, lo: int, hi: int) -> None:
+    v = getattr(p, name)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise BadParamError(f"{name} must be an integer, got {v!r}")
+    if not (lo <= v <= hi):
+        raise BadParamError(f"{name} must lie in [{lo}, {hi}], got {v!r}")

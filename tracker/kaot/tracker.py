@@ -1,0 +1,293 @@
+"""The KAOT tracker: a thin stateful class around the pure functions (kaot-spec.md §1, §10)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from tracker.base import (
+    BadFrameError,
+    Box,
+    TrackerError,
+    TrackResult,
+    check_frame,
+    check_init_box,
+)
+from tracker.kaot.admm import admm_train, rfft2
+from tracker.kaot.detection import detect, peak_to_sidelobe
+from tracker.kaot.geometry import (
+    Geometry,
+    context_centres,
+    context_scores,
+    gaussian_label,
+    hann_window,
+    is_context_frame,
+    is_keyfilter_frame,
+    round_half_up,
+    scale_factors,
+    scale_limits,
+    setup_geometry,
+)
+from tracker.kaot.params import KaotParams
+from tracker.kaot.sampling import extract_patches
+
+__all__ = ["KaotTracker", "FeatureFn", "NotInitialisedError", "FeatureError"]
+
+log = logging.getLogger(__name__)
+
+#: ``fn(patches, kinds, cell) -> (n, D, F, F) float32``; patches are (n, S, S, 3) uint8 BGR
+#: or (n, S, S) uint8 gray. The default is :func:`tracker.features.extract`.
+FeatureFn = Callable[[np.ndarray, Sequence[str], int], np.ndarray]
+
+
+class NotInitialisedError(TrackerError):
+    """``update`` was called before ``init``."""
+
+
+class FeatureError(TrackerError):
+    """The feature extractor returned something the tracker cannot use, or is missing."""
+
+
+def _default_features() -> FeatureFn:
+    try:
+        from tracker.features import extract
+    except ModuleNotFoundError as exc:  # pragma: no cover - depends on the checkout
+        if exc.name not in ("tracker.features",):
+            raise
+        raise FeatureError(
+            "tracker.features is not available; pass feature_fn= to KaotTracker"
+        ) from exc
+    return extract
+
+
+def _is_gray(frame: np.ndarray) -> bool:
+    """Colour decision of §2.2.12: one channel, or channels 0 and 1 identical."""
+    return frame.ndim == 2 or bool(np.array_equal(frame[:, :, 0], frame[:, :, 1]))
+
+
+class KaotTracker:
+    """Keyfilter-Aware Object Tracker (Li et al., ICRA 2020) on hand-crafted features.
+
+    Parameters
+    ----------
+    params : KaotParams, optional
+        Defaults to :meth:`KaotParams.paper` (``kaot_hc``); :meth:`KaotParams.bacf` gives BACF.
+    feature_fn : FeatureFn, optional
+        Feature extractor; defaults to ``tracker.features.extract``.
+
+    Notes
+    -----
+    ``update`` returns the box at ``base_sz·csf`` around the new position (§6.10), a
+    confidence in 0..1 (logistic map of the chosen response's peak-to-sidelobe ratio) and the
+    raw refined peak value as ``score``.
+    """
+
+    def __init__(self, params: KaotParams | None = None, feature_fn: FeatureFn | None = None):
+        self.params = params if params is not None else KaotParams.paper()
+        self._feature_fn = feature_fn
+        self._initialised = False
+
+    # ------------------------------------------------------------------ public interface
+    def init(self, frame: np.ndarray, box: Box | Sequence[float]) -> None:
+        """Set up the geometry on ``frame`` around ``box`` and train on it (frame k = 1).
+
+        Raises
+        ------
+        BadFrameError, BadBoxError
+            For frames or boxes the tracker cannot use (see ``tracker.base``).
+        """
+        frame = check_frame(frame)
+        b = check_init_box(box, frame.shape)
+        p = self.params
+        if self._feature_fn is None:
+            self._feature_fn = _default_features()
+        self._frame_shape = frame.shape[:2]
+        self._colour_input = frame.ndim == 3
+        self._gray = _is_gray(frame)
+        kinds = tuple(k for k in p.features if not (self._gray and k == "cn"))
+        if not kinds:
+            raise FeatureError(
+                f"features {p.features} leave no channel for a grayscale sequence (CN needs colour)"
+            )
+        self._kinds = kinds
+        geom = setup_geometry(
+            b.as_tuple(),
+            cell=p.cell_px,
+            search_area_scale=p.search_area_scale,
+            min_area_px2=p.min_sample_area_px2,
+            max_area_px2=p.max_sample_area_px2,
+            output_sigma_factor=p.output_sigma_factor,
+        )
+        self._geom: Geometry = geom
+        f = geom.grid
+        self._window = hann_window(f).astype(np.float32)
+        self._label_f = rfft2(gaussian_label(f, geom.sigma_cells)).real.astype(np.float32)
+        self._scales = scale_factors(p.n_scales, p.scale_step)
+        self._csf_min, self._csf_max = scale_limits(
+            geom.window_px, geom.base_sz, self._frame_shape, p.scale_step
+        )
+        self._gamma = p.resolved_gamma(geom.n_cells)
+        self._context_weights = context_scores(b.w, b.h, p.context_base_score)
+        self._pos = np.array(geom.pos, dtype=np.float64)
+        self._csf = float(geom.csf)
+        self._k = 1
+        self._model_f: np.ndarray | None = None
+        self._g_f: np.ndarray | None = None
+        self._keyfilter: np.ndarray | None = None
+        self._initialised = True
+        self._train(self._prepare(frame))
+        log.debug(
+            "KAOT init: box %s, S=%d F=%d m=%s csf=%.4f gray=%s gamma=%.3g",
+            b, geom.window_px, f, geom.support, self._csf, self._gray, self._gamma,
+        )
+
+    def update(self, frame: np.ndarray) -> TrackResult:
+        """Detect the target in ``frame``, then train on it (§1).
+
+        Raises
+        ------
+        NotInitialisedError
+            Before :meth:`init`.
+        BadFrameError
+            If the frame is not an image or its size (or colour/gray kind) changed.
+        """
+        if not self._initialised:
+            raise NotInitialisedError("call init(frame, box) before update(frame)")
+        frame = check_frame(frame, self._frame_shape)
+        img = self._prepare(frame)
+        p, geom = self.params, self._geom
+        self._k += 1
+        q = round_half_up(self._pos).astype(np.float64)
+        sides = round_half_up(geom.window_px * self._csf * self._scales)
+        centres = np.repeat(q[None], len(self._scales), axis=0)
+        z_f = self._spectra(extract_patches(img, centres, sides, geom.window_px))
+        det = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
+        shift = np.array(det.shift_cells, dtype=np.float64)
+        if math.isfinite(det.value) and np.all(np.isfinite(shift)):
+            sf = float(self._scales[det.scale_index])
+            self._pos = q + shift * geom.cell * self._csf * sf
+            self._csf = min(max(self._csf * sf, self._csf_min), self._csf_max)
+            psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
+            confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
+        else:  # pragma: no cover - guarded against, not reachable with finite features
+            log.warning("KAOT: non-finite response on frame %d; position kept", self._k)
+            confidence = 0.0
+        self._train(img)
+        return TrackResult(self.box, float(confidence), float(det.value))
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def box(self) -> Box:
+        """Current estimate: ``base_sz·csf`` centred on ``pos`` (§6.10)."""
+        h = self._geom.base_sz[0] * self._csf
+        w = self._geom.base_sz[1] * self._csf
+        return Box.from_center(float(self._pos[1]), float(self._pos[0]), w, h)
+
+    @property
+    def frame_index(self) -> int:
+        """Frame counter k (1 on the init frame)."""
+        return self._k
+
+    @property
+    def geometry(self) -> Geometry:
+        return self._geom
+
+    @property
+    def gamma(self) -> float:
+        """The keyfilter weight γ in use (resolved from κ when ``kappa`` is set)."""
+        return self._gamma
+
+    @property
+    def feature_kinds(self) -> tuple[str, ...]:
+        """The feature kinds in use (CN dropped for grayscale sequences)."""
+        return self._kinds
+
+    @property
+    def filter_spectrum(self) -> np.ndarray:
+        """The detection filter ĝ, (D, F, F//2+1) complex64 (a copy)."""
+        return self._g_f.copy()
+
+    def state_nbytes(self) -> int:
+        """Bytes held by the per-sequence arrays (model, filter, keyfilter, label, window)."""
+        arrays = (self._model_f, self._g_f, self._keyfilter, self._window, self._label_f)
+        return int(sum(a.nbytes for a in arrays if a is not None))
+
+    # ------------------------------------------------------------------ internals
+    def _prepare(self, frame: np.ndarray) -> np.ndarray:
+        """The image the features see: the frame, or its channel 0 for gray sequences."""
+        if self._gray:
+            return frame if frame.ndim == 2 else np.ascontiguousarray(frame[:, :, 0])
+        if frame.ndim != 3:
+            raise BadFrameError(
+                "frame is gray (H×W) but the tracker was initialised on a colour frame; "
+                "re-initialise the tracker"
+            )
+        return frame
+
+    def _spectra(self, patches: np.ndarray) -> np.ndarray:
+        """Windowed feature spectra of a patch stack: (n, D, F, F//2+1) complex64 (§3.5)."""
+        f = self._geom.grid
+        feats = self._feature_fn(patches, self._kinds, self._geom.cell)
+        if (
+            not isinstance(feats, np.ndarray)
+            or feats.ndim != 4
+            or feats.shape[0] != patches.shape[0]
+            or feats.shape[2:] != (f, f)
+        ):
+            shape = getattr(feats, "shape", None)
+            raise FeatureError(
+                f"feature extractor returned shape {shape}, expected ({patches.shape[0]}, D, {f}, {f})"
+            )
+        feats = feats.astype(np.float32, copy=False) * self._window
+        return rfft2(feats)
+
+    def _train(self, img: np.ndarray) -> None:
+        """TRAIN(k) of §1: sample, model update, context, ADMM, keyfilter."""
+        p, geom = self.params, self._geom
+        k = self._k
+        q = round_half_up(self._pos).astype(np.float64)
+        side = round_half_up(geom.window_px * self._csf)
+        with_context = p.context and is_context_frame(k, p.context_period_frames)
+        centres = [q[None]]
+        if with_context:
+            target_sz = (geom.base_sz[0] * self._csf, geom.base_sz[1] * self._csf)
+            centres.append(context_centres(self._pos, target_sz, p.context_offset_factor))
+        centres = np.concatenate(centres, axis=0)
+        x_f = self._spectra(extract_patches(img, centres, side, geom.window_px))
+        if self._model_f is None:
+            self._model_f = x_f[0].copy()
+        else:
+            eta = np.float32(p.learning_rate)
+            self._model_f = (np.float32(1.0) - eta) * self._model_f + eta * x_f[0]
+        keyframe = is_keyfilter_frame(k, p.keyfilter_period_frames)
+        result = admm_train(
+            self._model_f,
+            self._label_f,
+            geom.grid,
+            geom.support_rows,
+            geom.support_cols,
+            lam=p.admm_lambda,
+            gamma=self._gamma,
+            keyfilter_block=self._keyfilter,
+            mu0=p.admm_mu0,
+            beta=p.admm_beta,
+            mu_max=p.admm_mu_max,
+            iterations=p.admm_iterations,
+            context_f=x_f[1:] if with_context else None,
+            context_weights=self._context_weights if with_context else None,
+            solver=p.context_solver,
+            want_h=keyframe,
+        )
+        self._g_f = result.g_f
+        if keyframe:
+            self._keyfilter = result.h_block.copy()
+
+
+def _logistic(t: float) -> float:
+    if t >= 0:
+        return 1.0 / (1.0 + math.exp(-t))
+    e = math.exp(t)
+    return e / (1.0 + e)
