@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tracker.features import FeatureInputError, extract
+from tracker.features._backend import numba_available
 from tracker.features.colornames import (
     COLOR_NAMES,
     cn_basis,
@@ -146,3 +147,12 @@ def test_script_uses_the_same_basis_and_names_as_the_package():
     script = _load_script()
     assert tuple(script.COLOR_NAMES) == COLOR_NAMES
     np.testing.assert_array_equal(script.helmert_basis(), cn_basis())
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not importable")
+@pytest.mark.parametrize("shape", [(5, 252, 252, 3), (1, 37, 50, 3), (2, 8, 8, 3)])
+def test_numba_and_numpy_colour_names_agree(shape):
+    patches = np.random.default_rng(sum(shape)).integers(0, 256, shape, dtype=np.uint8)
+    a = cn_cells(patches, backend="numpy")
+    b = cn_cells(patches, backend="numba")
+    assert np.max(np.abs(a - b)) <= 1e-6

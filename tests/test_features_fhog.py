@@ -7,6 +7,8 @@ import pathlib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tracker.features import FeatureInputError
 from tracker.features import fhog as fhog_mod
@@ -262,3 +264,21 @@ def test_env_var_forces_the_numpy_backend(monkeypatch):
     assert fhog_mod.active_backend() == "numpy"
     monkeypatch.setenv("KAOT_NO_NUMBA", "0")
     assert fhog_mod.active_backend() == ("numba" if HAS_NUMBA else "numpy")
+
+
+@needs_numba
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(
+    h=st.integers(8, 70),
+    w=st.integers(8, 70),
+    color=st.booleans(),
+    seed=st.integers(0, 2**31 - 1),
+    levels=st.sampled_from([2, 4, 256]),  # few grey levels: many exact magnitude ties
+)
+def test_backends_agree_on_arbitrary_sizes_and_content(h, w, color, seed, levels):
+    rng = np.random.default_rng(seed)
+    shape = (h, w, 3) if color else (h, w)
+    patch = (rng.integers(0, levels, shape) * (255 // (levels - 1))).astype(np.uint8)
+    a = fhog(patch, backend="numpy")
+    b = fhog(patch, backend="numba")
+    assert np.max(np.abs(a - b)) <= 1e-5

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from tracker.features import FeatureInputError, channels, default_kinds, extract
+from tracker.features._backend import numba_available
 from tracker.features.fhog import fhog_batch
 from tracker.features.gray import gray_cells
 
@@ -74,3 +75,17 @@ def test_bad_kinds_raise(kinds):
 def test_bad_patch_dtype_raises():
     with pytest.raises(FeatureInputError, match="uint8"):
         extract(np.zeros((1, 32, 32, 3), np.float64), kinds=("gray",))
+
+
+@pytest.mark.skipif(not numba_available(), reason="numba not importable")
+def test_extract_gives_the_same_stack_with_either_backend():
+    patches = _random((5, 64, 64, 3), seed=11)
+    a = extract(patches, backend="numpy")
+    b = extract(patches, backend="numba")
+    assert np.max(np.abs(a - b)) <= 1e-5
+
+
+def test_extract_honours_the_no_numba_switch(monkeypatch):
+    monkeypatch.setenv("KAOT_NO_NUMBA", "1")
+    patches = _random((1, 32, 32, 3), seed=12)
+    np.testing.assert_array_equal(extract(patches), extract(patches, backend="numpy"))

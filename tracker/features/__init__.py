@@ -15,9 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from tracker.features._backend import active_backend, resolve_backend
 from tracker.features._checks import FeatureInputError, as_patch_batch, check_cell
-from tracker.features.colornames import CN_CHANNELS, _cn_numpy
-from tracker.features.fhog import FHOG_CHANNELS, _resolve, _run, active_backend
+from tracker.features.colornames import CN_CHANNELS, cn_into
+from tracker.features.fhog import FHOG_CHANNELS, _run
 from tracker.features.gray import _gray_from_sums, cell_sums
 
 __all__ = ["KINDS", "FeatureInputError", "extract", "channels", "default_kinds", "active_backend"]
@@ -86,7 +87,7 @@ def extract(
     cell : int
         Cell side in pixels (even, default 4).
     backend : {"auto", "numba", "numpy"}
-        FHOG backend (:func:`active_backend` tells what ``"auto"`` uses).
+        Backend of FHOG and colour names (:func:`active_backend` tells what ``"auto"`` uses).
 
     Returns
     -------
@@ -103,7 +104,7 @@ def extract(
     """
     kinds = _check_kinds(kinds)
     cell = check_cell(cell)
-    backend = _resolve(backend)
+    backend = resolve_backend(backend)
     arr = as_patch_batch(patches, cell, batched=True, min_cells=2 if "fhog" in kinds else 1)
     n, h, w, c = arr.shape
     d = channels(kinds, color=(c == 3))
@@ -116,6 +117,6 @@ def extract(
         elif kind == "fhog":
             _run(arr, cell, backend, view)
         else:
-            view[...] = _cn_numpy(arr, cell)
+            cn_into(arr, cell, backend, view)
         k += KINDS[kind]
     return out

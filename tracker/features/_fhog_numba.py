@@ -63,7 +63,6 @@ def _kernel(arr, lut, iy, wy0, wy1, jx, wx0, wx1, hb, wb, eps, out):  # pragma: 
     r2 = np.empty((hb, wb, 9), dtype=np.float64)
     energy = np.empty((hb, wb), dtype=np.float64)
     norm = np.empty((hb - 1, wb - 1), dtype=np.float64)
-    nu = np.empty(4, dtype=np.float64)
     for b in range(n):
         hist[:] = 0.0
         for r in range(hc):
@@ -74,26 +73,17 @@ def _kernel(arr, lut, iy, wy0, wy1, jx, wx0, wx1, hb, wb, eps, out):  # pragma: 
                 ra, rb, fr = h - 1, h - 2, 2
             else:
                 ra, rb, fr = r + 1, r - 1, 1
-            for c in range(wc):
-                if c == 0:
-                    ca, cb, fc = 1, 0, 2
-                elif c == w - 1:
-                    ca, cb, fc = w - 1, w - 2, 2
-                else:
-                    ca, cb, fc = c + 1, c - 1, 1
-                best = -1
-                bar = 0
-                bac = 0
-                for ch in range(nch):
-                    a_c = fc * (np.int32(arr[b, r, ca, ch]) - np.int32(arr[b, r, cb, ch]))
-                    a_r = fr * (np.int32(arr[b, ra, c, ch]) - np.int32(arr[b, rb, c, ch]))
-                    m2 = a_c * a_c + a_r * a_r
-                    if m2 > best:
-                        best = m2
-                        bar = a_r
-                        bac = a_c
-                mag[c] = np.float32(0.5) * np.sqrt(np.float32(best))
-                orient[c] = lut[(bar + _GRAD_MAX) * _LUT_SIDE + (bac + _GRAD_MAX)]
+            # column 0 and (if used) the last column have one-sided differences
+            _pixel(arr, b, r, ra, rb, fr, 0, 1, 0, 2, nch, lut, mag, orient)
+            c_end = min(wc, w - 1)
+            if nch == 3:
+                for c in range(1, c_end):
+                    _pixel3(arr, b, r, ra, rb, fr, c, lut, mag, orient)
+            else:
+                for c in range(1, c_end):
+                    _pixel(arr, b, r, ra, rb, fr, c, c + 1, c - 1, 1, nch, lut, mag, orient)
+            if wc == w:
+                _pixel(arr, b, r, ra, rb, fr, w - 1, w - 1, w - 2, 2, nch, lut, mag, orient)
             rowh[:] = 0.0
             for c in range(wc):
                 o = orient[c]
@@ -134,23 +124,77 @@ def _kernel(arr, lut, iy, wy0, wy1, jx, wx0, wx1, hb, wb, eps, out):  # pragma: 
                 j_rt = min(j, wb - 2)
                 j_lt = max(j - 1, 0)
                 # right-down, up-right, left-down, up-left
-                nu[0] = norm[i_dn, j_rt]
-                nu[1] = norm[i_up, j_rt]
-                nu[2] = norm[i_dn, j_lt]
-                nu[3] = norm[i_up, j_lt]
-                for k in range(4):
-                    out[b, 27 + k, i, j] = 0.0
+                nu0 = norm[i_dn, j_rt]
+                nu1 = norm[i_up, j_rt]
+                nu2 = norm[i_dn, j_lt]
+                nu3 = norm[i_up, j_lt]
+                tex0 = 0.0
+                tex1 = 0.0
+                tex2 = 0.0
+                tex3 = 0.0
                 for o in range(N_ORIENT):
-                    acc = 0.0
                     v = r1[i, j, o]
-                    for k in range(4):
-                        t = min(v * nu[k], CLIP)
-                        acc += t
-                        out[b, 27 + k, i, j] += TEXTURE_WEIGHT * t
-                    out[b, o, i, j] = 0.5 * acc
+                    t0 = min(v * nu0, CLIP)
+                    t1 = min(v * nu1, CLIP)
+                    t2 = min(v * nu2, CLIP)
+                    t3 = min(v * nu3, CLIP)
+                    tex0 += t0
+                    tex1 += t1
+                    tex2 += t2
+                    tex3 += t3
+                    out[b, o, i, j] = 0.5 * (t0 + t1 + t2 + t3)
+                out[b, 27, i, j] = TEXTURE_WEIGHT * tex0
+                out[b, 28, i, j] = TEXTURE_WEIGHT * tex1
+                out[b, 29, i, j] = TEXTURE_WEIGHT * tex2
+                out[b, 30, i, j] = TEXTURE_WEIGHT * tex3
                 for o in range(9):
-                    acc = 0.0
                     v = r2[i, j, o]
-                    for k in range(4):
-                        acc += min(v * nu[k], CLIP)
-                    out[b, 18 + o, i, j] = 0.5 * acc
+                    out[b, 18 + o, i, j] = 0.5 * (
+                        min(v * nu0, CLIP)
+                        + min(v * nu1, CLIP)
+                        + min(v * nu2, CLIP)
+                        + min(v * nu3, CLIP)
+                    )
+
+
+@njit(inline="always", nogil=True)
+def _pixel(arr, b, r, ra, rb, fr, c, ca, cb, fc, nch, lut, mag, orient):  # pragma: no cover
+    """Strongest channel's magnitude and orientation bin of pixel (r, c), any channel count.
+
+    ``(ra, rb, fr)`` and ``(ca, cb, fc)``: the two rows/columns differenced and the factor that
+    makes the difference a doubled gradient (2 for one-sided borders, 1 inside).
+    """
+    best = -1
+    bar = 0
+    bac = 0
+    for ch in range(nch):
+        a_c = fc * (np.int32(arr[b, r, ca, ch]) - np.int32(arr[b, r, cb, ch]))
+        a_r = fr * (np.int32(arr[b, ra, c, ch]) - np.int32(arr[b, rb, c, ch]))
+        m2 = a_c * a_c + a_r * a_r
+        if m2 > best:  # a later channel wins only if strictly stronger
+            best = m2
+            bar = a_r
+            bac = a_c
+    mag[c] = np.float32(0.5) * np.sqrt(np.float32(best))
+    orient[c] = lut[(bar + _GRAD_MAX) * _LUT_SIDE + (bac + _GRAD_MAX)]
+
+
+@njit(inline="always", nogil=True)
+def _pixel3(arr, b, r, ra, rb, fr, c, lut, mag, orient):  # pragma: no cover
+    """``_pixel`` for an interior column of a 3-channel patch, unrolled."""
+    a_c0 = np.int32(arr[b, r, c + 1, 0]) - np.int32(arr[b, r, c - 1, 0])
+    a_c1 = np.int32(arr[b, r, c + 1, 1]) - np.int32(arr[b, r, c - 1, 1])
+    a_c2 = np.int32(arr[b, r, c + 1, 2]) - np.int32(arr[b, r, c - 1, 2])
+    a_r0 = fr * (np.int32(arr[b, ra, c, 0]) - np.int32(arr[b, rb, c, 0]))
+    a_r1 = fr * (np.int32(arr[b, ra, c, 1]) - np.int32(arr[b, rb, c, 1]))
+    a_r2 = fr * (np.int32(arr[b, ra, c, 2]) - np.int32(arr[b, rb, c, 2]))
+    m0 = a_c0 * a_c0 + a_r0 * a_r0
+    m1 = a_c1 * a_c1 + a_r1 * a_r1
+    m2 = a_c2 * a_c2 + a_r2 * a_r2
+    best, bar, bac = m0, a_r0, a_c0
+    if m1 > best:
+        best, bar, bac = m1, a_r1, a_c1
+    if m2 > best:
+        best, bar, bac = m2, a_r2, a_c2
+    mag[c] = np.float32(0.5) * np.sqrt(np.float32(best))
+    orient[c] = lut[(bar + _GRAD_MAX) * _LUT_SIDE + (bac + _GRAD_MAX)]

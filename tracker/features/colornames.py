@@ -19,6 +19,7 @@ import pathlib
 
 import numpy as np
 
+from tracker.features._backend import resolve_backend
 from tracker.features._checks import FeatureInputError, as_patch_batch, check_cell
 from tracker.features.gray import cell_sums
 
@@ -138,7 +139,9 @@ def name_probabilities(bgr: np.ndarray) -> np.ndarray:
     return rows @ cn_basis().T + 1.0 / 11.0
 
 
-def cn_cells(patches: np.ndarray, cell: int = 4, *, batched: bool = True) -> np.ndarray:
+def cn_cells(
+    patches: np.ndarray, cell: int = 4, *, batched: bool = True, backend: str = "auto"
+) -> np.ndarray:
     """Cell mean of the colour-name table rows of the pixels.
 
     Parameters
@@ -148,6 +151,9 @@ def cn_cells(patches: np.ndarray, cell: int = 4, *, batched: bool = True) -> np.
         names are meaningless for them (kaot-spec.md §3.4, [M] ``useForGray = false``).
     cell : int
         Cell side in pixels (even, default 4).
+    batched : bool
+        Whether the first axis counts patches.
+    backend : {"auto", "numba", "numpy"}
 
     Returns
     -------
@@ -155,11 +161,24 @@ def cn_cells(patches: np.ndarray, cell: int = 4, *, batched: bool = True) -> np.
         float32, shape (n, 10, ⌊H/cell⌋, ⌊W/cell⌋) (batched) or (10, ⌊H/cell⌋, ⌊W/cell⌋).
     """
     cell = check_cell(cell)
+    backend = resolve_backend(backend)
     arr = as_patch_batch(patches, cell, batched=batched)
-    if arr.shape[3] != 3:
+    n, h, w, c = arr.shape
+    if c != 3:
         raise FeatureInputError("colour names need BGR patches (…, 3); got gray patches")
-    out = _cn_numpy(arr, cell)
+    out = np.empty((n, CN_CHANNELS, h // cell, w // cell), dtype=np.float32)
+    cn_into(arr, cell, backend, out)
     return out if batched else out[0]
+
+
+def cn_into(arr: np.ndarray, cell: int, backend: str, out: np.ndarray) -> None:
+    """Colour names of a validated (n, H, W, 3) batch into ``out`` (n, 10, hb, wb), a view."""
+    if backend == "numba":
+        from tracker.features import _cn_numba
+
+        _cn_numba.cn_into(arr, cn_table(), cell, out)
+    else:
+        out[...] = _cn_numpy(arr, cell)
 
 
 def _cn_numpy(arr: np.ndarray, cell: int) -> np.ndarray:

@@ -37,10 +37,10 @@ from __future__ import annotations
 
 import functools
 import logging
-import os
 
 import numpy as np
 
+from tracker.features._backend import active_backend, numba_available, resolve_backend
 from tracker.features._checks import FeatureInputError, as_patch_batch, check_cell
 
 __all__ = [
@@ -63,44 +63,6 @@ TEXTURE_WEIGHT = 0.2357  # ≈ 1/√18, the value of the reference implementatio
 BORDER_GAIN = 8.0 / 7.0
 _GRAD_MAX = 510  # |2·g| ≤ 2·255
 _LUT_SIDE = 2 * _GRAD_MAX + 1
-
-_BACKENDS = ("auto", "numba", "numpy")
-
-
-# --------------------------------------------------------------------------------------------
-# backend selection
-
-
-@functools.lru_cache(maxsize=1)
-def numba_available() -> bool:
-    """True when ``numba`` can be imported (the answer is cached for the process)."""
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency; this is the fallback path
-        return False
-    return True
-
-
-def active_backend() -> str:
-    """The backend ``backend="auto"`` resolves to now: ``"numba"`` or ``"numpy"``.
-
-    ``"numpy"`` when the environment variable ``KAOT_NO_NUMBA`` is set to a non-empty value
-    other than ``"0"``, or when numba cannot be imported.
-    """
-    if os.environ.get("KAOT_NO_NUMBA", "") not in ("", "0"):
-        return "numpy"
-    return "numba" if numba_available() else "numpy"
-
-
-def _resolve(backend: str) -> str:
-    if backend not in _BACKENDS:
-        raise FeatureInputError(f"backend must be one of {_BACKENDS}, got {backend!r}")
-    if backend == "auto":
-        return active_backend()
-    if backend == "numba" and not numba_available():
-        raise FeatureInputError("backend 'numba' requested but numba cannot be imported")
-    return backend
-
 
 # --------------------------------------------------------------------------------------------
 # tables shared by both backends
@@ -178,7 +140,7 @@ def fhog(patch: np.ndarray, cell: int = 4, backend: str = "auto") -> np.ndarray:
     """
     cell = check_cell(cell)
     arr = as_patch_batch(patch, cell, batched=False, min_cells=2)
-    return _run(arr, cell, _resolve(backend), None)[0]
+    return _run(arr, cell, resolve_backend(backend), None)[0]
 
 
 def fhog_batch(
@@ -204,7 +166,7 @@ def fhog_batch(
     """
     cell = check_cell(cell)
     arr = as_patch_batch(patches, cell, batched=True, min_cells=2)
-    return _run(arr, cell, _resolve(backend), out)
+    return _run(arr, cell, resolve_backend(backend), out)
 
 
 def _run(arr: np.ndarray, cell: int, backend: str, out: np.ndarray | None) -> np.ndarray:
