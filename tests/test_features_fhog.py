@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import math
 import pathlib
 
 import numpy as np
@@ -282,3 +283,88 @@ def test_backends_agree_on_arbitrary_sizes_and_content(h, w, color, seed, levels
     a = fhog(patch, backend="numpy")
     b = fhog(patch, backend="numba")
     assert np.max(np.abs(a - b)) <= 1e-5
+
+
+# ------------------------------------------------------------------------------ from the spec text
+
+
+def _reference_fhog(img: np.ndarray, cell: int = 4) -> np.ndarray:
+    """kaot-spec.md §3.3 written as plain loops, sharing nothing with the package code."""
+    im = img.astype(np.float64)
+    if im.ndim == 2:
+        im = im[..., None]
+    h, w, nch = im.shape
+    g_c = np.empty_like(im)
+    g_r = np.empty_like(im)
+    g_c[:, 1:-1] = (im[:, 2:] - im[:, :-2]) / 2
+    g_c[:, 0] = im[:, 1] - im[:, 0]
+    g_c[:, -1] = im[:, -1] - im[:, -2]
+    g_r[1:-1] = (im[2:] - im[:-2]) / 2
+    g_r[0] = im[1] - im[0]
+    g_r[-1] = im[-1] - im[-2]
+    hb, wb = h // cell, w // cell
+    r1 = np.zeros((hb, wb, 18))
+    for r in range(hb * cell):
+        for c in range(wb * cell):
+            best, gr, gc = -1.0, 0.0, 0.0
+            for ch in range(nch):
+                m2 = g_r[r, c, ch] ** 2 + g_c[r, c, ch] ** 2
+                if m2 > best:
+                    best, gr, gc = m2, g_r[r, c, ch], g_c[r, c, ch]
+            mag = math.sqrt(best)
+            if gc == 0 and gr != 0:  # θ = 90°/270° exactly: ⌊4.5 + ½⌋ = 5, ⌊13.5 + ½⌋ = 14
+                o = 5 if gr > 0 else 14
+            else:
+                theta = math.atan2(gr, gc) % (2 * math.pi)
+                o = int(math.floor(18 * theta / (2 * math.pi) + 0.5)) % 18
+            u = (c + 0.5) / cell - 0.5
+            v = (r + 0.5) / cell - 0.5
+            for i in range(hb):
+                for j in range(wb):
+                    if abs(u - j) < 1 and abs(v - i) < 1:
+                        r1[i, j, o] += mag / cell**2 * (1 - abs(u - j)) * (1 - abs(v - i))
+    for i in range(hb):
+        for j in range(wb):
+            if i in (0, hb - 1):
+                r1[i, j] *= 8 / 7
+            if j in (0, wb - 1):
+                r1[i, j] *= 8 / 7
+    r2 = r1[..., :9] + r1[..., 9:]
+    energy = (r2**2).sum(axis=2)
+    eps = 1e-4 / (4 * cell**4)
+
+    def padded(a, b):  # ñ(a, b): the block grid n, padded by edge replication
+        i, j = min(max(a - 1, 0), hb - 2), min(max(b - 1, 0), wb - 2)
+        s = energy[i, j] + energy[i + 1, j] + energy[i, j + 1] + energy[i + 1, j + 1]
+        return 1 / math.sqrt(s + eps)
+
+    out = np.zeros((31, hb, wb))
+    for i in range(hb):
+        for j in range(wb):
+            nus = [padded(i + 1, j + 1), padded(i, j + 1), padded(i + 1, j), padded(i, j)]
+            for b, nu in enumerate(nus):
+                t1 = np.minimum(r1[i, j] * nu, 0.2)
+                out[:18, i, j] += 0.5 * t1
+                out[18:27, i, j] += 0.5 * np.minimum(r2[i, j] * nu, 0.2)
+                out[27 + b, i, j] = 0.2357 * t1.sum()
+    return out
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: _random((12, 16, 3), seed=21),
+        lambda: _random((13, 18), seed=22),
+        lambda: _structured(16, 14, 3, seed=23),
+        lambda: (_random((12, 12), seed=24) // 128 * 255).astype(np.uint8),  # many vertical ties
+        lambda: np.clip(_structured(17, 13, 1, seed=25).astype(int) // 8, 0, 255).astype(np.uint8),
+    ],
+)
+def test_matches_a_loop_implementation_written_from_the_spec(backend, make):
+    patch = make()
+    expected = _reference_fhog(patch)
+    got = fhog(patch, backend=backend)
+    np.testing.assert_allclose(got, expected, atol=2e-6, rtol=0)
+    # many values are below the clipped maximum: the comparison sees the bilinear weights
+    assert np.mean((expected[:18] > 1e-3) & (expected[:18] < 0.39)) > 0.05

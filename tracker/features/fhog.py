@@ -30,7 +30,9 @@ Orientation ties: the gradients are half-integers, so ``(2g_r, 2g_c)`` are integ
 [−510, 510] and the bin of every possible gradient is tabulated once (:func:`orientation_lut`).
 The only exact bin-boundary case, a purely vertical gradient (θ = 90° or 270°), is rounded half
 up as the formula says (bins 5 and 14). Both backends read the same table, so they agree on
-every bin.
+every bin. The reference C++ takes θ from a 10⁴-entry acos table instead, so at isolated
+pixels whose orientation lies within ≈10⁻⁴ rad of a bin boundary it may choose the other bin
+(kaot-spec.md §3.3 measured 0.03 % of values differing on one natural patch).
 """
 
 from __future__ import annotations
