@@ -179,6 +179,7 @@ def main(argv=None) -> int:
     w.init(seq.frame(0), Box(*seq.box(0)))
     w.update(seq.frame(1))
     warm_s = time.perf_counter() - t0
+    warm_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     try:
         from tracker.features import active_backend
 
@@ -203,7 +204,7 @@ def main(argv=None) -> int:
                     print(f"    {name:34} {ms:7.2f} ms/frame  ({calls} calls)")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print("times in ms per frame (update = detect + train); ctx-med: frames k mod 16 = 0")
-    print(f"peak RSS {peak_mb:.0f} MB (after imports, before any tracker: {import_mb:.0f} MB)")
+    print(f"peak RSS {peak_mb:.0f} MB (after imports: {import_mb:.0f} MB; after warm-up: {warm_mb:.0f} MB)")
     return 0
 
 

@@ -248,3 +248,30 @@ def test_h_step_is_zero_off_the_support_and_real():
     assert block.shape == (2, 3, 3) and block.dtype == np.float32
     full = 64 * irfft2(g_f, 8) / (64 + 0.01)
     assert np.allclose(block, full[:, 2:5, 3:6], rtol=1e-5)
+
+
+def test_batched_hpd_solver_matches_lapack():
+    from tracker.kaot.admm import solve_hpd_batched
+
+    rng = np.random.default_rng(11)
+    n, k = 9, 50
+    a = rng.standard_normal((k, n, n)) + 1j * rng.standard_normal((k, n, n))
+    system = a @ np.conj(a.transpose(0, 2, 1)) + 0.5 * np.eye(n)  # HPD
+    rhs = rng.standard_normal((k, n)) + 1j * rng.standard_normal((k, n))
+    want = np.linalg.solve(system, rhs[:, :, None])[:, :, 0]
+    got = solve_hpd_batched(np.ascontiguousarray(system.transpose(1, 2, 0)), rhs.T.copy()).T
+    assert np.abs(got - want).max() < 1e-10 * np.abs(want).max()
+
+
+def test_matlab_rank1_surrogate_is_exact_only_without_context():
+    from tracker.kaot.admm import g_step_rank1
+
+    rng = np.random.default_rng(12)
+    xs_f = rfft2(rng.standard_normal((3, 4, 8, 8)).astype(np.float32))
+    q_f = rfft2(rng.standard_normal((4, 8, 8)).astype(np.float32))
+    c = np.array([1.0, 0.28, 0.14])
+    sm = g_step_sherman_morrison(xs_f[0], q_f, 64.0)
+    assert np.allclose(g_step_rank1(xs_f[:1], c[:1], q_f, 64.0), sm, rtol=1e-5, atol=1e-6)
+    exact = g_step_woodbury(xs_f, c, q_f, 64.0)
+    rank1 = g_step_rank1(xs_f, c, q_f, 64.0)
+    assert np.linalg.norm(rank1 - exact) > 1e-3 * np.linalg.norm(exact)

@@ -180,3 +180,13 @@ def test_large_patch_mostly_outside_is_close_to_the_exact_replicate_padding():
     # equal up to the interpolation at the visible part's border
     assert np.median(np.abs(fast - exact)) <= 0.5
     assert np.mean(np.abs(fast - exact)) < 1.5
+
+
+def test_linear_resize_option_uses_linear_interpolation_when_shrinking():
+    import cv2
+
+    rng = np.random.default_rng(4)
+    img = rng.integers(0, 256, (200, 200, 3), dtype=np.uint8)
+    down = extract_patch(img, (100.0, 100.0), 150, 100, area_when_shrinking=False)
+    want = cv2.resize(img[26:176, 26:176], (100, 100), interpolation=cv2.INTER_LINEAR)
+    assert np.array_equal(down, want)

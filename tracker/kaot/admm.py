@@ -24,7 +24,10 @@ __all__ = [
     "rfft2",
     "irfft2",
     "AdmmResult",
+    "energy",
     "g_step_sherman_morrison",
+    "context_gram",
+    "solve_hpd_batched",
     "g_step_woodbury",
     "g_step_rank1",
     "h_step",
@@ -59,7 +62,14 @@ class AdmmResult:
     h_block: np.ndarray | None
 
 
-def g_step_sherman_morrison(x_f: np.ndarray, q_f: np.ndarray, n_mu: float) -> np.ndarray:
+def energy(x_f: np.ndarray) -> np.ndarray:
+    """‖x̂(k)‖² = Σ_d |x̂_d(k)|² per frequency. (D, F, Fh) → (F, Fh) float."""
+    return np.sum(x_f.real * x_f.real + x_f.imag * x_f.imag, axis=0)
+
+
+def g_step_sherman_morrison(
+    x_f: np.ndarray, q_f: np.ndarray, n_mu: float, xx: np.ndarray | None = None
+) -> np.ndarray:
     """g-step without context (§4.3): ĝ = (q − x̂ (x̂^H q)/(‖x̂‖² + Nμ)) / (Nμ).
 
     Parameters
@@ -68,22 +78,64 @@ def g_step_sherman_morrison(x_f: np.ndarray, q_f: np.ndarray, n_mu: float) -> np
         Model spectrum x̂_0 and right-hand side q.
     n_mu : float
         N·μ.
+    xx : ndarray, (F, Fh), optional
+        :func:`energy` of ``x_f``, to reuse across iterations.
     """
     xq = np.sum(np.conj(x_f) * q_f, axis=0)
-    xx = np.sum((x_f.real * x_f.real + x_f.imag * x_f.imag), axis=0)
-    coef = xq / (xx + n_mu)
+    if xx is None:
+        xx = energy(x_f)
+    coef = xq / (xx + np.float32(n_mu))
     return (q_f - x_f * coef[None]) * np.float32(1.0 / n_mu)
 
 
 def context_gram(samples_f: np.ndarray) -> np.ndarray:
     """Per-frequency Gram matrices X^H X of the stacked samples (§4.3).
 
-    ``samples_f`` is (P+1, D, F, Fh); returns (F·Fh, P+1, P+1) complex128, independent of μ.
+    ``samples_f`` is (P+1, D, F, Fh); returns (P+1, P+1, K) complex128 with K = F·Fh (the
+    frequency axis last, so every step below works on contiguous length-K vectors). It does
+    not depend on μ. Computed pair by pair ((P+1)(P+2)/2 channel reductions, Hermitian).
     """
     p1, d = samples_f.shape[:2]
-    xk = samples_f.reshape(p1, d, -1).transpose(2, 0, 1)  # (K, P+1, D)
-    gram = np.matmul(np.conj(xk), xk.transpose(0, 2, 1))
-    return gram.astype(np.complex128)
+    xs = samples_f.reshape(p1, d, -1)
+    conj = np.conj(xs)
+    gram = np.empty((p1, p1, xs.shape[2]), dtype=np.complex128)
+    for a in range(p1):
+        for b in range(a, p1):
+            v = np.sum(conj[a] * xs[b], axis=0)
+            gram[a, b] = v
+            if b != a:
+                gram[b, a] = np.conj(v)
+    return gram
+
+
+def solve_hpd_batched(system: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve a batch of Hermitian positive-definite systems by Gaussian elimination.
+
+    No pivoting is needed for HPD matrices (here they are also strongly diagonally dominant:
+    the diagonal carries Nμ/c_p ≥ N). Vectorised over the batch, which is the last axis:
+    n elimination steps on length-K vectors instead of K LAPACK calls.
+
+    Parameters
+    ----------
+    system : ndarray, (n, n, K)
+    rhs : ndarray, (n, K)
+
+    Returns
+    -------
+    ndarray, (n, K), same dtype as ``system``.
+    """
+    n = system.shape[0]
+    m = np.concatenate([system, rhs[:, None, :].astype(system.dtype)], axis=1)  # (n, n+1, K)
+    for j in range(n - 1):
+        factor = m[j + 1 :, j] / m[j, j]  # (n−j−1, K)
+        m[j + 1 :, j:] -= factor[:, None, :] * m[j, None, j:]
+    x = np.empty(rhs.shape, dtype=system.dtype)
+    for j in range(n - 1, -1, -1):
+        acc = m[j, n]
+        if j < n - 1:
+            acc = acc - np.sum(m[j, j + 1 : n] * x[j + 1 :], axis=0)
+        x[j] = acc / m[j, j]
+    return x
 
 
 def g_step_woodbury(
@@ -96,7 +148,8 @@ def g_step_woodbury(
     """Exact g-step with context by Woodbury (§4.3, D1).
 
     Solves (Σ_p c_p x̂_p x̂_p^H + Nμ I) ĝ = q at every frequency via
-    z = (Nμ C⁻¹ + X^H X)⁻¹ X^H q and ĝ = (q − X z)/(Nμ), a (P+1)×(P+1) solve per frequency.
+    z = (Nμ C⁻¹ + X^H X)⁻¹ X^H q and ĝ = (q − X z)/(Nμ), a (P+1)×(P+1) solve per frequency
+    (complex128; the systems are small).
 
     Parameters
     ----------
@@ -112,17 +165,19 @@ def g_step_woodbury(
     p1, d = samples_f.shape[:2]
     if gram is None:
         gram = context_gram(samples_f)
-    xk = samples_f.reshape(p1, d, -1).transpose(2, 0, 1)  # (K, P+1, D)
-    qk = q_f.reshape(d, -1).T  # (K, D)
-    rhs = np.matmul(np.conj(xk), qk[:, :, None]).astype(np.complex128)  # (K, P+1, 1)
+    xs = samples_f.reshape(p1, d, -1)  # (P+1, D, K)
+    qs = q_f.reshape(d, -1)  # (D, K)
+    rhs = np.stack([np.sum(np.conj(xs[a]) * qs, axis=0) for a in range(p1)])  # (P+1, K)
     system = gram.copy()
     diag = n_mu / np.asarray(weights, dtype=np.float64)
-    idx = np.arange(p1)
-    system[:, idx, idx] += diag
-    z = np.linalg.solve(system, rhs).astype(np.complex64)  # (K, P+1, 1)
-    xz = np.matmul(xk.transpose(0, 2, 1), z)[:, :, 0]  # (K, D)
-    g = (qk - xz) * np.float32(1.0 / n_mu)
-    return np.ascontiguousarray(g.T).reshape(q_f.shape)
+    for a in range(p1):
+        system[a, a] += diag[a]
+    z = solve_hpd_batched(system, rhs).astype(np.complex64)  # (P+1, K)
+    xz = xs[0] * z[0]
+    for a in range(1, p1):
+        xz += xs[a] * z[a]
+    g = (qs - xz) * np.float32(1.0 / n_mu)
+    return g.reshape(q_f.shape)
 
 
 def g_step_rank1(
@@ -225,6 +280,7 @@ def admm_train(
     n = grid * grid
     use_context = context_f is not None and context_f.shape[0] > 0
     yx = model_f * label_f[None].astype(np.float32)
+    xx = None if use_context else energy(model_f)
     if use_context:
         samples = np.concatenate([model_f[None], context_f], axis=0)
         weights = np.concatenate([[1.0], np.asarray(context_weights, dtype=np.float64)])
@@ -235,13 +291,16 @@ def admm_train(
     h_block = None
     for it in range(iterations):
         last = it == iterations - 1
+        n_mu = n * mu
         if zeta_f is None:
             q_f = yx
         else:
-            q_f = yx - zeta_f * np.float32(n) + hat_h * np.float32(n * mu)
-        n_mu = n * mu
-        if not use_context:
-            g_f = g_step_sherman_morrison(model_f, q_f, n_mu)
+            q_f = yx - zeta_f * np.float32(n) + hat_h * np.float32(n_mu)
+        if not use_context and zeta_f is None:
+            # ζ̂ = ĥ = 0: Sherman–Morrison with q = ŷx̂ reduces to ridge, ŷx̂/(‖x̂‖² + Nμ) (T3).
+            g_f = yx / (xx + np.float32(n_mu))[None]
+        elif not use_context:
+            g_f = g_step_sherman_morrison(model_f, q_f, n_mu, xx)
         elif solver == "exact":
             g_f = g_step_woodbury(samples, weights, q_f, n_mu, gram)
         else:

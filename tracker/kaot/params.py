@@ -79,6 +79,11 @@ class KaotParams:
     context_solver : str
         "exact" (Woodbury 9×9 solve per frequency, §4.3, D1) or "matlab_rank1" ([M]'s rank-1
         surrogate, §4.9). Default "exact".
+    resize_interpolation : str
+        How samples are resampled to the S×S window (§3.1.3): "auto" (INTER_LINEAR when
+        enlarging, INTER_AREA when shrinking, as [M]'s MEX resize; pitfall 10) or "linear"
+        (INTER_LINEAR always; ≈5× cheaper for the slight shrinking of the scale search, our
+        speed option). Default "auto".
     n_scales : int
         Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
     scale_step : float
@@ -88,8 +93,11 @@ class KaotParams:
         BACF uses 50).
     confidence_psr_mid, confidence_psr_width : float
         Logistic map of the peak-to-sidelobe ratio of the chosen response to the 0..1
-        confidence, c = 1/(1+exp(−(PSR − mid)/width)). Defaults fitted on the ten dev sequences
-        (scripts/dev_eval.py ``--calibrate``; see README).
+        confidence, c = 1/(1+exp(−(PSR − mid)/width)); mid any real, width > 0. Defaults 6.3
+        and 1.5: a logistic regression of "the box overlaps the ground truth" (IoU > 0) on PSR
+        over 1419 frames of the ten dev sequences (scripts/dev_eval.py ``--calibrate``); at
+        c = 0.5 it flagged 94 % of overlapping frames as tracked and 74 % of the others as
+        lost.
     psr_exclude_cells : int
         Half side of the square around the peak excluded from the sidelobe statistics, cells;
         ≥ 1. Default 5 (our choice; about the label's main lobe plus margin).
@@ -115,10 +123,11 @@ class KaotParams:
     context_base_score: float = 0.28
     context_offset_factor: float = 1.0
     context_solver: str = "exact"
+    resize_interpolation: str = "auto"
     n_scales: int = 5
     scale_step: float = 1.01
     newton_iterations: int = 5
-    confidence_psr_mid: float = 6.0
+    confidence_psr_mid: float = 6.3
     confidence_psr_width: float = 1.5
     psr_exclude_cells: int = 5
 
@@ -158,6 +167,10 @@ class KaotParams:
         if self.context_solver not in ("exact", "matlab_rank1"):
             raise BadParamError(
                 f"context_solver must be 'exact' or 'matlab_rank1', got {self.context_solver!r}"
+            )
+        if self.resize_interpolation not in ("auto", "linear"):
+            raise BadParamError(
+                f"resize_interpolation must be 'auto' or 'linear', got {self.resize_interpolation!r}"
             )
         _check_int(self, "n_scales", 1, 15)
         if self.n_scales % 2 == 0:

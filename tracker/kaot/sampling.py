@@ -24,16 +24,26 @@ def patch_indices(centre: float, side: int) -> tuple[int, int]:
     return start, start + side
 
 
-def _resize(patch: np.ndarray, out_side: int) -> np.ndarray:
-    """Resize a square patch to ``out_side`` with INTER_LINEAR up, INTER_AREA down (§3.1.3)."""
+def _resize(patch: np.ndarray, out_side: int, area_when_shrinking: bool = True) -> np.ndarray:
+    """Resize a square patch to ``out_side`` with INTER_LINEAR up, INTER_AREA down (§3.1.3).
+
+    With ``area_when_shrinking=False`` INTER_LINEAR is used both ways (speed option).
+    """
     side = patch.shape[0]
     if side == out_side:
         return patch
-    interp = cv2.INTER_LINEAR if out_side > side else cv2.INTER_AREA
+    shrink = out_side < side and area_when_shrinking
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
     return cv2.resize(patch, (out_side, out_side), interpolation=interp)
 
 
-def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out_side: int) -> np.ndarray:
+def extract_patch(
+    image: np.ndarray,
+    centre: tuple[float, float],
+    side: int,
+    out_side: int,
+    area_when_shrinking: bool = True,
+) -> np.ndarray:
     """One square sample: ``side``×``side`` source px around ``centre``, resized to ``out_side``.
 
     Parameters
@@ -45,6 +55,8 @@ def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out
         Source side L, px (L < 1 becomes 2).
     out_side : int
         Output side S, px.
+    area_when_shrinking : bool
+        INTER_AREA when shrinking (the spec's rule); False uses INTER_LINEAR always.
 
     Returns
     -------
@@ -61,7 +73,7 @@ def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out
     vc0, vc1 = max(c_start, 0), min(c_stop, cols)
     inside = r_start >= 0 and c_start >= 0 and r_stop <= rows and c_stop <= cols
     if inside:
-        return np.ascontiguousarray(_resize(image[r_start:r_stop, c_start:c_stop], out_side))
+        return np.ascontiguousarray(_resize(image[r_start:r_stop, c_start:c_stop], out_side, area_when_shrinking))
     if vr0 >= vr1 or vc0 >= vc1 or side <= _CROP_FIRST_RATIO * out_side:
         # Exact replicate padding: the source indices clamped to the image (§3.1.2).
         if vr0 < vr1 and vc0 < vc1:
@@ -78,7 +90,7 @@ def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out
             r_idx = np.clip(np.arange(r_start, r_stop), 0, rows - 1)
             c_idx = np.clip(np.arange(c_start, c_stop), 0, cols - 1)
             padded = image[np.ix_(r_idx, c_idx)]
-        return np.ascontiguousarray(_resize(padded, out_side))
+        return np.ascontiguousarray(_resize(padded, out_side, area_when_shrinking))
     # Large patch mostly outside the image (§8.3): replicate-pad the visible part by a small
     # margin (a few output pixels' worth), resize that, and replicate-pad at output scale. The
     # outermost resized rows then hold the resized edge row, as in the exact path; the result
@@ -97,7 +109,8 @@ def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out
         image[vr0:vr1, vc0:vc1], vr0 - er0, er1 - vr1, vc0 - ec0, ec1 - vc1, cv2.BORDER_REPLICATE
     )
     vh, vw = o_r1 - o_r0, o_c1 - o_c0
-    interp = cv2.INTER_AREA if vh < crop.shape[0] or vw < crop.shape[1] else cv2.INTER_LINEAR
+    shrink = vh < crop.shape[0] or vw < crop.shape[1]
+    interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
     small = cv2.resize(crop, (vw, vh), interpolation=interp)
     if small.ndim == 2 and image.ndim == 3:
         small = small[:, :, None]
@@ -110,7 +123,11 @@ def extract_patch(image: np.ndarray, centre: tuple[float, float], side: int, out
 
 
 def extract_patches(
-    image: np.ndarray, centres: np.ndarray, sides: np.ndarray, out_side: int
+    image: np.ndarray,
+    centres: np.ndarray,
+    sides: np.ndarray,
+    out_side: int,
+    area_when_shrinking: bool = True,
 ) -> np.ndarray:
     """Stack of samples, one per (centre, side) pair. (n, S, S[, C]) uint8.
 
@@ -121,5 +138,7 @@ def extract_patches(
     shape = (centres.shape[0], out_side, out_side) + image.shape[2:]
     out = np.empty(shape, dtype=np.uint8)
     for i in range(centres.shape[0]):
-        out[i] = extract_patch(image, (centres[i, 0], centres[i, 1]), int(sides[i]), out_side)
+        out[i] = extract_patch(
+            image, (centres[i, 0], centres[i, 1]), int(sides[i]), out_side, area_when_shrinking
+        )
     return out

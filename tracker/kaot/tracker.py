@@ -39,7 +39,8 @@ __all__ = ["KaotTracker", "FeatureFn", "NotInitialisedError", "FeatureError"]
 log = logging.getLogger(__name__)
 
 #: ``fn(patches, kinds, cell) -> (n, D, F, F) float32``; patches are (n, S, S, 3) uint8 BGR
-#: or (n, S, S) uint8 gray. The default is :func:`tracker.features.extract`.
+#: or (n, S, S) uint8 gray. It must return a new array (the tracker windows it in place).
+#: The default is :func:`tracker.features.extract`.
 FeatureFn = Callable[[np.ndarray, Sequence[str], int], np.ndarray]
 
 
@@ -113,6 +114,7 @@ class KaotTracker:
                 f"features {p.features} leave no channel for a grayscale sequence (CN needs colour)"
             )
         self._kinds = kinds
+        self._area = p.resize_interpolation == "auto"
         geom = setup_geometry(
             b.as_tuple(),
             cell=p.cell_px,
@@ -134,6 +136,7 @@ class KaotTracker:
         self._pos = np.array(geom.pos, dtype=np.float64)
         self._csf = float(geom.csf)
         self._k = 1
+        self._last_psr = float("nan")
         self._model_f: np.ndarray | None = None
         self._g_f: np.ndarray | None = None
         self._keyfilter: np.ndarray | None = None
@@ -163,7 +166,7 @@ class KaotTracker:
         q = round_half_up(self._pos).astype(np.float64)
         sides = round_half_up(geom.window_px * self._csf * self._scales)
         centres = np.repeat(q[None], len(self._scales), axis=0)
-        z_f = self._spectra(extract_patches(img, centres, sides, geom.window_px))
+        z_f = self._spectra(extract_patches(img, centres, sides, geom.window_px, self._area))
         det = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
         shift = np.array(det.shift_cells, dtype=np.float64)
         if math.isfinite(det.value) and np.all(np.isfinite(shift)):
@@ -171,10 +174,12 @@ class KaotTracker:
             self._pos = q + shift * geom.cell * self._csf * sf
             self._csf = min(max(self._csf * sf, self._csf_min), self._csf_max)
             psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
+            self._last_psr = psr
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
         else:  # pragma: no cover - guarded against, not reachable with finite features
             log.warning("KAOT: non-finite response on frame %d; position kept", self._k)
             confidence = 0.0
+            self._last_psr = 0.0
         self._train(img)
         return TrackResult(self.box, float(confidence), float(det.value))
 
@@ -190,6 +195,11 @@ class KaotTracker:
     def frame_index(self) -> int:
         """Frame counter k (1 on the init frame)."""
         return self._k
+
+    @property
+    def last_psr(self) -> float:
+        """Peak-to-sidelobe ratio of the last chosen response (the confidence's input)."""
+        return self._last_psr
 
     @property
     def geometry(self) -> Geometry:
@@ -241,7 +251,10 @@ class KaotTracker:
             raise FeatureError(
                 f"feature extractor returned shape {shape}, expected ({patches.shape[0]}, D, {f}, {f})"
             )
-        feats = feats.astype(np.float32, copy=False) * self._window
+        if feats.dtype == np.float32 and feats.flags.writeable:
+            feats *= self._window  # FeatureFn returns a new array the tracker owns
+        else:
+            feats = feats.astype(np.float32) * self._window
         return rfft2(feats)
 
     def _train(self, img: np.ndarray) -> None:
@@ -256,7 +269,7 @@ class KaotTracker:
             target_sz = (geom.base_sz[0] * self._csf, geom.base_sz[1] * self._csf)
             centres.append(context_centres(self._pos, target_sz, p.context_offset_factor))
         centres = np.concatenate(centres, axis=0)
-        x_f = self._spectra(extract_patches(img, centres, side, geom.window_px))
+        x_f = self._spectra(extract_patches(img, centres, side, geom.window_px, self._area))
         if self._model_f is None:
             self._model_f = x_f[0].copy()
         else:
