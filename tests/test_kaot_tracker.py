@@ -177,6 +177,24 @@ def test_colour_video_uses_all_requested_kinds():
     assert seen[2][0] == (1, s, s, 3)  # training, no context on frame 2
 
 
+def test_reusing_the_detection_sample_for_training_changes_nothing():
+    frames, gt = moving_blob_sequence(12, seed=9, velocity_px=(0.3, 0.2))
+    calls = []
+
+    def counting(patches, kinds, cell):
+        calls.append(patches.shape[0])
+        return gray_cells(patches, kinds, cell)
+
+    a = _run(tracker.create("kaot", feature_fn=counting), frames, gt)
+    reused = calls.count(5) - calls.count(1)  # detections without a separate training sample
+    b_tracker = tracker.create("kaot", feature_fn=gray_cells)
+    b_tracker._reuse_detection_sample = False
+    b = _run(b_tracker, frames, gt)
+    assert reused > 0
+    assert [r.box for r in a] == [r.box for r in b]
+    assert [r.score for r in a] == [r.score for r in b]
+
+
 def test_state_stays_small():
     frames, gt = moving_blob_sequence(9)
     t = tracker.create("kaot", feature_fn=gray_cells)

@@ -30,6 +30,8 @@ __all__ = [
     "solve_hpd_batched",
     "g_step_woodbury",
     "g_step_rank1",
+    "irfft2_block",
+    "rfft2_block",
     "h_step",
     "admm_train",
 ]
@@ -194,6 +196,30 @@ def g_step_rank1(
     return (q_f - u * (uq / (s + n_mu))[None]) * np.float32(1.0 / n_mu)
 
 
+def irfft2_block(a_f: np.ndarray, grid: int, rows: slice, cols: slice) -> np.ndarray:
+    """``irfft2(a_f)[..., rows, cols]`` without computing the rows outside ``rows``.
+
+    irfft2 is a complex inverse along the rows axis followed by a real inverse along the last
+    axis; the second stage is run only for the rows that are kept.
+    """
+    t = scipy.fft.ifft(a_f, axis=-2, workers=1)[..., rows, :]
+    return scipy.fft.irfft(t, n=grid, axis=-1, workers=1)[..., cols]
+
+
+def rfft2_block(block: np.ndarray, grid: int, rows: slice, cols: slice) -> np.ndarray:
+    """``rfft2`` of an F×F map that is zero outside ``rows``×``cols`` and equals ``block`` there.
+
+    The real transform along the last axis is run only for the non-zero rows.
+    """
+    lead = block.shape[:-2]
+    strip = np.zeros(lead + (block.shape[-2], grid), dtype=block.dtype)
+    strip[..., cols] = block
+    r = scipy.fft.rfft(strip, axis=-1, workers=1)
+    full = np.zeros(lead + (grid, grid // 2 + 1), dtype=r.dtype)
+    full[..., rows, :] = r
+    return scipy.fft.fft(full, axis=-2, workers=1)
+
+
 def h_step(
     g_f: np.ndarray,
     zeta_f: np.ndarray | None,
@@ -215,18 +241,14 @@ def h_step(
         h on its support (the filter is zero elsewhere).
     """
     n = grid * grid
-    a_f = g_f * np.float32(mu) if zeta_f is None else g_f * np.float32(mu) + zeta_f
-    a = irfft2(a_f, grid)[:, rows, cols]
-    num = a * np.float32(n)
+    if zeta_f is None:
+        a_f = g_f if mu == 1.0 else g_f * np.float32(mu)
+    else:
+        a_f = g_f * np.float32(mu) + zeta_f
+    num = irfft2_block(a_f, grid, rows, cols) * np.float32(n)
     if keyfilter_block is not None and gamma != 0.0:
         num = num + np.float32(gamma) * keyfilter_block
     return (num * np.float32(1.0 / (n * mu + lam + gamma))).astype(np.float32, copy=False)
-
-
-def _embed(block: np.ndarray, grid: int, rows: slice, cols: slice) -> np.ndarray:
-    full = np.zeros((block.shape[0], grid, grid), dtype=np.float32)
-    full[:, rows, cols] = block
-    return full
 
 
 def admm_train(
@@ -298,7 +320,7 @@ def admm_train(
             q_f = yx - zeta_f * np.float32(n) + hat_h * np.float32(n_mu)
         if not use_context and zeta_f is None:
             # ζ̂ = ĥ = 0: Sherman–Morrison with q = ŷx̂ reduces to ridge, ŷx̂/(‖x̂‖² + Nμ) (T3).
-            g_f = yx / (xx + np.float32(n_mu))[None]
+            g_f = yx * (np.float32(1.0) / (xx + np.float32(n_mu)))[None]
         elif not use_context:
             g_f = g_step_sherman_morrison(model_f, q_f, n_mu, xx)
         elif solver == "exact":
@@ -310,7 +332,7 @@ def admm_train(
         h_block = h_step(g_f, zeta_f, mu, grid, rows, cols, lam, gamma, keyfilter_block)
         if last:
             break
-        hat_h = rfft2(_embed(h_block, grid, rows, cols))
+        hat_h = rfft2_block(h_block, grid, rows, cols)
         diff = g_f - hat_h
         zeta_f = diff * np.float32(mu) if zeta_f is None else zeta_f + diff * np.float32(mu)
         mu = min(beta * mu, mu_max)

@@ -86,6 +86,10 @@ class KaotTracker:
     raw refined peak value as ``score``.
     """
 
+    #: Reuse the detection sample for training when it is the same patch (exact; tests
+    #: switch it off to check that).
+    _reuse_detection_sample = True
+
     def __init__(self, params: KaotParams | None = None, feature_fn: FeatureFn | None = None):
         self.params = params if params is not None else KaotParams.paper()
         self._feature_fn = feature_fn
@@ -180,7 +184,17 @@ class KaotTracker:
             log.warning("KAOT: non-finite response on frame %d; position kept", self._k)
             confidence = 0.0
             self._last_psr = 0.0
-        self._train(img)
+        # The training sample is the detection sample of the same (centre, side) when the
+        # rounded position did not move: reuse its spectrum (identical patch, exact shortcut).
+        reuse = None
+        if self._reuse_detection_sample and np.array_equal(
+            round_half_up(self._pos), q.astype(np.int64)
+        ):
+            side = round_half_up(geom.window_px * self._csf)
+            same = np.flatnonzero(sides == side)
+            if same.size:
+                reuse = z_f[same[0]]
+        self._train(img, reuse)
         return TrackResult(self.box, float(confidence), float(det.value))
 
     # ------------------------------------------------------------------ read-only state
@@ -257,24 +271,35 @@ class KaotTracker:
             feats = feats.astype(np.float32) * self._window
         return rfft2(feats)
 
-    def _train(self, img: np.ndarray) -> None:
-        """TRAIN(k) of §1: sample, model update, context, ADMM, keyfilter."""
+    def _train(self, img: np.ndarray, target_f: np.ndarray | None = None) -> None:
+        """TRAIN(k) of §1: sample, model update, context, ADMM, keyfilter.
+
+        ``target_f`` is the target sample's spectrum when it is already known (the detection
+        sample taken at the same centre and side); otherwise it is extracted here.
+        """
         p, geom = self.params, self._geom
         k = self._k
         q = round_half_up(self._pos).astype(np.float64)
         side = round_half_up(geom.window_px * self._csf)
         with_context = p.context and is_context_frame(k, p.context_period_frames)
-        centres = [q[None]]
+        centres = [] if target_f is not None else [q[None]]
         if with_context:
             target_sz = (geom.base_sz[0] * self._csf, geom.base_sz[1] * self._csf)
             centres.append(context_centres(self._pos, target_sz, p.context_offset_factor))
-        centres = np.concatenate(centres, axis=0)
-        x_f = self._spectra(extract_patches(img, centres, side, geom.window_px, self._area))
+        if centres:
+            centres = np.concatenate(centres, axis=0)
+            x_f = self._spectra(extract_patches(img, centres, side, geom.window_px, self._area))
+        else:
+            x_f = np.empty((0,) + target_f.shape, dtype=target_f.dtype)
+        if target_f is None:
+            target_f, context_f = x_f[0], x_f[1:]
+        else:
+            context_f = x_f
         if self._model_f is None:
-            self._model_f = x_f[0].copy()
+            self._model_f = target_f.copy()
         else:
             eta = np.float32(p.learning_rate)
-            self._model_f = (np.float32(1.0) - eta) * self._model_f + eta * x_f[0]
+            self._model_f = (np.float32(1.0) - eta) * self._model_f + eta * target_f
         keyframe = is_keyfilter_frame(k, p.keyfilter_period_frames)
         result = admm_train(
             self._model_f,
@@ -289,7 +314,7 @@ class KaotTracker:
             beta=p.admm_beta,
             mu_max=p.admm_mu_max,
             iterations=p.admm_iterations,
-            context_f=x_f[1:] if with_context else None,
+            context_f=context_f if with_context else None,
             context_weights=self._context_weights if with_context else None,
             solver=p.context_solver,
             want_h=keyframe,
