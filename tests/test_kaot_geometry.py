@@ -190,3 +190,20 @@ def test_linear_resize_option_uses_linear_interpolation_when_shrinking():
     down = extract_patch(img, (100.0, 100.0), 150, 100, area_when_shrinking=False)
     want = cv2.resize(img[26:176, 26:176], (100, 100), interpolation=cv2.INTER_LINEAR)
     assert np.array_equal(down, want)
+
+
+def test_bacf_size_rule_caps_the_window_at_50_by_50_cells():
+    g = setup_geometry((10.0, 20.0, 40, 80), search_area_scale=5.0, size_rule="bacf_iccv17")
+    assert g.cell == 4 and g.grid == 50 and g.window_px == 200
+    assert g.csf == pytest.approx(2**0.5)
+    assert g.support == (14, 7)
+    assert g.pos == (20.0 + 40, 10.0 + 20)  # ⌊y + ⌊h/2⌋⌋, ⌊x + ⌊w/2⌋⌋
+
+
+def test_bacf_size_rule_reduces_the_cell_for_small_boxes_to_an_even_size():
+    g = setup_geometry((0.0, 0.0, 16, 22), search_area_scale=5.0, size_rule="bacf_iccv17")
+    # ⌈√(8800/(0.5625·2500))⌉ = 3 → 2 (even cells only), 2200 cells < 2500 → csf = 1
+    assert g.cell == 2 and g.csf == 1.0
+    assert g.window_px == 94 and g.grid == 47
+    big = setup_geometry((0.0, 0.0, 17, 50), search_area_scale=5.0, size_rule="bacf_iccv17")
+    assert big.cell == 4 and big.csf == 1.0 and big.grid == 36

@@ -50,6 +50,25 @@ def test_registry_creates_kaot_and_bacf_from_their_presets():
     assert b.params.gamma == 0.0 and b.params.context is False
 
 
+def test_bacf_iccv17_preset_tracks_with_fhog_only_and_integer_positions():
+    extract = _features_or_skip()
+    assert "bacf_iccv17" in tracker.available()
+    frames, gt = moving_blob_sequence(20, seed=0)
+    seen = []
+
+    def spy(patches, kinds, cell):
+        seen.append(tuple(kinds))
+        return extract(patches, kinds, cell)
+
+    t = tracker.create("bacf_iccv17", feature_fn=spy)
+    results = _run(t, frames, gt)
+    assert set(seen) == {("fhog",)}
+    assert t.params.admm_beta == 10.0 and t.params.newton_iterations == 50
+    for r in results:
+        assert r.box.x == int(r.box.x) and r.box.y == int(r.box.y)
+    assert _centre_errors([r.box for r in results], gt[1:]).mean() < 2.0
+
+
 def test_overrides_apply_to_the_preset_and_unknown_keys_are_named():
     t = tracker.create("kaot", learning_rate=0.006, n_scales=3)
     assert t.params.learning_rate == 0.006 and t.params.n_scales == 3

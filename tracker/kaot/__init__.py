@@ -4,7 +4,8 @@ Registered names (``tracker.create``):
 
 * ``"kaot"`` — :meth:`KaotParams.paper` (the spec's ``kaot_hc``: gray+FHOG+CN, γ = 20,
   8 context samples every 16 frames);
-* ``"bacf"`` — :meth:`KaotParams.bacf` (γ = 0, no context; the same code).
+* ``"bacf"`` — :meth:`KaotParams.bacf` (γ = 0, no context; the same code);
+* ``"bacf_iccv17"`` — :meth:`KaotParams.bacf_iccv17` (the original BACF configuration).
 
 Keyword arguments of ``tracker.create`` override fields of the preset, e.g.
 ``tracker.create("kaot", kappa=0.05)``; an unknown key raises ``UnknownParamError``.
@@ -25,6 +26,7 @@ __all__ = [
     "NotInitialisedError",
     "create_kaot",
     "create_bacf",
+    "create_bacf_iccv17",
 ]
 
 
@@ -38,5 +40,11 @@ def create_bacf(feature_fn=None, **overrides) -> KaotTracker:
     return KaotTracker(KaotParams.bacf().with_overrides(**overrides), feature_fn=feature_fn)
 
 
+def create_bacf_iccv17(feature_fn=None, **overrides) -> KaotTracker:
+    """The original BACF configuration (FHOG, ×5 window, 50² cells, β = 10) with ``overrides``."""
+    return KaotTracker(KaotParams.bacf_iccv17().with_overrides(**overrides), feature_fn=feature_fn)
+
+
 register("kaot", create_kaot, "KAOT keyfilter-aware correlation filter (gray+FHOG+CN, context)")
 register("bacf", create_bacf, "BACF background-aware correlation filter (KAOT code, γ=0, no context)")
+register("bacf_iccv17", create_bacf_iccv17, "BACF as in the ICCV 2017 paper (FHOG only, 50² cells)")

@@ -104,6 +104,9 @@ def setup_geometry(
     min_area_px2: float = 200.0**2,
     max_area_px2: float = 250.0**2,
     output_sigma_factor: float = 1.0 / 16.0,
+    size_rule: str = "kaot",
+    filter_max_area_cells: float = 2500.0,
+    cell_selection_thresh: float = 0.75**2,
 ) -> Geometry:
     """Initial state from a box (§2.2, steps 1–8).
 
@@ -113,20 +116,41 @@ def setup_geometry(
         The initial box, 0-based top-left corner, px.
     cell, search_area_scale, min_area_px2, max_area_px2, output_sigma_factor
         See ``KaotParams``.
+    size_rule : {"kaot", "bacf_iccv17"}
+        "kaot": the resampled window area is kept in [min_area_px2, max_area_px2] (§2.2.3).
+        "bacf_iccv17": the original BACF rule (§7.2): the window area in *cells* is capped at
+        ``filter_max_area_cells`` (no lower bound); below ``cell_selection_thresh`` of it the
+        cell shrinks to ⌈√(A_px/(thresh·max))⌉, made even (2 for 1 or 3: the FHOG needs even
+        cells, our deviation); the box is floored and its centre is ⌊y + ⌊h/2⌋⌋, ⌊x + ⌊w/2⌋⌋.
+    filter_max_area_cells, cell_selection_thresh
+        Parameters of the BACF rule ([B]: 50², 0.75²).
 
     Returns
     -------
     Geometry
     """
     x, y, w, h = (float(v) for v in box_xywh)
-    pos = (y + (h - 1.0) / 2.0, x + (w - 1.0) / 2.0)
-    area = h * w * search_area_scale**2
-    if area > max_area_px2:
-        csf = math.sqrt(area / max_area_px2)
-    elif area < min_area_px2:
-        csf = math.sqrt(area / min_area_px2)
+    if size_rule == "bacf_iccv17":
+        h, w = float(max(math.floor(h), 1)), float(max(math.floor(w), 1))
+        pos = (float(math.floor(y + math.floor(h / 2.0))), float(math.floor(x + math.floor(w / 2.0))))
+        area_px = h * w * search_area_scale**2
+        area_cells = area_px / cell**2
+        if area_cells < cell_selection_thresh * filter_max_area_cells:
+            c = min(cell, max(1, math.ceil(math.sqrt(area_px / (cell_selection_thresh * filter_max_area_cells)))))
+            cell = max(2, c - c % 2)
+            area_cells = area_px / cell**2
+        csf = math.sqrt(area_cells / filter_max_area_cells) if area_cells > filter_max_area_cells else 1.0
+    elif size_rule == "kaot":
+        pos = (y + (h - 1.0) / 2.0, x + (w - 1.0) / 2.0)
+        area = h * w * search_area_scale**2
+        if area > max_area_px2:
+            csf = math.sqrt(area / max_area_px2)
+        elif area < min_area_px2:
+            csf = math.sqrt(area / min_area_px2)
+        else:
+            csf = 1.0
     else:
-        csf = 1.0
+        raise ValueError(f"unknown size_rule {size_rule!r}")
     base_h, base_w = h / csf, w / csf
     s_raw = math.sqrt(base_h * base_w * search_area_scale**2)
     window_px = cell * max(1, round_half_up(s_raw / cell))

@@ -45,6 +45,16 @@ class KaotParams:
     min_sample_area_px2, max_sample_area_px2 : float
         Bounds on the area of the *resampled* search window, px²; the current scale factor csf
         is chosen so the window falls between them (§2.2.3). Defaults 200², 250² ([M]).
+    size_rule : str
+        How the window size and scale factor follow from the box: "kaot" (§2.2) or
+        "bacf_iccv17" (the original BACF rule: area cap in cells, cell-size reduction for
+        small boxes, floored box; §7.2). Default "kaot".
+    filter_max_area_cells : float
+        Cap on the window area in cells for ``size_rule="bacf_iccv17"``; 100..10⁵. Default
+        50² ([B]).
+    integer_positions : bool
+        BACF's integer bookkeeping (§7.2): the translation is rounded to whole pixels and the
+        box is reported as pos − ⌊size/2⌋ with a floored size. Default False (KAOT, D16).
     output_sigma_factor : float
         Gaussian label σ relative to √(support area in cells); 0.01..0.5. Default 1/16 ([M]).
     learning_rate : float
@@ -108,6 +118,9 @@ class KaotParams:
     search_area_scale: float = 4.5
     min_sample_area_px2: float = 200.0**2
     max_sample_area_px2: float = 250.0**2
+    size_rule: str = "kaot"
+    filter_max_area_cells: float = 2500.0
+    integer_positions: bool = False
     output_sigma_factor: float = 1.0 / 16.0
     learning_rate: float = 0.013
     admm_iterations: int = 2
@@ -146,6 +159,11 @@ class KaotParams:
         _check_range(self, "search_area_scale", 1.5, 8.0)
         _check_range(self, "min_sample_area_px2", 16.0**2, 1000.0**2)
         _check_range(self, "max_sample_area_px2", self.min_sample_area_px2, 1000.0**2)
+        if self.size_rule not in ("kaot", "bacf_iccv17"):
+            raise BadParamError(f"size_rule must be 'kaot' or 'bacf_iccv17', got {self.size_rule!r}")
+        _check_range(self, "filter_max_area_cells", 100.0, 1e5)
+        if not isinstance(self.integer_positions, bool):
+            raise BadParamError(f"integer_positions must be True or False, got {self.integer_positions!r}")
         _check_range(self, "output_sigma_factor", 0.01, 0.5)
         _check_range(self, "learning_rate", 0.0, 1.0)
         _check_int(self, "admm_iterations", 1, 1000)
@@ -195,6 +213,27 @@ class KaotParams:
         context terms are inert, so this is BACF's objective ([P] eq. 1).
         """
         return cls(gamma=0.0, kappa=None, context=False)
+
+    @classmethod
+    def bacf_iccv17(cls) -> KaotParams:
+        """``bacf_iccv17``: the original BACF configuration (§7.2, [B]'s demo parameters).
+
+        FHOG only, square window of 5× the target side with its area capped at 50² cells,
+        β = 10, 50 Newton iterations, integer positions; γ = 0 and no context. Deviation: the
+        cell-size reduction for small boxes is restricted to even cells (FHOG), see
+        ``size_rule``.
+        """
+        return cls(
+            features=("fhog",),
+            search_area_scale=5.0,
+            size_rule="bacf_iccv17",
+            integer_positions=True,
+            admm_beta=10.0,
+            newton_iterations=50,
+            gamma=0.0,
+            kappa=None,
+            context=False,
+        )
 
     # ----------------------------------------------------------------------------- helpers
     def with_overrides(self, **overrides) -> KaotParams:

@@ -126,6 +126,8 @@ class KaotTracker:
             min_area_px2=p.min_sample_area_px2,
             max_area_px2=p.max_sample_area_px2,
             output_sigma_factor=p.output_sigma_factor,
+            size_rule=p.size_rule,
+            filter_max_area_cells=p.filter_max_area_cells,
         )
         self._geom: Geometry = geom
         f = geom.grid
@@ -175,7 +177,10 @@ class KaotTracker:
         shift = np.array(det.shift_cells, dtype=np.float64)
         if math.isfinite(det.value) and np.all(np.isfinite(shift)):
             sf = float(self._scales[det.scale_index])
-            self._pos = q + shift * geom.cell * self._csf * sf
+            step = shift * geom.cell * self._csf * sf
+            if p.integer_positions:  # BACF: whole-pixel translation, MATLAB rounding
+                step = np.sign(step) * np.floor(np.abs(step) + 0.5)
+            self._pos = q + step
             self._csf = min(max(self._csf * sf, self._csf_min), self._csf_max)
             psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
             self._last_psr = psr
@@ -203,6 +208,11 @@ class KaotTracker:
         """Current estimate: ``base_sz·csf`` centred on ``pos`` (§6.10)."""
         h = self._geom.base_sz[0] * self._csf
         w = self._geom.base_sz[1] * self._csf
+        if self.params.integer_positions:  # BACF's convention: pos − ⌊size/2⌋, floored size
+            h, w = float(math.floor(h)), float(math.floor(w))
+            return Box(
+                float(self._pos[1]) - math.floor(w / 2.0), float(self._pos[0]) - math.floor(h / 2.0), w, h
+            )
         return Box.from_center(float(self._pos[1]), float(self._pos[0]), w, h)
 
     @property
