@@ -44,3 +44,41 @@ def test_perfect_tracker_scores_one():
 def test_shape_mismatch_is_a_clear_error():
     with pytest.raises(ValueError, match="pred has 2 boxes but gt has 4"):
         m.center_errors(np.zeros((2, 4)), GT)
+
+
+def test_normalized_precision_hand_computed():
+    gt = np.array([[0, 0, 10, 20], [0, 0, 10, 20]], float)
+    # Centre shifted by (1, 0) px → 0.1 of the width; by (0, 8) px → 0.4 of the height.
+    pred = np.array([[1, 0, 10, 20], [0, 8, 10, 20]], float)
+    np.testing.assert_allclose(m.normalized_center_errors(pred, gt), [0.1, 0.4])
+    # Thresholds 0, 0.01, ..., 0.5: 0.1 passes 41 of 51, 0.4 passes 11 of 51.
+    assert m.normalized_precision(np.array([0.1, 0.4])) == pytest.approx((41 + 11) / 2 / 51)
+
+
+def test_absent_ground_truth_frames_are_left_out_of_every_score():
+    gt = np.array([[0, 0, 10, 10], [np.nan] * 4, [0, 0, 10, 10]], float)
+    far = np.array([[0, 0, 10, 10], [500, 500, 10, 10], [0, 0, 10, 10]], float)
+    s = m.summarize(far, gt)
+    assert s["precision20"] == 1.0 and s["scored_frames"] == 2 and s["frames"] == 3
+    assert s["mean_iou"] == pytest.approx(1.0)
+
+
+def test_a_missing_prediction_scores_as_lost_in_precision_and_success():
+    gt = np.array([[0, 0, 10, 10]] * 4, float)
+    pred = gt.copy()
+    pred[1] = np.nan
+    s = m.summarize(pred, gt)
+    assert s["precision20"] == pytest.approx(0.75)
+    assert s["auc"] == pytest.approx(0.75 * 20 / 21)
+
+
+def test_precision_curve_steps_at_each_integer_threshold():
+    curve = m.precision_curve(np.array([0.5, 2.0, 49.5]))
+    assert len(curve) == 51
+    np.testing.assert_allclose(curve[[0, 1, 2, 49, 50]], [0, 1 / 3, 2 / 3, 2 / 3, 1])
+
+
+def test_no_scored_frames_gives_nan_not_zero():
+    gt = np.full((3, 4), np.nan)
+    s = m.summarize(np.zeros((3, 4)), gt)
+    assert np.isnan(s["precision20"]) and np.isnan(s["auc"]) and s["scored_frames"] == 0

@@ -350,6 +350,7 @@ def load_pair_result(out_dir: pathlib.Path, spec: TrackerSpec, seq: Sequence) ->
         return None
     record["boxes"] = table[:, 1:5] - np.array([1.0, 1.0, 0.0, 0.0])
     record["confidence"] = table[:, 5]
+    record["score"] = table[:, 6]
     record["update_ms"] = table[:, 7]
     return record
 
