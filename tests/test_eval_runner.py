@@ -81,7 +81,7 @@ def test_results_are_written_in_the_otb_text_format_one_based(seqs, tmp_path):
     assert [float(v) for v in txt[0].split(",")] == [float(v) for v in gt_first]
     assert len(txt) == 12
     csv = (out / "results" / "still" / "alpha_frames.csv").read_text().splitlines()
-    assert csv[0] == "frame,x,y,w,h,confidence,score,update_ms,valid" and len(csv) == 13
+    assert csv[0] == "frame,x,y,w,h,confidence,score,update_ms,valid,decode_ms" and len(csv) == 13
     record = json.loads((out / "results" / "still" / "alpha.json").read_text())
     assert record["status"] == "ok" and record["frames"] == 12 and record["invalid_frames"] == 0
     assert set(record["timing"]) >= {"track_s", "decode_s", "bookkeeping_s", "update_median_ms"}

@@ -27,7 +27,8 @@ Inputs (each SEQ_DIR_OR_FILE is one of):
 
 Writes into --out DIR:
   results/TRACKER/SEQ.txt         boxes, one x,y,w,h per line, 1-based (OTB results text)
-  results/TRACKER/SEQ_frames.csv  per frame: box, confidence, score, update_ms, valid
+  results/TRACKER/SEQ_frames.csv  per frame: box, confidence, score, update_ms, valid,
+                                  decode_ms
   results/TRACKER/SEQ.json        status (or the error), timings, versions
   report.json                     every score, curve and timing; summary.txt: the table
   plots/precision.png, success.png (--plots; plus plots/sequences/ per sequence)
@@ -221,8 +222,11 @@ def _run(args: argparse.Namespace) -> int:
     (args.out / "summary.txt").write_text(table + "\n", encoding="utf-8")
     print(table)
     for label, t in report["trackers"].items():
-        print(f"{label}: evaluation bookkeeping {t['bookkeeping_pct_of_tracking']:.2f} % of tracking "
-              f"time, frame decoding {t['decode_pct_of_tracking']:.1f} %")
+        startup = t["startup_pct_of_tracking"]
+        print(f"{label}: overhead in % of tracking time: evaluation bookkeeping "
+              f"{t['bookkeeping_pct_of_tracking']:.2f}, frame decoding {t['decode_pct_of_tracking']:.1f}"
+              + (f", process start-up {startup:.1f}" if math.isfinite(startup) else "")
+              + f"; worker peak RSS {t['peak_rss_mb']:.0f} MiB")
     if args.plots:
         from tracker.eval.plots import plot_report
 

@@ -27,7 +27,8 @@ Files written under ``out_dir/results/LABEL/``
     ``groundtruth_rect.txt`` directly by other toolkits).
 ``SEQ_frames.csv``
     Per frame: ``frame`` (1-based), the same box, ``confidence``, ``score``, ``update_ms``
-    (the ``init`` time on frame 1), ``valid`` (0 where the output was replaced).
+    (the ``init`` time on frame 1), ``valid`` (0 where the output was replaced),
+    ``decode_ms`` (reading and decoding the frame).
 ``SEQ.json``
     Status (``ok``/``error`` with the message and traceback), the tracker spec, a
     fingerprint of the sequence, and the timings (tracker, frame decoding, bookkeeping).
@@ -85,7 +86,7 @@ THREAD_ENV = {
     "NUMBA_NUM_THREADS": "1",
 }
 
-_PROGRESS_EVERY = 10  # frames between progress messages from a worker
+_PROGRESS_EVERY_S = 0.25  # seconds between progress reports from a pass
 
 
 @dataclass(frozen=True)
@@ -154,8 +155,8 @@ class TrackRun:
     score: np.ndarray  # (n,)
     update_s: np.ndarray  # (n,) frame 1: init time
     valid: np.ndarray  # (n,) bool
-    decode_s: float = 0.0
-    loop_s: float = 0.0
+    decode_s: np.ndarray  # (n,) time to read and decode each frame
+    loop_s: float = 0.0  # the whole pass (decode + track + bookkeeping)
 
 
 def _valid_box(result) -> tuple[tuple[float, float, float, float] | None, float, float]:
@@ -191,7 +192,7 @@ def track_sequence(
     clock : callable
         Seconds (monotonic); timings of ``init``/``update`` and frame decoding use it.
     on_progress : callable, optional
-        Called with the number of frames done, every few frames.
+        Called with the number of frames done, at most every 0.25 s and after the last frame.
 
     Raises
     ------
@@ -210,14 +211,14 @@ def track_sequence(
     score = np.full(n, np.nan)
     update_s = np.zeros(n)
     valid = np.ones(n, dtype=bool)
-    decode_s = 0.0
-    t_loop = clock()
+    decode_s = np.zeros(n)
+    t_loop = t_reported = clock()
     frames = seq.iter_frames()
     for i in range(n):
         t0 = clock()
         frame = next(frames)
         t1 = clock()
-        decode_s += t1 - t0
+        decode_s[i] = t1 - t0
         if i == 0:
             init_box = Box(*(float(v) for v in seq.gt[0]))
             trk.init(frame, init_box)
@@ -233,8 +234,11 @@ def track_sequence(
                 valid[i] = False
             else:
                 boxes[i] = box
-        if on_progress is not None and ((i + 1) % _PROGRESS_EVERY == 0 or i + 1 == n):
-            on_progress(i + 1)
+        if on_progress is not None:
+            now = clock()
+            if now - t_reported >= _PROGRESS_EVERY_S or i + 1 == n:
+                t_reported = now
+                on_progress(i + 1)
     frames.close()
     return TrackRun(boxes, conf, score, update_s, valid, decode_s, clock() - t_loop)
 
@@ -258,12 +262,24 @@ def _write_atomic(path: pathlib.Path, text: str) -> None:
 def _write_run(paths: dict[str, pathlib.Path], run: TrackRun) -> None:
     one = run.boxes + np.array([1.0, 1.0, 0.0, 0.0])
     _write_atomic(paths["boxes"], "".join(f"{x:.2f},{y:.2f},{w:.2f},{h:.2f}\n" for x, y, w, h in one))
-    rows = ["frame,x,y,w,h,confidence,score,update_ms,valid"]
-    for i, (b, c, s, t, v) in enumerate(zip(one, run.confidence, run.score, run.update_s, run.valid, strict=True)):
+    rows = ["frame,x,y,w,h,confidence,score,update_ms,valid,decode_ms"]
+    columns = zip(one, run.confidence, run.score, run.update_s, run.valid, run.decode_s, strict=True)
+    for i, (b, c, s, t, v, d) in enumerate(columns):
         rows.append(
-            f"{i + 1},{b[0]:.2f},{b[1]:.2f},{b[2]:.2f},{b[3]:.2f},{c:.4f},{s:.4f},{t * 1e3:.3f},{int(v)}"
+            f"{i + 1},{b[0]:.2f},{b[1]:.2f},{b[2]:.2f},{b[3]:.2f},{c:.4f},{s:.4f},{t * 1e3:.3f},{int(v)},"
+            f"{d * 1e3:.3f}"
         )
     _write_atomic(paths["frames"], "\n".join(rows) + "\n")
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this process, MiB (NaN where the OS does not say)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not on Windows
+        return math.nan
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return rss / 1024.0 if sys.platform != "darwin" else rss / 2**20
 
 
 def _versions() -> dict[str, str]:
@@ -304,7 +320,8 @@ def run_pair(
         _log.warning("%s on %s failed: %s", spec.label, seq.name, record["error"])
     else:
         track_s = float(np.sum(run.update_s))
-        bookkeeping_s = max(run.loop_s - run.decode_s - track_s, 0.0) + write_s
+        decode_s = float(np.sum(run.decode_s))
+        bookkeeping_s = max(run.loop_s - decode_s - track_s, 0.0) + write_s
         upd = run.update_s[1:] if len(run.update_s) > 1 else run.update_s
         record.update(
             status="ok",
@@ -315,11 +332,13 @@ def run_pair(
                 "create_s": create_s,
                 "init_s": float(run.update_s[0]),
                 "track_s": track_s,
-                "decode_s": run.decode_s,
+                "decode_s": decode_s,
                 "bookkeeping_s": bookkeeping_s,
+                "write_s": write_s,
                 "update_median_ms": float(np.median(upd) * 1e3),
                 "update_p99_ms": float(np.percentile(upd, 99) * 1e3),
                 "fps": float(len(upd) / max(np.sum(upd), 1e-12)),
+                "peak_rss_mb": _peak_rss_mb(),
             },
         )
     _write_atomic(paths["json"], json.dumps(record, indent=2, allow_nan=True) + "\n")
@@ -346,7 +365,7 @@ def load_pair_result(out_dir: pathlib.Path, spec: TrackerSpec, seq: Sequence) ->
         table = np.loadtxt(paths["frames"], delimiter=",", skiprows=1, ndmin=2)
     except (OSError, ValueError):
         return None
-    if table.shape != (len(seq), 9):
+    if table.shape != (len(seq), 10):
         return None
     record["boxes"] = table[:, 1:5] - np.array([1.0, 1.0, 0.0, 0.0])
     record["confidence"] = table[:, 5]
@@ -652,7 +671,10 @@ def build_report(outcomes: SequenceABC[PairOutcome], command: str = "") -> dict:
             entry.update(s)
             entry["precision_curve"] = pc.tolist()
             entry["success_curve"] = sc.tolist()
-            entry["timing"] = o.record.get("timing", {})
+            entry["timing"] = dict(o.record.get("timing", {}))
+            # Wall time of the pair as the scheduler saw it (process start-up, imports and
+            # writing included); NaN for a reused pair.
+            entry["timing"]["wall_s"] = o.wall_s if o.status != "reused" else math.nan
             entry["invalid_frames"] = o.record.get("invalid_frames", 0)
             entry["lost_frames"] = o.record.get("lost_frames", 0)
             entry["versions"] = o.record.get("versions", {})
@@ -688,6 +710,17 @@ def build_report(outcomes: SequenceABC[PairOutcome], command: str = "") -> dict:
         s = summary[label]
         s["bookkeeping_pct_of_tracking"] = 100 * s["bookkeeping_s"] / track_s if track_s else math.nan
         s["decode_pct_of_tracking"] = 100 * s["decode_s"] / track_s if track_s else math.nan
+        # Process start-up (spawn, imports, tracker creation): the pair's wall time minus
+        # what the worker measured inside its loop; only pairs run now have a wall time.
+        fresh = [x for x in timings if math.isfinite(x.get("wall_s", math.nan))]
+        fresh_track = sum(x.get("track_s", 0.0) for x in fresh)
+        startup = sum(
+            x["wall_s"] - x.get("track_s", 0.0) - x.get("decode_s", 0.0) - x.get("bookkeeping_s", 0.0)
+            for x in fresh
+        )
+        s["startup_s"] = startup
+        s["startup_pct_of_tracking"] = 100 * startup / fresh_track if fresh_track else math.nan
+        s["peak_rss_mb"] = max((x.get("peak_rss_mb", math.nan) for x in timings), default=math.nan)
     return {
         "protocol": "OTB one-pass (init on frame 1 with ground truth; frame 1 scored; invalid "
         "outputs replaced by the previous box; NaN ground-truth frames left out)",
