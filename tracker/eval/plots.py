@@ -51,7 +51,7 @@ def _plot_curves(
         styles = ["-", "--", ":", "-."]
         for i, label in enumerate(order):
             curve, score = curves[label]
-            ax.plot(x, curve, styles[(i // 10) % 4], linewidth=2, label=f"{label} [{score:.3f}]")
+            ax.plot(x, curve, styles[i % 2 + 2 * ((i // 10) % 2)], linewidth=2, label=f"{label} [{score:.3f}]")
         ax.set_xlim(float(x[0]), float(x[-1]))
         ax.set_ylim(0.0, 1.0)
         ax.set_title(title)
@@ -127,9 +127,17 @@ def _rect(img: np.ndarray, box: np.ndarray, color, thickness: int) -> None:
     cv2.rectangle(img, p0, p1, color, thickness, cv2.LINE_AA)
 
 
-def _text(img: np.ndarray, text: str, org: tuple[int, int], color, scale: float) -> None:
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+def _legend(img: np.ndarray, lines: list[tuple[str, tuple[int, int, int]]], scale: float) -> None:
+    """Text lines in their colours on a darkened panel in the top-left corner."""
+    font, thick = cv2.FONT_HERSHEY_SIMPLEX, 1 if scale < 0.6 else 2
+    sizes = [cv2.getTextSize(t, font, scale, thick)[0] for t, _ in lines]
+    step = int(max(h for _, h in sizes) * 1.8)
+    width = max(w for w, _ in sizes) + 16
+    height = step * len(lines) + step // 3
+    panel = img[:height, :width]
+    panel[:] = (panel * 0.35).astype(np.uint8)
+    for k, (text, color) in enumerate(lines):
+        cv2.putText(img, text, (8, step * (k + 1)), font, scale, color, thick, cv2.LINE_AA)
 
 
 def write_annotated_video(
@@ -164,7 +172,6 @@ def write_annotated_video(
     if not writer.isOpened():
         raise OSError(f"OpenCV cannot write {out_path} with the mp4v codec")
     scale = max(0.4, min(width, height) / 720.0 * 0.7)
-    line = int(round(28 * scale / 0.7))
     thick = 2 if width >= 640 else 1
     labels = list(tracks)
     try:
@@ -173,12 +180,13 @@ def write_annotated_video(
             _rect(img, seq.gt[i], _GT_BGR, thick)
             for k, label in enumerate(labels):
                 _rect(img, tracks[label][0][i], TRACK_COLORS_BGR[k % len(TRACK_COLORS_BGR)], thick)
-            _text(img, f"{seq.name}  #{i + 1}/{len(seq)}", (8, line), (255, 255, 255), scale)
-            _text(img, "ground truth", (8, 2 * line), _GT_BGR, scale)
-            for k, label in enumerate(labels):
-                conf = tracks[label][1][i]
-                _text(img, f"{label}  conf {conf:.2f}", (8, (3 + k) * line),
-                      TRACK_COLORS_BGR[k % len(TRACK_COLORS_BGR)], scale)
+            gt_text = "ground truth" if np.all(np.isfinite(seq.gt[i])) else "ground truth: target absent"
+            legend = [(f"{seq.name}  frame {i + 1}/{len(seq)}", (255, 255, 255)), (gt_text, _GT_BGR)]
+            legend += [
+                (f"{label}  conf {tracks[label][1][i]:.2f}", TRACK_COLORS_BGR[k % len(TRACK_COLORS_BGR)])
+                for k, label in enumerate(labels)
+            ]
+            _legend(img, legend, scale)
             writer.write(img)
     finally:
         writer.release()
