@@ -35,8 +35,9 @@ Writes into --out DIR:
   videos/SEQ.mp4                  (--video SEQ) ground truth and every tracker's box
 
 Finished tracker/sequence pairs are reused when the command is run again (same tracker
-options, same sequence); --force reruns them. Each pair runs in its own single-threaded
-process, --jobs at a time.
+options, same sequence); --force reruns them. --jobs single-threaded worker processes
+run the pairs (one at a time each, a fresh tracker per pair; a worker that crashes fails
+only its pair).
 
 Exit status: 0 every pair ran, 1 some pair failed (listed; the rest is scored),
 2 bad input (unknown tracker, unreadable sequence, bad option).

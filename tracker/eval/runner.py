@@ -12,11 +12,12 @@ Protocol (OTB one-pass evaluation, as UAV123 and DTB70 use it)
 
 Processes
 ---------
-Each pair runs in its own spawned process (at most ``jobs`` at once) whose BLAS/OpenMP/
-numba pools are limited to one thread (``OPENBLAS_NUM_THREADS=1`` etc. in its
-environment before numpy loads) and ``cv2.setNumThreads(1)``, so that one process is one
-core and timings are those of a single-threaded tracker. A process that dies (e.g. a
-segmentation fault inside a C++ tracker) is recorded as an error of its pair.
+The pairs run on ``jobs`` long-lived spawned worker processes, one pair at a time each,
+with a fresh tracker per pair. A worker's BLAS/OpenMP/numba pools are limited to one
+thread (``OPENBLAS_NUM_THREADS=1`` etc. in its environment before numpy loads) and
+``cv2.setNumThreads(1)``, so that one process is one core and timings are those of a
+single-threaded tracker. A worker that dies (e.g. a segmentation fault inside a C++
+tracker) is recorded as an error of the pair it was running and replaced.
 ``jobs=0`` runs everything in the calling process (for debugging and tests).
 
 Files written under ``out_dir/results/LABEL/``
@@ -48,7 +49,6 @@ import multiprocessing
 import os
 import pathlib
 import platform
-import queue as queue_mod
 import sys
 import time
 import traceback
@@ -456,16 +456,30 @@ def _environment(values: dict[str, str]):
                 os.environ[k] = v
 
 
-def _worker(spec, seq, out_dir, clock, index, messages) -> None:
-    """Entry point of a worker process (spawned; THREAD_ENV is already in its environment)."""
+def _worker_loop(conn, progress, clock) -> None:
+    """A worker process: run the pairs sent on ``conn`` until it sends ``None``.
+
+    Spawned with THREAD_ENV in its environment, so numpy's BLAS starts single-threaded.
+    Progress (frames done in the current pair) goes to the shared integer ``progress``;
+    after each pair (its files written) the worker sends ``"done"``.
+    """
     try:
         import cv2
 
         cv2.setNumThreads(1)
     except ImportError:  # pragma: no cover - cv2 is a dependency
         pass
-    messages.put(("start", index, 0))
-    run_pair(spec, seq, out_dir, clock=clock, on_progress=lambda k: messages.put(("progress", index, k)))
+
+    def report(k: int) -> None:
+        progress.value = k
+
+    while True:
+        task = conn.recv()
+        if task is None:
+            return
+        spec, seq, out_dir = task
+        run_pair(spec, seq, out_dir, clock=clock, on_progress=report)
+        conn.send("done")
 
 
 @dataclass
@@ -563,57 +577,89 @@ def run_evaluation(
     return [outcomes[(ti, si)] for ti in range(len(specs)) for si in range(len(sequences))]
 
 
+class _Worker:
+    """A spawned worker process, the pipe to it and its progress counter."""
+
+    def __init__(self, ctx, clock, number: int) -> None:
+        self.conn, child = ctx.Pipe()
+        self.progress = ctx.RawValue("q", 0)
+        self.proc = ctx.Process(
+            target=_worker_loop, args=(child, self.progress, clock), name=f"track-worker-{number}", daemon=True
+        )
+        with _environment(THREAD_ENV):
+            self.proc.start()
+        child.close()
+        self.key: tuple[int, int] | None = None
+        self.t_start = math.nan
+
+    def send(self, key, task, now: float) -> None:
+        self.key, self.t_start = key, now
+        self.progress.value = 0
+        self.conn.send(task)
+
+    def stop(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.send(None)
+        self.proc.join(5)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(5)
+        self.conn.close()
+
+
 def _run_processes(specs, sequences, todo, out_dir, jobs, clock, wall_clock, progress, finish) -> None:
+    """Run ``todo`` on ``jobs`` long-lived worker processes; a dead worker is replaced."""
+    from multiprocessing.connection import wait
+
     ctx = multiprocessing.get_context("spawn")
-    messages = ctx.Queue()
     pending = list(todo)
-    running: dict[int, tuple[tuple[int, int], multiprocessing.process.BaseProcess, float]] = {}
-    frames_done: dict[int, int] = {}
+    workers: list[_Worker] = []
     finished_frames = 0
+    started = 0
+
+    def assign(w: _Worker) -> None:
+        if pending:
+            key = pending.pop(0)
+            w.send(key, (specs[key[0]], sequences[key[1]], out_dir), wall_clock())
+
     try:
-        while pending or running:
-            while pending and len(running) < jobs:
-                key = pending.pop(0)
-                index = len(todo) - len(pending) - 1
-                proc = ctx.Process(
-                    target=_worker,
-                    args=(specs[key[0]], sequences[key[1]], out_dir, clock, index, messages),
-                    name=f"track-{specs[key[0]].label}-{sequences[key[1]].name}",
-                    daemon=True,
-                )
-                with _environment(THREAD_ENV):
-                    proc.start()
-                running[index] = (key, proc, wall_clock())
-            _drain(messages, frames_done, timeout_s=0.1)
-            for index, (key, proc, t_start) in list(running.items()):
-                if proc.is_alive():
+        for _ in range(min(jobs, len(todo))):
+            started += 1
+            workers.append(_Worker(ctx, clock, started))
+            assign(workers[-1])
+        while any(w.key is not None for w in workers):
+            busy = [w for w in workers if w.key is not None]
+            wait([w.conn for w in busy] + [w.proc.sentinel for w in busy], timeout=0.2)
+            for i, w in enumerate(workers):
+                if w.key is None:
                     continue
-                proc.join()
-                _drain(messages, frames_done, timeout_s=0.0)
-                del running[index]
-                frames_done.pop(index, None)
+                key = w.key
+                done = False
+                try:
+                    done = w.conn.poll() and w.conn.recv() == "done"
+                except (EOFError, OSError):
+                    done = False
+                if done:
+                    w.key = None
+                elif w.proc.is_alive():
+                    continue
+                else:
+                    # Died in the middle of a pair: that pair is an error; a new worker goes on.
+                    w.proc.join()
+                    _record_dead_worker(out_dir, specs[key[0]], sequences[key[1]], w.proc.exitcode)
+                    w.conn.close()
+                    w.key = None
+                    if pending:
+                        started += 1
+                        workers[i] = _Worker(ctx, clock, started)
                 finished_frames += len(sequences[key[1]])
-                if proc.exitcode != 0:
-                    _record_dead_worker(out_dir, specs[key[0]], sequences[key[1]], proc.exitcode)
-                finish(key, t_start)
+                finish(key, w.t_start)
+                assign(workers[i])
             if progress is not None:
-                progress.update(finished_frames + sum(frames_done.values()))
+                progress.update(finished_frames + sum(w.progress.value for w in workers if w.key is not None))
     finally:
-        for _, proc, _ in running.values():
-            proc.terminate()
-            proc.join(5)
-        messages.close()
-
-
-def _drain(messages, frames_done: dict[int, int], timeout_s: float) -> None:
-    try:
-        while True:
-            kind, index, value = messages.get(timeout=timeout_s) if timeout_s else messages.get_nowait()
-            timeout_s = 0.0
-            if kind == "progress":
-                frames_done[index] = value
-    except queue_mod.Empty:
-        return
+        for w in workers:
+            w.stop()
 
 
 def _record_dead_worker(out_dir, spec: TrackerSpec, seq: Sequence, exitcode: int | None) -> None:
