@@ -1,0 +1,764 @@
+"""The camera renderer: what a drone's camera sees of a :class:`~sim.world.World`, with truth.
+
+One frame, in order:
+
+1. **Ground** by homography: the pre-rendered ground texture is warped into the image with one
+   ``warpPerspective`` per band of rows, each band sampling the mip level whose texels match
+   its pixel footprint (no shimmering far away). Only pixels whose ray points below the
+   horizon see the ground: the image rectangle is clipped against the horizon half-plane
+   ``a·u + b·v + c > ε`` (see :meth:`PinholeCamera.horizon_line`); the rest is sky, so rays that
+   would hit the ground *behind* the camera (the homography's mirror image) are never used.
+2. **Shadows** of people and trees on the ground (ellipses away from the sun).
+3. **Solids** — body parts, tree trunks and crown lumps, posts, wall pieces — as projected
+   volumes (thick segments, convex hulls of boxes, discs for spheres), sorted far-to-near by the
+   distance of each part's centre (painter's algorithm; parts are small, so the order is right
+   wherever parts do not interpenetrate). Parts with a point closer than ``z_near_m`` in front of
+   the camera are not drawn. The same primitives are drawn into an id buffer (person id, 255 for
+   occluders), which gives each person's visible fraction.
+4. **Light and sensor**: cloud-shadow gain and exposure gain, motion blur from the camera's
+   angular rate (box kernel of the blur's horizontal and vertical extents), sensor noise from a
+   precomputed pool shifted per frame, optional JPEG round trip.
+
+The renderer holds only precomputed, read-only data (texture, noise pool, occluder geometry);
+a frame is a pure function of (pose, time, angular rate): the same inputs give the same pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from sim.camera import CameraPose, PinholeCamera
+from sim.people import figure_parts
+from sim.world import Post, Tree, Wall, World
+
+__all__ = [
+    "PixelBox",
+    "PersonTruth",
+    "FrameTruth",
+    "RenderedFrame",
+    "RenderParams",
+    "Renderer",
+    "angular_rate_between",
+]
+
+_OCCLUDER_ID = 255
+_SHIFT = 4  # sub-pixel bits for OpenCV drawing
+_ONE = 1 << _SHIFT
+
+
+class PixelBox(NamedTuple):
+    """Axis-aligned box, pixels, 0-based top-left corner (the project's ``Box(x, y, w, h)``)."""
+
+    x: float
+    y: float
+    w: float
+    h: float
+
+
+@dataclass(frozen=True)
+class PersonTruth:
+    """Ground truth of one person in one frame.
+
+    Attributes
+    ----------
+    person_id : int
+    box : PixelBox or None
+        Bounding box of the projected 3-D figure, clipped to the image; None when no part of
+        the figure is in the image (or the figure is behind the camera).
+    visible_fraction : float
+        Unoccluded share of the figure, 0..1: (silhouette pixels not covered by anything
+        nearer) / (silhouette pixels), times the share of the unclipped box's area that lies in
+        the image (so a figure half out of the frame counts about half).
+    position_ned_m, velocity_ned_mps : np.ndarray (3,)
+        The person's feet position and velocity, world NED.
+    position_cam_m : np.ndarray (3,)
+        Centre of the body (hips) in the camera's optical frame (x right, y down, z forward).
+    """
+
+    person_id: int
+    box: PixelBox | None
+    visible_fraction: float
+    position_ned_m: np.ndarray
+    velocity_ned_mps: np.ndarray
+    position_cam_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """Ground truth of one frame.
+
+    Attributes
+    ----------
+    t_s : float
+    target : PersonTruth or None
+    distractors : tuple of PersonTruth
+    rel_position_ned_m : np.ndarray (3,) or None
+        Target feet minus camera position, NED metres.
+    rel_velocity_ned_mps : np.ndarray (3,) or None
+        Target velocity minus the camera's velocity (the velocity passed to ``render``).
+    pose : CameraPose
+    """
+
+    t_s: float
+    target: PersonTruth | None
+    distractors: tuple[PersonTruth, ...]
+    rel_position_ned_m: np.ndarray | None
+    rel_velocity_ned_mps: np.ndarray | None
+    pose: CameraPose
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """An image (uint8 H×W×3 BGR) and its truth."""
+
+    image: np.ndarray
+    truth: FrameTruth
+
+
+@dataclass(frozen=True)
+class RenderParams:
+    """Renderer settings.
+
+    Attributes
+    ----------
+    noise_std_dn : float
+        Sensor noise standard deviation, digital numbers (0..30). Default 2.5 (a small
+        CMOS camera in daylight).
+    noise_seed : int
+        Seed of the noise pool.
+    exposure_time_s : float
+        Shutter time for motion blur, seconds (0..0.05). Blur length = focal · |ω| · t.
+        Default 1/120 s (outdoor video, ≈ 1/4 of a 30 fps frame).
+    max_blur_px : int
+        Cap on the blur kernel, pixels (1..101). Default 31.
+    jpeg_quality : int or None
+        Round-trip every frame through JPEG at this quality (10..100), None = off (default).
+    z_near_m : float
+        Near plane, metres in front of the camera (0.01..5). Default 0.2.
+    shadows : bool
+        Draw people's and trees' shadows. Default True.
+    antialias : bool
+        Anti-aliased edges for people and occluders (LINE_AA). Default True.
+    sky_bgr, haze_bgr : tuple of int
+        Sky colour above the horizon, haze colour at the horizon.
+    """
+
+    noise_std_dn: float = 2.5
+    noise_seed: int = 0
+    exposure_time_s: float = 1.0 / 120.0
+    max_blur_px: int = 31
+    jpeg_quality: int | None = None
+    z_near_m: float = 0.2
+    shadows: bool = True
+    antialias: bool = True
+    sky_bgr: tuple[int, int, int] = (225, 190, 150)
+    haze_bgr: tuple[int, int, int] = (215, 205, 195)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.noise_std_dn <= 30.0:
+            raise ValueError(f"noise_std_dn {self.noise_std_dn} is outside 0..30")
+        if not 0.0 <= self.exposure_time_s <= 0.05:
+            raise ValueError(f"exposure_time_s {self.exposure_time_s} is outside 0..0.05 s")
+        if not 1 <= self.max_blur_px <= 101:
+            raise ValueError(f"max_blur_px {self.max_blur_px} is outside 1..101")
+        if self.jpeg_quality is not None and not 10 <= self.jpeg_quality <= 100:
+            raise ValueError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
+        if not 0.01 <= self.z_near_m <= 5.0:
+            raise ValueError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
+
+
+def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) -> np.ndarray:
+    """Mean angular rate (3,) rad/s in the camera optical frame taking ``pose_a`` to ``pose_b``.
+
+    ``ω = log(R_aᵀ R_b) / dt`` (rotation vector of the relative rotation, camera axes).
+    """
+    if not dt_s > 0:
+        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+    R_rel = pose_a.R_world_cam.T @ pose_b.R_world_cam
+    rvec, _ = cv2.Rodrigues(R_rel)
+    return rvec.reshape(3) / dt_s
+
+
+class _Prim:
+    """One drawable: kind 0 = thick segment, 1 = convex polygon, 2 = disc.
+
+    Integer points (OpenCV's ``shift`` fixed point), the pixel thickness/radius and the extent
+    (x0, y0, x1, y1) are computed once here, so drawing the same primitive into the image, the
+    id buffer and a person's own mask costs no more numpy work.
+    """
+
+    __slots__ = ("depth", "kind", "ipts", "isize", "bgr", "oid", "ext")
+
+    def __init__(self, depth, kind, pts, size, bgr, oid):
+        self.depth = depth
+        self.kind = kind
+        self.bgr = bgr
+        self.oid = oid
+        if kind == 0:
+            (ua, va), (ub, vb) = pts.tolist()
+            t = max(int(round(size)), 1)
+            r = t / 2.0
+            self.ipts = ((int(round(ua * _ONE)), int(round(va * _ONE))),
+                         (int(round(ub * _ONE)), int(round(vb * _ONE))))
+            self.isize = t
+            self.ext = (min(ua, ub) - r, min(va, vb) - r, max(ua, ub) + r, max(va, vb) + r)
+        elif kind == 1:
+            self.ipts = np.round(pts * _ONE).astype(np.int32)
+            self.isize = 0
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            self.ext = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+        else:
+            u, v = pts.reshape(2).tolist()
+            r = max(float(size), 1.0 / _ONE)
+            self.ipts = (int(round(u * _ONE)), int(round(v * _ONE)))
+            self.isize = max(int(round(r * _ONE)), 1)
+            self.ext = (u - r, v - r, u + r, v + r)
+
+
+def _draw(img, prim: _Prim, colour, line_type, offset=(0, 0)) -> None:
+    """Draw ``prim``; ``offset`` (whole pixels) is subtracted, for drawing into a crop."""
+    ox, oy = offset[0] * _ONE, offset[1] * _ONE
+    if prim.kind == 0:
+        (a0, a1), (b0, b1) = prim.ipts
+        cv2.line(img, (a0 - ox, a1 - oy), (b0 - ox, b1 - oy), colour, prim.isize, line_type,
+                 _SHIFT)
+    elif prim.kind == 1:
+        pts = prim.ipts if (ox, oy) == (0, 0) else prim.ipts - np.array([ox, oy], np.int32)
+        cv2.fillConvexPoly(img, pts, colour, line_type, _SHIFT)
+    else:
+        u, v = prim.ipts
+        cv2.circle(img, (u - ox, v - oy), prim.isize, colour, -1, line_type, _SHIFT)
+
+
+def _shade(bgr, k: float) -> tuple[int, int, int]:
+    return (int(min(bgr[0] * k, 255)), int(min(bgr[1] * k, 255)), int(min(bgr[2] * k, 255)))
+
+
+class Renderer:
+    """Renders a world seen by a camera.
+
+    Parameters
+    ----------
+    camera : PinholeCamera
+    world : World
+    params : RenderParams
+    """
+
+    def __init__(self, camera: PinholeCamera, world: World, params: RenderParams = RenderParams()):  # noqa: B008
+        if not isinstance(camera, PinholeCamera):
+            raise TypeError(f"camera must be a PinholeCamera, got {type(camera).__name__}")
+        self.camera = camera
+        self.world = world
+        self.params = params
+        W, H = camera.size
+        self._pad = 32
+        rng = np.random.default_rng([params.noise_seed, 0x401])
+        noise = rng.normal(0.0, params.noise_std_dn, (H + self._pad, W + self._pad, 3))
+        noise = np.clip(np.round(noise), -127, 127)
+        self._noise_pos = np.maximum(noise, 0).astype(np.uint8)
+        self._noise_neg = np.maximum(-noise, 0).astype(np.uint8)
+        self._tex_affines = [world.ground.ground_to_texel(k) for k in range(len(world.ground.levels))]
+        # occluder geometry, precomputed once
+        self._trees = [o for o in world.occluders if isinstance(o, Tree)]
+        self._posts = [o for o in world.occluders if isinstance(o, Post)]
+        self._walls = [o for o in world.occluders if isinstance(o, Wall)]
+        n_t = len(self._trees)
+        self._tree_pts = np.zeros((n_t, 7, 3))
+        self._tree_radii = np.zeros((n_t, 5))
+        self._tree_colours = []
+        for i, t in enumerate(self._trees):
+            centres, radii = t.crown_spheres()
+            base = np.array([t.ne_m[0], t.ne_m[1], 0.0])
+            self._tree_pts[i, 0] = base
+            self._tree_pts[i, 1] = base + np.array([0.0, 0.0, -t.trunk_height_m - 0.5])
+            self._tree_pts[i, 2:] = centres[:5]
+            self._tree_radii[i] = radii[:5]
+            self._tree_colours.append([_shade(t.crown_bgr, 0.8 + 0.1 * ((j * 7 + t.seed) % 4))
+                                       for j in range(5)])
+        tops = np.array([t.trunk_height_m + 2 * t.crown_radius_m for t in self._trees])
+        self._tree_mid = self._tree_pts[:, 0] - np.outer(tops / 2, [0, 0, 1.0]) if n_t else None
+        self._tree_bound = (tops / 2 + np.array([t.crown_radius_m for t in self._trees])
+                            if n_t else None)
+        self._post_pts = [np.array([[p.ne_m[0], p.ne_m[1], 0.0], [p.ne_m[0], p.ne_m[1], -p.height_m]])
+                          for p in self._posts]
+        self._post_mid = (np.array([pp.mean(axis=0) for pp in self._post_pts])
+                          if self._posts else None)
+        self._post_bound = np.array([p.height_m / 2 for p in self._posts]) if self._posts else None
+        self._wall_pieces = [w.pieces() for w in self._walls]
+        lights = world.lighting
+        self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
+        el = float(np.clip(lights.sun_elevation_rad, 0.15, math.pi / 2))
+        away = lights.sun_azimuth_rad + math.pi
+        self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
+        self._id_buf = np.zeros((H, W), np.uint8)
+        # static shadows of tree crowns (the sun does not move within a scenario)
+        self._tree_shadows = []
+        for t in self._trees:
+            h_c = t.trunk_height_m + 0.8 * t.crown_radius_m
+            L = h_c * self._shadow_dir
+            self._tree_shadows.append(self._ground_ellipse(
+                np.array(t.ne_m) + L, t.crown_radius_m * (1.0 + 0.3 * np.hypot(*self._shadow_dir)),
+                t.crown_radius_m, math.atan2(L[1], L[0])))
+
+    def _in_view_many(self, pose: CameraPose, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Which bounding spheres (centres (n, 3) NED, radii (n,)) may appear in the image."""
+        cam = self.camera
+        W, H = cam.size
+        f = cam.focal_px
+        c = pose.world_to_cam(centres)
+        z = c[:, 2]
+        zs = np.maximum(z, 0.1)
+        rpx = f * radii / zs + 0.15 * (W + H)
+        u = f * c[:, 0] / zs + cam.K[0, 2]
+        v = f * c[:, 1] / zs + cam.K[1, 2]
+        inside = (u >= -rpx) & (u <= W + rpx) & (v >= -rpx) & (v <= H + rpx)
+        return (z >= -radii) & ((z <= 0.1) | inside)
+
+    # ------------------------------------------------------------------------------------------
+    def render(
+        self,
+        pose: CameraPose,
+        t_s: float,
+        angular_rate_cam_rads=(0.0, 0.0, 0.0),
+        camera_velocity_ned_mps=None,
+    ) -> RenderedFrame:
+        """Render the frame at time ``t_s`` from ``pose``.
+
+        Parameters
+        ----------
+        pose : CameraPose
+        t_s : float
+            Simulation time, seconds: people's positions and the light are taken at this time.
+        angular_rate_cam_rads : array-like (3,)
+            Camera angular rate in its optical frame (x right, y down, z forward), rad/s, for
+            motion blur (see :func:`angular_rate_between`).
+        camera_velocity_ned_mps : array-like (3,) or None
+            Camera velocity for the relative-velocity truth (None = at rest).
+        """
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s!r}")
+        omega = np.asarray(angular_rate_cam_rads, dtype=np.float64).reshape(-1)
+        if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+            raise ValueError(f"angular_rate_cam_rads must be 3 finite rad/s, got {angular_rate_cam_rads!r}")
+        cam = self.camera
+        W, H = cam.size
+        img = np.empty((H, W, 3), np.uint8)
+        Hg = cam.ground_homography(pose)
+        sky_poly = self._draw_ground(img, pose, Hg)
+        prims, person_prims, shadows, states = self._collect(pose, t_s)
+        if self.params.shadows:
+            self._draw_shadows(img, shadows, Hg)
+        truths = self._draw_solids(img, prims, person_prims, states, pose)
+        self._light_and_sensor(img, Hg, t_s, omega, sky_poly)
+        if self.params.jpeg_quality is not None:
+            ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(self.params.jpeg_quality)])
+            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        target = truths.get(self.world.target_id)
+        distractors = tuple(v for k, v in truths.items() if k != self.world.target_id)
+        if target is not None:
+            rel_p = target.position_ned_m - pose.position_ned_m
+            cv_ = np.zeros(3) if camera_velocity_ned_mps is None else np.asarray(
+                camera_velocity_ned_mps, dtype=np.float64).reshape(3)
+            rel_v = target.velocity_ned_mps - cv_
+        else:
+            rel_p = rel_v = None
+        return RenderedFrame(img, FrameTruth(float(t_s), target, distractors, rel_p, rel_v, pose))
+
+    # -- ground ---------------------------------------------------------------------------------
+    def _draw_ground(self, img: np.ndarray, pose: CameraPose, Hg: np.ndarray):
+        cam = self.camera
+        W, H = cam.size
+        ground = self.world.ground
+        line = cam.horizon_line(pose)
+        eps = 1e-3  # rays at least ~0.06° below the horizon see the ground
+        corners = np.array([[0.0, 0.0], [W - 1.0, 0.0], [W - 1.0, H - 1.0], [0.0, H - 1.0]])
+        side = corners @ line[:2] + line[2]
+        if np.all(side <= eps):
+            img[:] = self.params.sky_bgr
+            return corners
+        try:
+            Hinv = np.linalg.inv(Hg)
+        except np.linalg.LinAlgError:
+            img[:] = self.params.sky_bgr
+            return corners
+        bands = self._bands(Hinv, line, eps)
+        for r0, r1, level in bands:
+            M = self._tex_affines[level] @ Hinv @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
+            cv2.warpPerspective(
+                ground.levels[level], M, (W, r1 - r0), dst=img[r0:r1],
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_CONSTANT, borderValue=ground.border_bgr,
+            )
+        if np.all(side > eps):
+            return None
+        # sky: the image rectangle clipped to the half-plane a·u + b·v + c ≤ eps
+        sky = _clip_polygon(corners, -line, -eps)
+        if len(sky) >= 3:
+            pts = np.round(sky * _ONE).astype(np.int32)
+            cv2.fillPoly(img, [pts], self.params.sky_bgr, cv2.LINE_8, _SHIFT)
+            # haze where the far ground meets the sky
+            a, b, c = line
+            n = math.hypot(a, b)
+            if n > 0:
+                d = np.array([-b, a]) / n
+                p0 = -line[:2] * (c - eps) / (n * n)
+                q0, q1 = p0 - d * 4 * (W + H), p0 + d * 4 * (W + H)
+                ok, r0, r1 = cv2.clipLine((0, 0, W, H), tuple(int(v) for v in q0),
+                                          tuple(int(v) for v in q1))
+                if ok:
+                    cv2.line(img, r0, r1, self.params.haze_bgr, max(H // 120, 2), cv2.LINE_AA)
+            return sky
+        return None
+
+    def _bands(self, Hinv: np.ndarray, line: np.ndarray, eps: float):
+        """Row bands (r0, r1, mip level) of the image that see ground."""
+        cam = self.camera
+        W, H = cam.size
+        n_levels = len(self.world.ground.levels)
+        mpp = self.world.ground.m_per_px
+        rows = np.linspace(0, H, 9).round().astype(int)
+        cx = (W - 1) / 2.0
+        vv = np.minimum(rows, H - 1).astype(np.float64)
+        # pixel (cx, v) and its right and lower neighbours, for every sample row
+        px = np.stack([np.column_stack((np.full_like(vv, cx + du), vv + dv, np.ones_like(vv)))
+                       for du, dv in ((0, 0), (1, 0), (0, 1))])  # (3, rows, 3)
+        sky = np.any(px[..., :2] @ line[:2] + line[2] <= eps, axis=0)
+        g = px @ Hinv.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = g[..., :2] / g[..., 2:3]
+            fp = np.maximum(np.hypot(*(g[1] - g[0]).T), np.hypot(*(g[2] - g[0]).T))
+            lv = np.floor(np.log2(np.maximum(fp / mpp, 1e-9) / 1.5)) + 1
+        lv = np.where(sky | ~np.isfinite(lv), n_levels - 1, lv)
+        levels = np.clip(lv, 0, n_levels - 1).astype(int).tolist()
+        bands = []
+        for i in range(len(rows) - 1):
+            r0, r1 = int(rows[i]), int(rows[i + 1])
+            if r1 <= r0:
+                continue
+            # skip bands that are wholly sky
+            test = np.array([[0, r0], [W - 1, r0], [0, r1 - 1], [W - 1, r1 - 1]], float)
+            if np.all(test @ line[:2] + line[2] <= eps):
+                continue
+            lvl = min(levels[i], levels[i + 1])
+            if bands and bands[-1][2] == lvl and bands[-1][1] == r0:
+                bands[-1] = (bands[-1][0], r1, lvl)
+            else:
+                bands.append((r0, r1, lvl))
+        return bands
+
+    # -- scene primitives -----------------------------------------------------------------------
+    def _collect(self, pose: CameraPose, t_s: float):
+        cam = self.camera
+        W, H = cam.size
+        f = cam.focal_px
+        z_near = self.params.z_near_m
+        prims: list[_Prim] = []
+        person_prims: dict[int, list[_Prim]] = {}
+        shadows: list[np.ndarray] = []
+        states = {}
+        cam_pos = pose.position_ned_m
+        margin = 0.15 * (W + H)
+
+        def in_view(centre_cam: np.ndarray, radius_m: float) -> bool:
+            z = centre_cam[2]
+            if z < -radius_m:
+                return False
+            if z <= 0.1:
+                return True
+            rpx = f * radius_m / z + margin
+            u = f * centre_cam[0] / z + cam.K[0, 2]
+            v = f * centre_cam[1] / z + cam.K[1, 2]
+            return -rpx <= u <= W + rpx and -rpx <= v <= H + rpx
+
+        # people ---------------------------------------------------------------------------
+        for person in self.world.people:
+            st = person.state_at(t_s)
+            states[person.person_id] = st
+            app = person.appearance
+            hgt = app.height_m
+            centre = st.position_ned_m + np.array([0.0, 0.0, -hgt / 2])
+            if not in_view(pose.world_to_cam(centre[None])[0], hgt):
+                person_prims[person.person_id] = []
+                continue
+            limbs, widths, slots, torso, head_c, head_r = figure_parts(st, hgt)
+            fwd = np.array([math.cos(st.heading_rad), math.sin(st.heading_rad), 0.0])
+            up = np.array([0.0, 0.0, -1.0])
+            colours = (app.shirt_bgr, app.trousers_bgr, app.skin_bgr, app.hair_bgr, app.shoes_bgr)
+            # one projection for all the person's points
+            pts = [limbs.reshape(-1, 3), torso]
+            face_c = head_c + fwd * (0.45 * head_r) - up * (0.15 * head_r)
+            hair_c = head_c - fwd * (0.25 * head_r) + up * (0.2 * head_r)
+            pts.append(np.array([head_c, face_c, hair_c]))
+            if app.backpack_bgr is not None:
+                sh = (torso[4:8].mean(axis=0) * 0.65 + torso[0:4].mean(axis=0) * 0.35)
+                bp = []
+                right = np.array([-fwd[1], fwd[0], 0.0])
+                for dz in (-0.18 * hgt / 1.75, 0.18 * hgt / 1.75):
+                    for a in (-0.15, 0.15):
+                        for b in (-0.27, -0.11):
+                            bp.append(sh + up * dz + right * a * hgt / 1.75 + fwd * b * hgt / 1.75)
+                pts.append(np.array(bp))
+            allp = np.vstack(pts)
+            pc = pose.world_to_cam(allp)
+            uv = cam.project(pc)
+            dist = np.linalg.norm(allp - cam_pos, axis=1)
+            pid = person.person_id
+            mine: list[_Prim] = []
+            torso_dist = float(dist[20:28].mean())
+            for i in range(10):
+                a, b = 2 * i, 2 * i + 1
+                if pc[a, 2] < z_near or pc[b, 2] < z_near:
+                    continue
+                zmid = 0.5 * (pc[a, 2] + pc[b, 2])
+                d = 0.5 * (dist[a] + dist[b])
+                k = 0.8 if d > torso_dist + 0.03 else 1.0
+                mine.append(_Prim(d, 0, uv[[a, b]], f * widths[i] / zmid,
+                                  _shade(colours[slots[i]], k), pid))
+            if np.all(pc[20:28, 2] >= z_near):
+                tuv = uv[20:28]
+                hull = cv2.convexHull(tuv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+                mine.append(_Prim(torso_dist, 1, hull, 0.0, colours[0], pid))
+            hi = 28
+            if np.all(pc[hi : hi + 3, 2] >= z_near + head_r):
+                r_px = f * head_r / pc[hi, 2]
+                mine.append(_Prim(float(dist[hi + 2]), 2, uv[hi + 2 : hi + 3], r_px,
+                                  colours[3], pid))
+                mine.append(_Prim(float(dist[hi + 1]), 2, uv[hi + 1 : hi + 2], 0.8 * r_px,
+                                  colours[2], pid))
+            if app.backpack_bgr is not None and np.all(pc[hi + 3 :, 2] >= z_near):
+                buv = uv[hi + 3 :]
+                hull = cv2.convexHull(buv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+                mine.append(_Prim(float(dist[hi + 3 :].mean()), 1, hull, 0.0, app.backpack_bgr, pid))
+            person_prims[pid] = mine
+            prims.extend(mine)
+            # shadow: an ellipse on the ground from the feet away from the sun
+            L = hgt * self._shadow_dir
+            shadows.append(self._ground_ellipse(st.position_ned_m[:2] + 0.5 * L,
+                                                max(np.hypot(*L) / 2, 0.25), 0.25 * hgt / 1.75,
+                                                math.atan2(L[1], L[0])))
+        # trees: culled and projected all at once -------------------------------------------
+        if self._trees:
+            vis = self._in_view_many(pose, self._tree_mid, self._tree_bound)
+            idx = np.flatnonzero(vis)
+            if len(idx):
+                P = self._tree_pts[idx]  # (k, 7, 3): base, trunk top, 5 crown lumps
+                pc = pose.world_to_cam(P.reshape(-1, 3)).reshape(P.shape)
+                uv = cam.project(pc.reshape(-1, 3)).reshape(len(idx), 7, 2)
+                dist = np.linalg.norm(P - cam_pos, axis=2)
+                pcz, uvl, distl = pc[..., 2].tolist(), uv.tolist(), dist.tolist()
+                for j, ti in enumerate(idx.tolist()):
+                    tree = self._trees[ti]
+                    z, q, d = pcz[j], uvl[j], distl[j]
+                    if z[0] >= z_near and z[1] >= z_near:
+                        prims.append(_Prim(0.5 * (d[0] + d[1]), 0, np.array(q[0:2]),
+                                           f * 2 * tree.trunk_radius_m / (0.5 * (z[0] + z[1])),
+                                           (40, 60, 85), _OCCLUDER_ID))
+                    radii = self._tree_radii[ti]
+                    # far trees (crown < 6 px) get one disc instead of five lumps
+                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 6) else range(1)
+                    for m in lumps:
+                        zz = z[2 + m]
+                        r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
+                        if zz < z_near + r:
+                            continue
+                        prims.append(_Prim(d[2 + m], 2, np.array(q[2 + m]), f * r / zz,
+                                           self._tree_colours[ti][m], _OCCLUDER_ID))
+                    shadows.append(self._tree_shadows[ti])
+        # posts -----------------------------------------------------------------------------
+        if self._posts:
+            vis = self._in_view_many(pose, self._post_mid, self._post_bound)
+            for pi in np.flatnonzero(vis).tolist():
+                post = self._posts[pi]
+                allp = self._post_pts[pi]
+                pc = pose.world_to_cam(allp)
+                if pc[0, 2] < z_near or pc[1, 2] < z_near:
+                    continue
+                uv = cam.project(pc)
+                dist = np.linalg.norm(allp - cam_pos, axis=1)
+                prims.append(_Prim(float(dist.mean()), 0, uv,
+                                   f * 2 * post.radius_m / (0.5 * (pc[0, 2] + pc[1, 2])),
+                                   post.bgr, _OCCLUDER_ID))
+        # walls: small box pieces, each as its silhouette plus its lit top face -------------
+        for wall, boxes in zip(self._walls, self._wall_pieces, strict=True):
+            flat = boxes.reshape(-1, 3)
+            pc_all = pose.world_to_cam(flat).reshape(boxes.shape)
+            uv_all = cam.project(pc_all.reshape(-1, 3)).reshape(boxes.shape[0], 8, 2)
+            dist_all = np.linalg.norm(boxes.mean(axis=1) - cam_pos, axis=1)
+            for i in range(boxes.shape[0]):
+                if np.any(pc_all[i, :, 2] < z_near):
+                    continue
+                uv = uv_all[i]
+                if (uv[:, 0].max() < 0 or uv[:, 0].min() > W or uv[:, 1].max() < 0
+                        or uv[:, 1].min() > H):
+                    continue
+                k = 0.92 + 0.08 * ((i * 5) % 3) / 2
+                hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+                prims.append(_Prim(float(dist_all[i]), 1, hull, 0.0, _shade(wall.bgr, 0.8 * k),
+                                   _OCCLUDER_ID))
+                top = uv[4:8][[0, 1, 3, 2]]
+                prims.append(_Prim(float(dist_all[i]) - 1e-3, 1, top, 0.0,
+                                   _shade(wall.bgr, 1.15 * k), _OCCLUDER_ID))
+        return prims, person_prims, shadows, states
+
+    def _ground_ellipse(self, centre_ne, a_m, b_m, angle_rad, n=14):
+        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        c, s = math.cos(angle_rad), math.sin(angle_rad)
+        x = a_m * np.cos(th)
+        y = b_m * np.sin(th)
+        pts = np.zeros((n, 3))
+        pts[:, 0] = centre_ne[0] + c * x - s * y
+        pts[:, 1] = centre_ne[1] + s * x + c * y
+        return pts
+
+    def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
+        """Darken the ground under each shadow polygon by 40 % (soft, anti-aliased edge)."""
+        if not shadows:
+            return
+        W, H = self.camera.size
+        n = len(shadows[0])
+        g = np.vstack(shadows)
+        g[:, 2] = 1.0
+        # shadows lie on the ground: the ground homography projects them exactly (z = 0)
+        q = g @ Hg.T
+        for k in range(len(shadows)):
+            qk = q[k * n : (k + 1) * n]
+            if np.any(qk[:, 2] <= self.params.z_near_m):  # q_z is the depth
+                continue
+            uv = qk[:, :2] / qk[:, 2:3]
+            lo = np.floor(uv.min(axis=0))
+            hi = np.ceil(uv.max(axis=0)) + 1
+            x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+            x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            roi = img[y0:y1, x0:x1]
+            mask = np.zeros(roi.shape[:2], np.uint8)
+            pts_i = np.round((uv - (x0, y0)) * _ONE).astype(np.int32)
+            cv2.fillPoly(mask, [pts_i], 255, cv2.LINE_AA, _SHIFT)
+            loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+            cv2.subtract(roi, loss, dst=roi)
+
+    def _draw_solids(self, img, prims, person_prims, states, pose):
+        cam = self.camera
+        W, H = cam.size
+        aa = cv2.LINE_AA if self.params.antialias else cv2.LINE_8
+        # geometric boxes (unclipped) of each person from their primitives
+        boxes = {}
+        for pid, mine in person_prims.items():
+            if not mine:
+                boxes[pid] = None
+                continue
+            ext = np.array([p.ext for p in mine])
+            boxes[pid] = (ext[:, 0].min(), ext[:, 1].min(), ext[:, 2].max(), ext[:, 3].max())
+        clipped = {}
+        for pid, b in boxes.items():
+            if b is None:
+                clipped[pid] = None
+                continue
+            x0, y0 = max(b[0], 0.0), max(b[1], 0.0)
+            x1, y1 = min(b[2], float(W)), min(b[3], float(H))
+            clipped[pid] = (x0, y0, x1, y1) if (x1 > x0 and y1 > y0) else None
+        live = [c for c in clipped.values() if c is not None]
+        idb = self._id_buf
+        idb.fill(0)
+        prims.sort(key=lambda p: -p.depth)
+        for p in prims:
+            _draw(img, p, p.bgr, aa)
+            if p.oid != _OCCLUDER_ID:
+                _draw(idb, p, p.oid, cv2.LINE_8)
+            elif live:
+                e = p.ext
+                if any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1] for c in live):
+                    _draw(idb, p, _OCCLUDER_ID, cv2.LINE_8)
+        truths = {}
+        for person in self.world.people:
+            pid = person.person_id
+            st = states[pid]
+            hips = st.position_ned_m + np.array([0.0, 0.0, -0.5 * person.appearance.height_m])
+            pcam = pose.world_to_cam(hips[None])[0]
+            c = clipped.get(pid)
+            if c is None:
+                truths[pid] = PersonTruth(pid, None, 0.0, st.position_ned_m, st.velocity_ned_mps, pcam)
+                continue
+            x0, y0, x1, y1 = c
+            ix0, iy0 = int(math.floor(x0)), int(math.floor(y0))
+            ix1, iy1 = int(math.ceil(x1)), int(math.ceil(y1))
+            alone = np.zeros((iy1 - iy0, ix1 - ix0), np.uint8)
+            for p in person_prims[pid]:
+                _draw(alone, p, 1, cv2.LINE_8, offset=(ix0, iy0))
+            n_alone = int(np.count_nonzero(alone))
+            n_vis = int(np.count_nonzero(idb[iy0:iy1, ix0:ix1] == pid))
+            b = boxes[pid]
+            full_area = (b[2] - b[0]) * (b[3] - b[1])
+            in_frac = (x1 - x0) * (y1 - y0) / full_area if full_area > 0 else 0.0
+            vis = (n_vis / n_alone) * in_frac if n_alone > 0 else 0.0
+            truths[pid] = PersonTruth(pid, PixelBox(x0, y0, x1 - x0, y1 - y0), float(min(vis, 1.0)),
+                                      st.position_ned_m, st.velocity_ned_mps, pcam)
+        return truths
+
+    # -- light and sensor -----------------------------------------------------------------------
+    def _light_and_sensor(self, img, Hg, t_s, omega, sky_poly) -> None:
+        cam = self.camera
+        W, H = cam.size
+        lights = self.world.lighting
+        gain = lights.exposure_at(t_s)
+        if self._cloud_map is not None:
+            cl = lights.clouds
+            s = 8
+            w_s, h_s = (W + s - 1) // s, (H + s - 1) // s
+            off_n = cl.wind_ne_mps[0] * t_s
+            off_e = cl.wind_ne_mps[1] * t_s
+            A = np.array([[0.0, 1.0 / cl.map_m_per_px, -off_e / cl.map_m_per_px],
+                          [-1.0 / cl.map_m_per_px, 0.0, off_n / cl.map_m_per_px],
+                          [0.0, 0.0, 1.0]])
+            S = np.array([[s, 0, (s - 1) / 2.0], [0, s, (s - 1) / 2.0], [0, 0, 1.0]])
+            M = A @ np.linalg.inv(Hg) @ S
+            small = cv2.warpPerspective(self._cloud_map, M, (w_s, h_s),
+                                        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                        borderMode=cv2.BORDER_WRAP)
+            small = np.clip(small * (128.0 * gain), 0, 255).astype(np.uint8)
+            if sky_poly is not None and len(sky_poly) >= 3:
+                pts = np.round((sky_poly / s) * _ONE).astype(np.int32)
+                cv2.fillPoly(small, [pts], int(min(128 * gain, 255)), cv2.LINE_8, _SHIFT)
+            full = cv2.resize(small, (W, H), interpolation=cv2.INTER_LINEAR)
+            full3 = cv2.cvtColor(full, cv2.COLOR_GRAY2BGR)
+            cv2.multiply(img, full3, dst=img, scale=1.0 / 128.0)
+        elif abs(gain - 1.0) > 1e-4:
+            lut = np.clip(np.arange(256) * gain, 0, 255).astype(np.uint8)
+            cv2.LUT(img, lut, dst=img)
+        # motion blur from the angular rate: image velocity ≈ f·(ω_y, −ω_x) (+ roll about centre)
+        f = cam.focal_px
+        t_exp = self.params.exposure_time_s
+        roll_px = abs(omega[2]) * 0.5 * math.hypot(W, H) / 2
+        bx = abs(f * omega[1] * t_exp) + roll_px * t_exp
+        by = abs(f * omega[0] * t_exp) + roll_px * t_exp
+        kx = int(min(round(bx), self.params.max_blur_px))
+        ky = int(min(round(by), self.params.max_blur_px))
+        if kx >= 2 or ky >= 2:
+            cv2.blur(img, (max(kx, 1), max(ky, 1)), dst=img)
+        if self.params.noise_std_dn > 0:
+            r = np.random.default_rng([self.params.noise_seed, int(round(t_s * 1e6)) & 0xFFFFFFFF])
+            dx, dy = (int(v) for v in r.integers(0, self._pad, 2))
+            cv2.add(img, self._noise_pos[dy : dy + H, dx : dx + W], dst=img)
+            cv2.subtract(img, self._noise_neg[dy : dy + H, dx : dx + W], dst=img)
+
+
+def _clip_polygon(poly: np.ndarray, line: np.ndarray, thr: float) -> np.ndarray:
+    """Sutherland–Hodgman: the part of convex polygon (k, 2) with ``a·u + b·v + c ≥ thr``."""
+    out = []
+    n = len(poly)
+    vals = poly @ line[:2] + line[2] - thr
+    for i in range(n):
+        p, q = poly[i], poly[(i + 1) % n]
+        vp, vq = vals[i], vals[(i + 1) % n]
+        if vp >= 0:
+            out.append(p)
+        if (vp >= 0) != (vq >= 0):
+            t = vp / (vp - vq)
+            out.append(p + t * (q - p))
+    return np.array(out) if out else np.zeros((0, 2))
