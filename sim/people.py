@@ -319,23 +319,27 @@ def random_walk(
     heading = rng.uniform(-math.pi, math.pi)
     segments: list = []
     t = 0.0
-    while t < duration_s:
-        heading += rng.uniform(-max_turn_rad, max_turn_rad)
-        length = rng.uniform(*leg_length_m)
-        nxt = p + length * np.array([math.cos(heading), math.sin(heading)])
-        if np.hypot(*(nxt - centre)) > area_radius_m:
-            back = centre - p
-            heading = math.atan2(back[1], back[0]) + rng.uniform(-0.5, 0.5)
+    while True:
+        while t < duration_s:
+            heading += rng.uniform(-max_turn_rad, max_turn_rad)
+            length = rng.uniform(*leg_length_m)
             nxt = p + length * np.array([math.cos(heading), math.sin(heading)])
-        speed = float(rng.choice(np.asarray(speeds_mps)))
-        segments.append(Leg((float(nxt[0]), float(nxt[1])), speed))
-        t += length / speed + 1.0
-        p = nxt
-        if rng.random() < stop_probability:
-            d = float(rng.uniform(1.0, 4.0))
-            segments.append(Stop(d))
-            t += d
-    return WalkPath(centre, segments)
+            if np.hypot(*(nxt - centre)) > area_radius_m:
+                back = centre - p
+                heading = math.atan2(back[1], back[0]) + rng.uniform(-0.5, 0.5)
+                nxt = p + length * np.array([math.cos(heading), math.sin(heading)])
+            speed = float(rng.choice(np.asarray(speeds_mps)))
+            segments.append(Leg((float(nxt[0]), float(nxt[1])), speed))
+            t += length / speed
+            p = nxt
+            if rng.random() < stop_probability:
+                d = float(rng.uniform(1.0, 4.0))
+                segments.append(Stop(d))
+                t += d
+        path = WalkPath(centre, segments)
+        if path.duration_s >= duration_s:
+            return path
+        t = path.duration_s  # turns and speed ramps took longer than planned: add legs
 
 
 @dataclass(frozen=True)

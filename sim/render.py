@@ -68,12 +68,13 @@ class PersonTruth:
     ----------
     person_id : int
     box : PixelBox or None
-        Bounding box of the projected 3-D figure, clipped to the image; None when no part of
-        the figure is in the image (or the figure is behind the camera).
+        Bounding box of the figure's silhouette — its projected 3-D body parts rasterised
+        alone, on a canvas that extends beyond the image — clipped to the image (whole pixels).
+        None when no part of the figure is in the image (or it is behind the camera).
     visible_fraction : float
-        Unoccluded share of the figure, 0..1: (silhouette pixels not covered by anything
-        nearer) / (silhouette pixels), times the share of the unclipped box's area that lies in
-        the image (so a figure half out of the frame counts about half).
+        Share of the silhouette that is seen, 0..1: silhouette pixels inside the image and not
+        covered by anything nearer (id buffer) / all silhouette pixels, so both occlusion and
+        leaving the frame lower it.
     position_ned_m, velocity_ned_mps : np.ndarray (3,)
         The person's feet position and velocity, world NED.
     position_cam_m : np.ndarray (3,)
@@ -296,6 +297,9 @@ class Renderer:
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
         self._id_buf = np.zeros((H, W), np.uint8)
+        # the ground beyond the texture: its mean colour, a little hazy (it is far away)
+        self._far_bgr = tuple(int(0.7 * g + 0.3 * h) for g, h in zip(world.ground.border_bgr,
+                                                                     params.haze_bgr, strict=True))
         # static shadows of tree crowns (the sun does not move within a scenario)
         self._tree_shadows = []
         for t in self._trees:
@@ -392,7 +396,7 @@ class Renderer:
             cv2.warpPerspective(
                 ground.levels[level], M, (W, r1 - r0), dst=img[r0:r1],
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_CONSTANT, borderValue=ground.border_bgr,
+                borderMode=cv2.BORDER_CONSTANT, borderValue=self._far_bgr,
             )
         if np.all(side > eps):
             return None
@@ -685,20 +689,31 @@ class Renderer:
             if c is None:
                 truths[pid] = PersonTruth(pid, None, 0.0, st.position_ned_m, st.velocity_ned_mps, pcam)
                 continue
-            x0, y0, x1, y1 = c
-            ix0, iy0 = int(math.floor(x0)), int(math.floor(y0))
-            ix1, iy1 = int(math.ceil(x1)), int(math.ceil(y1))
-            alone = np.zeros((iy1 - iy0, ix1 - ix0), np.uint8)
-            for p in person_prims[pid]:
-                _draw(alone, p, 1, cv2.LINE_8, offset=(ix0, iy0))
-            n_alone = int(np.count_nonzero(alone))
-            n_vis = int(np.count_nonzero(idb[iy0:iy1, ix0:ix1] == pid))
+            # the person's own silhouette, rasterised alone on a canvas around its unclipped
+            # projected extent (which may reach beyond the image), limited to ±1 image size
             b = boxes[pid]
-            full_area = (b[2] - b[0]) * (b[3] - b[1])
-            in_frac = (x1 - x0) * (y1 - y0) / full_area if full_area > 0 else 0.0
-            vis = (n_vis / n_alone) * in_frac if n_alone > 0 else 0.0
-            truths[pid] = PersonTruth(pid, PixelBox(x0, y0, x1 - x0, y1 - y0), float(min(vis, 1.0)),
-                                      st.position_ned_m, st.velocity_ned_mps, pcam)
+            cx0 = max(int(math.floor(b[0])) - 1, -W)
+            cy0 = max(int(math.floor(b[1])) - 1, -H)
+            cx1 = min(int(math.ceil(b[2])) + 2, 2 * W)
+            cy1 = min(int(math.ceil(b[3])) + 2, 2 * H)
+            alone = np.zeros((cy1 - cy0, cx1 - cx0), np.uint8)
+            for p in person_prims[pid]:
+                _draw(alone, p, 1, cv2.LINE_8, offset=(cx0, cy0))
+            n_total = int(np.count_nonzero(alone))
+            # the part inside the image
+            ix0, iy0 = max(cx0, 0), max(cy0, 0)
+            ix1, iy1 = min(cx1, W), min(cy1, H)
+            inside = alone[iy0 - cy0 : iy1 - cy0, ix0 - cx0 : ix1 - cx0]
+            if n_total == 0 or inside.size == 0 or not inside.any():
+                truths[pid] = PersonTruth(pid, None, 0.0, st.position_ned_m, st.velocity_ned_mps,
+                                          pcam)
+                continue
+            bx, by, bw, bh = cv2.boundingRect(inside)
+            n_vis = int(np.count_nonzero(idb[iy0:iy1, ix0:ix1] == pid))
+            vis = min(n_vis / n_total, 1.0)
+            box = PixelBox(float(ix0 + bx), float(iy0 + by), float(bw), float(bh))
+            truths[pid] = PersonTruth(pid, box, float(vis), st.position_ned_m,
+                                      st.velocity_ned_mps, pcam)
         return truths
 
     # -- light and sensor -----------------------------------------------------------------------
