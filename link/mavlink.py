@@ -280,7 +280,9 @@ def signing_timestamp(unix_time_s: float) -> int:
 
 # MAVLink messages ArduPilot accepts unsigned on any channel (radio modems cannot sign)
 # [AP src GCS_Signing.cpp]; the link does the same and nothing else.
-_UNSIGNED_ALLOWED_IDS = frozenset({dialect.MAVLINK_MSG_ID_RADIO_STATUS, dialect.MAVLINK_MSG_ID_RADIO})
+_UNSIGNED_ALLOWED_IDS = frozenset(
+    {dialect.MAVLINK_MSG_ID_RADIO_STATUS, dialect.MAVLINK_MSG_ID_RADIO}
+)
 
 
 class _NullFile:
@@ -325,9 +327,7 @@ class MavEncoder:
 
     def __init__(self, system_id: int, component_id: int) -> None:
         if not (1 <= int(system_id) <= 255 and 1 <= int(component_id) <= 255):
-            raise ValueError(
-                f"system/component id must be 1..255, got {system_id}/{component_id}"
-            )
+            raise ValueError(f"system/component id must be 1..255, got {system_id}/{component_id}")
         self._mav = dialect.MAVLink(_NullFile(), int(system_id), int(component_id))
 
     @property

@@ -395,9 +395,7 @@ def mode_by_name(autopilot: Autopilot, name: str) -> Mode:
     key = str(name).strip().upper().replace(" ", "_")
     key = aliases.get(key, key)
     if key not in table:
-        raise UnknownModeError(
-            f"{autopilot.name} has no mode {name!r}; known: {', '.join(table)}"
-        )
+        raise UnknownModeError(f"{autopilot.name} has no mode {name!r}; known: {', '.join(table)}")
     return Mode(autopilot, key, table[key])
 
 
