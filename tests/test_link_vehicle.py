@@ -1,0 +1,513 @@
+"""The link against a scripted autopilot over the in-memory transport: identity, flavour,
+commands, setpoint streaming, the PX4 stream-first rule, pilot override, link loss."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from link.errors import (
+    CommandFailed,
+    CommandTemporarilyRejected,
+    CommandTimeout,
+    NotConnectedError,
+    NotReadyError,
+)
+from link.modes import Autopilot, UnknownAutopilotError
+from link.transport import memory_pair
+from link.vehicle import (
+    FollowState,
+    LinkConfig,
+    ReleaseReason,
+    Vehicle,
+    VelocityNed,
+)
+from tests.link_peer import (
+    AP_GUIDED,
+    AP_LOITER,
+    AP_STABILIZE,
+    ARDUPILOT,
+    OFFBOARD,
+    PX4,
+    PX4_HOLD,
+    PX4_POSCTL,
+    ScriptedAutopilot,
+)
+
+DT = 0.01
+
+
+class Rig:
+    """A Vehicle and a scripted autopilot on an in-memory pair, stepped in lock-step."""
+
+    def __init__(self, autopilot=PX4, config=None, attitude=True, **peer_kw):
+        ours, theirs = memory_pair()
+        self.vehicle = Vehicle(ours, config or LinkConfig(request_streams=False, camera=None))
+        mode = peer_kw.pop("custom_mode", PX4_POSCTL if autopilot == PX4 else AP_STABILIZE)
+        self.peer = ScriptedAutopilot(theirs, autopilot=autopilot, custom_mode=mode, **peer_kw)
+        self.t = 0.0
+        self.attitude = attitude
+        self.app_command = None  # (VelocityNed, yaw rate) sent every frame when set
+        self.frame_period_s = 1 / 30
+
+    def run(self, duration_s, poll_period_s=DT):
+        end = self.t + duration_s
+        next_frame = self.t
+        while self.t < end - 1e-9:
+            self.peer.poll(self.t)
+            if self.attitude and self.peer.send_heartbeats:
+                self.peer.attitude(int(self.t * 1000))
+            self.vehicle.poll(self.t)
+            if self.app_command is not None and self.t >= next_frame:
+                self.vehicle.command_velocity(*self.app_command, self.t)
+                next_frame += self.frame_period_s
+            self.t = round(self.t + poll_period_s, 9)
+        self.peer.poll(self.t)  # deliver what the vehicle sent last
+        return self
+
+    def connect(self):
+        return self.run(0.2)
+
+    def setpoints(self, since_s=-math.inf):
+        return [
+            r for r in self.peer.received
+            if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and r.t_s >= since_s
+        ]
+
+
+# ------------------------------------------------------------------------------------------------
+# identity and flavour
+# ------------------------------------------------------------------------------------------------
+
+
+def test_nothing_is_sent_before_the_vehicle_is_known():
+    ours, theirs = memory_pair()
+    vehicle = Vehicle(ours, LinkConfig(camera=None))
+    for i in range(100):
+        vehicle.poll(i * 0.01)
+    assert theirs.receive() == []
+    with pytest.raises(NotConnectedError):
+        vehicle.request_follow_mode()
+
+
+def test_companion_uses_vehicle_sysid_component_191_and_onboard_controller_heartbeat():
+    rig = Rig(system_id=42).connect().run(2.0)
+    hbs = rig.peer.of_type("HEARTBEAT")
+    assert hbs, "the companion sends heartbeats"
+    assert all(h.get_srcSystem() == 42 and h.get_srcComponent() == 191 for h in hbs)
+    assert all(h.type == mav.MAV_TYPE_ONBOARD_CONTROLLER for h in hbs)
+    assert all(h.autopilot == mav.MAV_AUTOPILOT_INVALID for h in hbs)
+    times = rig.peer.times_of("HEARTBEAT")
+    assert 0.9 <= min(b - a for a, b in zip(times, times[1:], strict=False)) <= 1.1
+    assert rig.vehicle.system_id == 42
+
+
+@pytest.mark.parametrize("autopilot, expected", [(PX4, Autopilot.PX4), (ARDUPILOT, Autopilot.ARDUPILOT)])
+def test_flavour_mode_and_armed_come_from_the_heartbeat(autopilot, expected):
+    mode = OFFBOARD if autopilot == PX4 else AP_GUIDED
+    rig = Rig(autopilot, custom_mode=mode, armed=True).connect()
+    tel = rig.vehicle.telemetry
+    assert rig.vehicle.autopilot is expected
+    assert tel.mode.name == ("OFFBOARD" if autopilot == PX4 else "GUIDED")
+    assert tel.armed is True
+    assert rig.vehicle.connected(rig.t)
+
+
+def test_unknown_autopilot_is_a_clear_error_from_poll():
+    rig = Rig(autopilot=mav.MAV_AUTOPILOT_GENERIC)
+    with pytest.raises(UnknownAutopilotError, match="autopilot = 0 \\(GENERIC\\)"):
+        rig.run(0.1)
+
+
+def test_ground_station_and_camera_heartbeats_are_not_taken_for_the_vehicle():
+    rig = Rig()
+    rig.peer.send_heartbeats = False
+    gcs = mav.MAVLink(None, 255, 190)
+    for mav_type, autopilot, comp in ((6, 8, 190), (30, 8, 100), (2, 8, 1)):
+        rig.peer.send_raw(
+            mav.MAVLink_heartbeat_message(mav_type, autopilot, 0, 0, 4, 3).pack(
+                mav.MAVLink(None, 255 if comp == 190 else 1, comp)
+            )
+        )
+    del gcs
+    rig.run(0.1)
+    assert rig.vehicle.autopilot is None and rig.vehicle.system_id is None
+    assert rig.vehicle.stats.ignored_heartbeats == 3
+
+
+def test_configured_system_id_ignores_other_vehicles():
+    rig = Rig(config=LinkConfig(system_id=7, request_streams=False, camera=None), system_id=1)
+    rig.run(0.5)
+    assert rig.vehicle.autopilot is None
+    assert rig.vehicle.stats.ignored_heartbeats >= 1
+
+
+def test_telemetry_from_another_system_is_ignored():
+    rig = Rig().connect()
+    other = mav.MAVLink(None, 9, 1)
+    rig.peer.send_raw(mav.MAVLink_attitude_message(5, 1.0, 1.0, 1.0, 0, 0, 0).pack(other))
+    before = rig.vehicle.telemetry.attitude
+    rig.attitude = False
+    rig.run(0.05)
+    assert rig.vehicle.telemetry.attitude == before
+    assert rig.vehicle.stats.ignored_other_system >= 1
+
+
+# ------------------------------------------------------------------------------------------------
+# commands
+# ------------------------------------------------------------------------------------------------
+
+
+def test_arm_never_forces_and_resolves_from_the_ack():
+    rig = Rig().connect()
+    pc = rig.vehicle.arm()
+    assert not pc.done
+    rig.run(0.1)
+    assert pc.ok and pc.result_or_raise() is True
+    (cmd,) = rig.peer.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert (cmd.param1, cmd.param2) == (1.0, 0.0)
+    assert cmd.target_system == 1 and cmd.target_component == 1
+    assert rig.peer.armed
+
+
+def test_refusal_is_a_typed_exception_carrying_mav_result():
+    rig = Rig(results={mav.MAV_CMD_COMPONENT_ARM_DISARM: mav.MAV_RESULT_FAILED}).connect()
+    pc = rig.vehicle.arm()
+    rig.run(0.1)
+    assert pc.done and not pc.ok
+    with pytest.raises(CommandFailed) as exc:
+        pc.result_or_raise()
+    assert exc.value.result == 4 and exc.value.result_name == "FAILED"
+    assert "MAV_CMD_COMPONENT_ARM_DISARM" in str(exc.value)
+
+
+def test_unanswered_command_is_retried_with_rising_confirmation_then_times_out():
+    rig = Rig(results={mav.MAV_CMD_COMPONENT_ARM_DISARM: None}).connect()
+    pc = rig.vehicle.arm()
+    rig.run(1.5)
+    assert not pc.done
+    rig.run(1.0)
+    sent = rig.peer.commands(mav.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert [c.confirmation for c in sent] == [0, 1, 2, 3]
+    times = [r.t_s for r in rig.peer.received if r.msg.get_type() == "COMMAND_LONG"]
+    assert all(0.49 <= b - a <= 0.52 for a, b in zip(times, times[1:], strict=False))
+    assert pc.done
+    with pytest.raises(CommandTimeout, match="4 attempt"):
+        pc.result_or_raise()
+
+
+def test_in_progress_ack_stops_retries_until_the_final_ack():
+    rig = Rig(results={mav.MAV_CMD_COMPONENT_ARM_DISARM: None}).connect()
+    pc = rig.vehicle.arm()
+    rig.run(0.05)
+    rig.peer.mav.command_ack_send(400, mav.MAV_RESULT_IN_PROGRESS, 50, 0, 1, 191)
+    rig.run(2.0)
+    assert pc.state.value == "in_progress" and pc.progress == 50
+    assert len(rig.peer.commands(400)) == 1
+    rig.peer.mav.command_ack_send(400, mav.MAV_RESULT_ACCEPTED, 100, 0, 1, 191)
+    rig.run(0.05)
+    assert pc.ok
+
+
+def test_ack_for_another_component_or_from_another_system_does_not_resolve():
+    rig = Rig(results={mav.MAV_CMD_COMPONENT_ARM_DISARM: None}).connect()
+    pc = rig.vehicle.arm()
+    rig.run(0.05)
+    rig.peer.mav.command_ack_send(400, 0, 0, 0, 1, 99)  # addressed to component 99
+    other = mav.MAVLink(None, 5, 1)
+    rig.peer.send_raw(mav.MAVLink_command_ack_message(400, 0, 0, 0, 1, 191).pack(other))
+    rig.run(0.05)
+    assert not pc.done
+
+
+def test_same_command_waits_for_the_first_to_resolve():
+    rig = Rig(results={mav.MAV_CMD_SET_MESSAGE_INTERVAL: None}).connect()
+    first = rig.vehicle.request_message_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 50)
+    second = rig.vehicle.request_message_interval(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20)
+    rig.run(0.3)
+    assert [c.param1 for c in rig.peer.commands(511)] == [30.0]
+    rig.peer.mav.command_ack_send(511, 0, 0, 0, 1, 191)
+    rig.run(0.05)
+    assert first.ok and not second.done
+    assert [c.param1 for c in rig.peer.commands(511)] == [30.0, 32.0]
+
+
+def test_message_interval_is_requested_in_microseconds_and_zero_rate_disables():
+    rig = Rig().connect()
+    a = rig.vehicle.request_message_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 50)
+    rig.run(0.05)
+    b = rig.vehicle.request_message_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 0)
+    rig.run(0.05)
+    assert a.ok and b.ok
+    assert [(c.param1, c.param2) for c in rig.peer.commands(511)] == [(30, 20000), (30, -1)]
+    with pytest.raises(ValueError, match="rate"):
+        rig.vehicle.request_message_interval(30, -1)
+    with pytest.raises(ValueError, match="not in the dialect"):
+        rig.vehicle.request_message_interval(60000, 1)
+
+
+def test_default_streams_are_requested_once_when_the_vehicle_appears():
+    rig = Rig(config=LinkConfig(camera=None)).connect().run(1.0)
+    ids = [c.param1 for c in rig.peer.commands(511)]
+    assert ids == [30, 32, 33, 245, 242, 285]
+    assert [c.param1 for c in rig.peer.commands(512)] == [242]
+
+
+def test_px4_takeoff_altitude_is_amsl_from_home():
+    rig = Rig().connect()
+    with pytest.raises(NotReadyError, match="AMSL"):
+        rig.vehicle.takeoff(3.0)
+    rig.peer.home(488.0)
+    rig.run(0.05)
+    pc = rig.vehicle.takeoff(3.0)
+    rig.run(0.1)
+    assert pc.ok
+    (cmd,) = rig.peer.commands(mav.MAV_CMD_NAV_TAKEOFF)
+    assert cmd.param7 == pytest.approx(491.0)
+    assert math.isnan(cmd.param4)  # yaw: keep
+
+
+def test_ardupilot_takeoff_altitude_is_relative():
+    rig = Rig(ARDUPILOT).connect()
+    rig.vehicle.takeoff(3.0)
+    rig.run(0.1)
+    (cmd,) = rig.peer.commands(mav.MAV_CMD_NAV_TAKEOFF)
+    assert cmd.param7 == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize("alt", [0.0, -3, 1e4, float("nan"), float("inf")])
+def test_takeoff_refuses_absurd_altitudes(alt):
+    rig = Rig(ARDUPILOT).connect()
+    with pytest.raises(ValueError, match="altitude"):
+        rig.vehicle.takeoff(alt)
+    assert not rig.peer.commands(mav.MAV_CMD_NAV_TAKEOFF)
+
+
+@pytest.mark.parametrize(
+    "autopilot, method, params",
+    [
+        (PX4, "hold", (1, 4, 3)),
+        (PX4, "land", (1, 4, 6)),
+        (PX4, "rtl", (1, 4, 5)),
+        (ARDUPILOT, "hold", (1, 5, 0)),
+        (ARDUPILOT, "land", (1, 9, 0)),
+        (ARDUPILOT, "rtl", (1, 6, 0)),
+    ],
+)
+def test_hold_land_rtl_are_mode_changes_with_the_flavours_numbers(autopilot, method, params):
+    rig = Rig(autopilot).connect()
+    pc = getattr(rig.vehicle, method)()
+    rig.run(0.1)
+    assert pc.ok
+    (cmd,) = rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert (cmd.param1, cmd.param2, cmd.param3) == params
+
+
+def test_set_mode_by_name_rejects_other_flavours_modes():
+    rig = Rig(PX4).connect()
+    with pytest.raises(ValueError, match="no mode 'GUIDED'"):
+        rig.vehicle.set_mode("GUIDED")
+
+
+# ------------------------------------------------------------------------------------------------
+# setpoint streaming
+# ------------------------------------------------------------------------------------------------
+
+
+def _engaged(autopilot=PX4, **kw):
+    rig = Rig(autopilot, **kw).connect()
+    rig.app_command = (VelocityNed(1.0, -0.5, 0.2), 0.3)
+    rig.vehicle.request_follow_mode()
+    rig.run(2.0)
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+    return rig
+
+
+def test_setpoints_are_velocity_yaw_rate_local_ned_at_20_hz_whatever_the_frame_rate():
+    for frame_period in (1 / 30, 1 / 7):
+        rig = _engaged()
+        rig.frame_period_s = frame_period
+        start = rig.t
+        rig.run(2.0)
+        sps = rig.setpoints(since_s=start)
+        assert 39 <= len(sps) <= 41
+        gaps = [b.t_s - a.t_s for a, b in zip(sps, sps[1:], strict=False)]
+        assert max(gaps) <= 0.05 + 1e-6 and min(gaps) >= 0.05 - DT - 1e-6
+        m = sps[-1].msg
+        assert m.coordinate_frame == mav.MAV_FRAME_LOCAL_NED and m.type_mask == 1479
+        assert (m.target_system, m.target_component) == (1, 1)
+        assert (m.vx, m.vy, m.vz, m.yaw_rate) == pytest.approx((1.0, -0.5, 0.2, 0.3))
+
+
+def test_px4_streams_for_more_than_a_second_before_requesting_offboard():
+    rig = Rig(PX4).connect()
+    rig.vehicle.request_follow_mode()
+    assert rig.vehicle.follow_state is FollowState.PRE_STREAM
+    rig.run(3.0)
+    (mode_cmd,) = rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)
+    t_request = next(r.t_s for r in rig.peer.received if r.msg is mode_cmd)
+    before = rig.setpoints()
+    before = [s for s in before if s.t_s < t_request]
+    assert t_request - before[0].t_s >= 1.2 - 1e-6
+    assert len(before) >= 20
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+    assert rig.peer.custom_mode == OFFBOARD
+
+
+def test_ardupilot_requests_guided_at_once():
+    rig = Rig(ARDUPILOT).connect()
+    rig.vehicle.request_follow_mode()
+    rig.run(0.2)
+    (cmd,) = rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert cmd.param2 == AP_GUIDED
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+
+
+def test_offboard_refusal_lands_in_engage_error_and_stops_streaming():
+    rig = Rig(PX4, results={mav.MAV_CMD_DO_SET_MODE: mav.MAV_RESULT_TEMPORARILY_REJECTED})
+    rig.connect()
+    rig.vehicle.request_follow_mode()
+    rig.run(2.0)
+    assert rig.vehicle.follow_state is FollowState.IDLE
+    assert rig.vehicle.release_reason is ReleaseReason.ENGAGE_FAILED
+    assert isinstance(rig.vehicle.engage_error, CommandTemporarilyRejected)
+    n = len(rig.setpoints())
+    rig.run(1.0)
+    assert len(rig.setpoints()) == n
+
+
+def test_stale_application_command_becomes_zero_velocity_and_zero_yaw_rate():
+    rig = _engaged()
+    rig.app_command = None  # the tracker stalls: no more commands
+    stall = rig.t
+    rig.run(1.0)
+    sps = rig.setpoints(since_s=stall)
+    fresh = [s.msg for s in sps if s.t_s <= stall + 0.5 - DT]
+    stale = [s.msg for s in sps if s.t_s > stall + 0.5 + 1 / 30]
+    assert fresh and all(m.vx == pytest.approx(1.0) for m in fresh)
+    assert stale and all((m.vx, m.vy, m.vz, m.yaw_rate) == (0, 0, 0, 0) for m in stale)
+    assert all(m.type_mask == 1479 for m in stale)  # still a valid setpoint: proof of life
+
+
+def test_setpoints_are_capped_keeping_the_horizontal_direction():
+    rig = _engaged()
+    rig.app_command = (VelocityNed(30.0, 40.0, 9.0), 10.0)
+    rig.run(0.2)
+    m = rig.setpoints()[-1].msg
+    assert math.hypot(m.vx, m.vy) == pytest.approx(10.0, rel=1e-6)
+    assert m.vx / m.vy == pytest.approx(0.75, rel=1e-6)
+    assert m.vz == pytest.approx(3.0) and m.yaw_rate == pytest.approx(math.radians(120), rel=1e-6)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), "1"])
+def test_non_finite_velocity_commands_raise(bad):
+    from link.errors import BadSetpointError
+
+    rig = _engaged()
+    with pytest.raises(BadSetpointError):
+        rig.vehicle.command_velocity(VelocityNed(bad, 0, 0), 0.0, rig.t)
+    with pytest.raises(BadSetpointError):
+        rig.vehicle.command_velocity(VelocityNed(0, 0, 0), bad, rig.t)
+
+
+def test_already_in_follow_mode_starts_following_at_once():
+    rig = Rig(ARDUPILOT, custom_mode=AP_GUIDED).connect()
+    rig.vehicle.request_follow_mode()
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+    rig.run(0.5)
+    assert not rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert len(rig.setpoints()) >= 9
+
+
+# ------------------------------------------------------------------------------------------------
+# pilot override, release, link loss
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("autopilot, pilot_mode", [(PX4, PX4_POSCTL), (ARDUPILOT, AP_LOITER)])
+def test_pilot_mode_change_releases_at_once_and_follow_mode_is_never_re_requested(
+    autopilot, pilot_mode
+):
+    rig = _engaged(autopilot)
+    rig.vehicle.command_gimbal(-0.5, 0.0, rig.t)
+    rig.run(0.2)
+    rig.peer.custom_mode = pilot_mode  # the pilot flips the mode switch
+    rig.peer.heartbeat()
+    switch = rig.t
+    rig.run(0.02)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    assert rig.vehicle.release_reason is ReleaseReason.PILOT_OVERRIDE
+    # the application keeps calling command_velocity / command_gimbal: nothing goes out
+    rig.run(30.0)
+    for r in rig.peer.received:
+        if r.t_s > switch + 0.011:
+            assert r.msg.get_type() not in (
+                "SET_POSITION_TARGET_LOCAL_NED",
+                "GIMBAL_MANAGER_SET_PITCHYAW",
+            ), r.msg.get_type()
+    mode_cmds = rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)
+    assert len(mode_cmds) == 1, "the follow mode was requested once, by the application"
+    assert rig.peer.custom_mode == pilot_mode
+
+
+def test_application_mode_change_while_following_is_not_an_override():
+    rig = _engaged(PX4)
+    rig.vehicle.hold()
+    rig.run(0.5)
+    assert rig.peer.custom_mode == PX4_HOLD
+    assert rig.vehicle.follow_state is FollowState.IDLE
+    assert rig.vehicle.release_reason is ReleaseReason.APP
+
+
+def test_follow_can_be_engaged_again_only_by_the_application_after_an_override():
+    rig = _engaged(ARDUPILOT)
+    rig.peer.custom_mode = AP_LOITER
+    rig.peer.heartbeat()
+    rig.run(1.0)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    rig.vehicle.request_follow_mode()  # an explicit operator decision
+    rig.run(0.5)
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+    assert len(rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)) == 2
+
+
+def test_disarm_while_following_releases():
+    rig = _engaged(ARDUPILOT, armed=True)
+    rig.peer.armed = False
+    rig.peer.heartbeat()
+    rig.run(0.05)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    assert rig.vehicle.release_reason is ReleaseReason.DISARMED
+
+
+def test_release_stops_setpoints_and_sends_no_mode_change():
+    rig = _engaged(PX4)
+    rig.vehicle.release()
+    t = rig.t
+    rig.run(2.0)
+    assert not rig.setpoints(since_s=t)
+    assert len(rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)) == 1
+    assert rig.vehicle.follow_state is FollowState.IDLE
+    assert rig.vehicle.release_reason is ReleaseReason.APP
+
+
+def test_lost_heartbeat_stops_streaming():
+    rig = _engaged(PX4)
+    rig.peer.send_heartbeats = False
+    lost = rig.t
+    rig.run(4.0)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    assert rig.vehicle.release_reason is ReleaseReason.LINK_LOST
+    last = rig.setpoints()[-1].t_s
+    assert last - lost <= 3.1
+
+
+def test_stale_attitude_stops_streaming_within_the_telemetry_timeout():
+    rig = _engaged(PX4)
+    rig.attitude = False
+    stop = rig.t
+    rig.run(2.0)
+    assert rig.vehicle.release_reason is ReleaseReason.LINK_LOST
+    assert rig.setpoints()[-1].t_s - stop <= 1.05
