@@ -14,6 +14,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from link.transport import memory_pair
+from link.vehicle import LinkConfig, Vehicle
+
 PX4, ARDUPILOT = 12, 3
 OFFBOARD = 6 << 16
 PX4_POSCTL = 3 << 16
@@ -158,3 +161,46 @@ class ScriptedAutopilot:
         self.mav.home_position_send(
             473977420, 85455940, int(alt_amsl_m * 1000), 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0
         )
+
+
+DT = 0.01
+
+
+class Rig:
+    """A Vehicle and a scripted autopilot on an in-memory pair, stepped in lock-step."""
+
+    def __init__(self, autopilot=PX4, config=None, attitude=True, **peer_kw):
+        ours, theirs = memory_pair()
+        self.vehicle = Vehicle(ours, config or LinkConfig(request_streams=False, camera=None))
+        mode = peer_kw.pop("custom_mode", PX4_POSCTL if autopilot == PX4 else AP_STABILIZE)
+        self.peer = ScriptedAutopilot(theirs, autopilot=autopilot, custom_mode=mode, **peer_kw)
+        self.t = 0.0
+        self.attitude = attitude
+        self.app_command = None  # (VelocityNed, yaw rate) sent every frame when set
+        self.frame_period_s = 1 / 30
+
+    def run(self, duration_s, poll_period_s=DT):
+        end = self.t + duration_s
+        next_frame = self.t
+        while self.t < end - 1e-9:
+            self.peer.poll(self.t)
+            if self.attitude and self.peer.send_heartbeats:
+                self.peer.attitude(int(self.t * 1000))
+            self.vehicle.poll(self.t)
+            if self.app_command is not None and self.t >= next_frame:
+                self.vehicle.command_velocity(*self.app_command, self.t)
+                next_frame += self.frame_period_s
+            self.t = round(self.t + poll_period_s, 9)
+        self.peer.poll(self.t)  # deliver what the vehicle sent last
+        return self
+
+    def connect(self):
+        return self.run(0.2)
+
+    def setpoints(self, since_s=-math.inf):
+        return [
+            r for r in self.peer.received
+            if r.msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and r.t_s >= since_s
+        ]
+
+
