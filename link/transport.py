@@ -16,6 +16,7 @@ Connection strings are spelled as pymavlink's ``mavlink_connection`` and MAVProx
 ``tcpin:HOST:PORT``    listen for one TCP client (a new client replaces the old one)
 ``/dev/ttyUSB0``       serial device, baud from the ``baud`` argument (default 57600)
 ``/dev/ttyACM0:921600`` or ``/dev/ttyACM0,921600``  serial device with its baud rate
+                       (any absolute path works, e.g. a socat pseudo-terminal)
 =====================  =============================================================
 
 Why not pymavlink's own socket classes: ``mavutil``'s ``mavudp``/``mavtcp`` print to stdout,
@@ -114,7 +115,7 @@ class Endpoint:
 
 
 _NET_RE = re.compile(r"^(udpin|udpout|udp|tcpin|tcp):(.+):(\d+)$")
-_SERIAL_RE = re.compile(r"^(?P<dev>(/dev/|COM)[^,:]+)(?:[,:](?P<baud>\d+))?$")
+_SERIAL_RE = re.compile(r"^(?P<dev>(/|COM\d)[^,]*?)(?:[,:](?P<baud>\d+))?$")
 
 
 def parse_connection_string(conn: str, baud: int | None = None) -> Endpoint:

@@ -12,7 +12,8 @@ What the link does, with the rules it follows (``mavlink-reference.md``):
 Identity
     The companion uses the vehicle's system id (learned from the first autopilot heartbeat
     unless configured), component 191, HEARTBEAT type ONBOARD_CONTROLLER / autopilot INVALID at
-    1 Hz (§5.3). The camera-tracking component (:mod:`link.camera`) is component 100 on the same
+    1 Hz (§5.3). Until the vehicle is known only that heartbeat goes out, from the provisional
+    system id 1, so that an autopilot listening on ``udpin:``/``tcpin:`` learns our address. The camera-tracking component (:mod:`link.camera`) is component 100 on the same
     connection.
 Flavour
     From the vehicle's HEARTBEAT: PX4 or ArduPilot; any other autopilot raises
@@ -117,6 +118,8 @@ _GIMBAL_MESSAGES = frozenset(
         dialect.MAVLINK_MSG_ID_MOUNT_STATUS,
     }
 )
+
+_PROVISIONAL_SYSTEM_ID = 1
 
 _COMMANDS = frozenset({dialect.MAVLINK_MSG_ID_COMMAND_LONG, dialect.MAVLINK_MSG_ID_COMMAND_INT})
 
@@ -445,12 +448,12 @@ class VehicleProtocol:
             self._t0_s = now_s
         self._check_link(now_s)
         self._step_follow(now_s)
-        if self._system_id is None:
-            return
         self._ensure_encoders()
         if now_s >= self._next_heartbeat_s:
             self._send(heartbeat(MAV_TYPE_ONBOARD_CONTROLLER), now_s)
             self._next_heartbeat_s = now_s + self.config.heartbeat_interval_s
+        if self._system_id is None:
+            return  # only the announcing heartbeat until the vehicle is known
         if self.follow_state in _COMMANDING:
             self._stream_setpoint(now_s)
         if self.follow_state is not FollowState.RELEASED:
@@ -708,12 +711,17 @@ class VehicleProtocol:
         )
 
     def _ensure_encoders(self) -> None:
-        if self._encoder is not None or self._system_id is None:
+        # Until the vehicle's system id is known, heartbeats go out from the provisional id 1
+        # (MAVLink's default vehicle id): a peer listening with udpin:/tcpin: only learns our
+        # address from a first packet. The encoders are rebuilt once the real id is latched.
+        sysid = self._system_id if self._system_id is not None else _PROVISIONAL_SYSTEM_ID
+        if self._encoder is not None and self._encoder.system_id == sysid:
             return
         cfg = self.config
-        self._encoder = MavEncoder(self._system_id, cfg.component_id)
+        self._encoder = MavEncoder(sysid, cfg.component_id)
+        self._camera_encoder = None
         if self.camera is not None:
-            self._camera_encoder = MavEncoder(self._system_id, self.camera.component_id)
+            self._camera_encoder = MavEncoder(sysid, self.camera.component_id)
         if cfg.signing is not None:
             ts = signing_timestamp(cfg.signing.unix_time_s)
             self._encoder.enable_signing(cfg.signing.key, ts, cfg.signing.link_id)
@@ -801,6 +809,7 @@ class VehicleProtocol:
             self.autopilot = autopilot
             if self._system_id is None:
                 self._system_id = src_sys
+                self._next_heartbeat_s = -math.inf  # announce ourselves with the real id
             _log.info("vehicle: system %d, %s, type %d", src_sys, autopilot.name, msg.type)
         elif msg.autopilot != self.autopilot.mav_autopilot:
             # The same system now claims another firmware: its mode numbers would be misread.

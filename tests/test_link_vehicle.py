@@ -15,6 +15,7 @@ from link.errors import (
     NotConnectedError,
     NotReadyError,
 )
+from link.mavlink import MavParser
 from link.modes import Autopilot, UnknownAutopilotError
 from link.transport import memory_pair
 from link.vehicle import (
@@ -41,12 +42,14 @@ from tests.link_peer import (
 # ------------------------------------------------------------------------------------------------
 
 
-def test_nothing_is_sent_before_the_vehicle_is_known():
+def test_only_an_announcing_heartbeat_is_sent_before_the_vehicle_is_known():
     ours, theirs = memory_pair()
     vehicle = Vehicle(ours, LinkConfig(camera=None))
-    for i in range(100):
+    for i in range(250):
         vehicle.poll(i * 0.01)
-    assert theirs.receive() == []
+    msgs = MavParser().feed_all(theirs.receive())
+    assert [m.get_type() for m in msgs] == ["HEARTBEAT"] * 3
+    assert all(m.type == mav.MAV_TYPE_ONBOARD_CONTROLLER for m in msgs)
     with pytest.raises(NotConnectedError):
         vehicle.request_follow_mode()
 
