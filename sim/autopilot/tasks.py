@@ -203,7 +203,12 @@ class SetpointTask(FlightTask):
         self.setpoint = setpoint
 
     def brake(self, state: MulticopterState) -> None:
-        """Drop the setpoint and hold where braking ends (ArduPilot's guided timeout/stop)."""
+        """Drop the setpoint and hold where braking ends (ArduPilot's guided timeout/stop).
+
+        Already braking: keep the stopping point (re-aiming it at every rejected message
+        would make the vehicle creep on instead of stopping)."""
+        if self.setpoint is None:
+            return
         self.setpoint = None
         self._hold = Hold.here(state, self._params)
 
