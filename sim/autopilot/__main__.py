@@ -50,13 +50,14 @@ def _parser() -> argparse.ArgumentParser:
                    help="home position (deg, deg, m)")
     p.add_argument("--no-gimbal", action="store_true", help="no gimbal (no gimbal manager)")
     p.add_argument("--rangefinder", action="store_true", help="report DISTANCE_SENSOR")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="-v info, -vv debug")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+    level = {0: logging.WARNING, 1: logging.INFO}.get(args.verbose, logging.DEBUG)
+    logging.basicConfig(level=level,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.udpout is None and args.udpin is None:
         args.udpout = ("127.0.0.1", 14540 if args.personality == "px4" else 14550)

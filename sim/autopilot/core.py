@@ -494,6 +494,8 @@ class FakeAutopilot:
             result = R.MAV_RESULT_FAILED
             followups = []
         self.acks_sent += 1
+        _log.debug("command %d %s from %d/%d -> result %d", command, p, msg.get_srcSystem(),
+                   msg.get_srcComponent(), result)
         self._send(dialect.MAVLink_command_ack_message(
             command=command, result=result, progress=0, result_param2=0,
             target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()))

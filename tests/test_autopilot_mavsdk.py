@@ -1,0 +1,143 @@
+"""MAVSDK, an independent MAVLink implementation, flies the fake autopilot (PX4 personality).
+
+MAVSDK-Python 4.x (PyPI ``mavsdk``) is a ctypes wrapper around the bundled C++ library
+(``mavsdk/lib/libcmavsdk.so``), no server process. It is an optional test dependency: the test is
+skipped where it is not installed. The fake autopilot runs in real time in a child process
+(``python -m sim.autopilot``), as a SITL would, on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import pathlib
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+mavsdk = pytest.importorskip(
+    "mavsdk", reason="MAVSDK-Python (PyPI 'mavsdk', the test extra) is not installed")
+mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio", reason="mavsdk without its asyncio API (needs 4.x)")
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+from mavsdk.plugins.offboard import VelocityBodyYawspeed, VelocityNedYaw  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+HOME_LAT, HOME_LON, HOME_AMSL = 47.397742, 8.545594, 488.0
+
+pytestmark = pytest.mark.slow
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+async def _until(predicate, timeout_s: float, what: str, period_s: float = 0.1):
+    deadline = time.monotonic() + timeout_s
+    last = None
+    while time.monotonic() < deadline:
+        last = await predicate()
+        if last:
+            return last
+        await asyncio.sleep(period_s)
+    raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
+
+
+@pytest.fixture
+def px4_sitl():
+    port = _free_udp_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim.autopilot", "--personality", "px4",
+         "--udpout", f"127.0.0.1:{port}", "--duration-s", "120"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    yield port
+    proc.terminate()
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(px4_sitl):
+    asyncio.run(_fly(px4_sitl))
+
+
+async def _fly(port: int) -> None:
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK found no autopilot"
+        telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+
+        # Telemetry: MAVSDK's health (SYS_STATUS, HOME_POSITION), position, state.
+        async def healthy():
+            h = await telemetry.health()
+            return h.is_global_position_ok and h.is_home_position_ok and h.is_armable and h
+
+        await _until(healthy, 10.0, "a healthy, armable vehicle")
+        pos = await _until(lambda: _finite_position(telemetry), 5.0, "a position")
+        assert pos.latitude_deg == pytest.approx(HOME_LAT, abs=1e-6)
+        assert pos.longitude_deg == pytest.approx(HOME_LON, abs=1e-6)
+        assert pos.absolute_altitude_m == pytest.approx(HOME_AMSL, abs=0.1)
+        assert not await telemetry.armed()
+        assert not await telemetry.in_air()
+
+        # Arm and take off: MAVSDK writes MIS_TAKEOFF_ALT (PARAM_SET), then NAV_TAKEOFF with NaN.
+        await action.set_takeoff_altitude(4.0)
+        assert await action.get_takeoff_altitude() == pytest.approx(4.0)
+        await action.arm()
+        await _until(telemetry.armed, 3.0, "armed")
+        await action.takeoff()
+
+        async def up():
+            p = await telemetry.position()
+            return p.relative_altitude_m > 3.8 and p
+
+        await _until(up, 12.0, "4 m above home")
+        assert await telemetry.in_air()
+
+        # Offboard: a setpoint first (MAVSDK streams it at 20 Hz), then start.
+        await offboard.set_velocity_ned(VelocityNedYaw(2.0, 0.0, 0.0, 0.0))
+        await offboard.start()
+        assert await offboard.is_active()
+
+        async def flying_north():
+            v = await telemetry.velocity_ned()
+            return abs(v.north_m_s - 2.0) < 0.1 and abs(v.east_m_s) < 0.1 and v
+
+        await _until(flying_north, 6.0, "2 m/s north")
+        mode = await telemetry.flight_mode()
+        assert mode.name == "OFFBOARD"
+
+        # Body-frame velocity with a yaw rate (BODY_NED, type mask 1479).
+        await offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 20.0))
+        yaw0 = (await telemetry.attitude_euler()).yaw_deg
+        await asyncio.sleep(2.0)
+        yaw1 = (await telemetry.attitude_euler()).yaw_deg
+        turned = (yaw1 - yaw0 + 180.0) % 360.0 - 180.0
+        assert 25.0 < turned < 45.0, turned                      # ~20°/s for 2 s, with lag
+
+        await offboard.stop()
+        await action.land()
+
+        async def down_and_disarmed():
+            return not await telemetry.armed() and not await telemetry.in_air()
+
+        await _until(down_and_disarmed, 20.0, "landed and disarmed")
+
+
+async def _finite_position(telemetry):
+    p = await telemetry.position()
+    return math.isfinite(p.latitude_deg) and p
