@@ -380,10 +380,12 @@ def _limit(value: float, vehicle_max: float) -> float:
 
 def _velocity_setpoint(state: MulticopterState, cmd: MulticopterCommand,
                        params: MulticopterParams) -> np.ndarray:
-    v_ff = np.where(np.isnan(cmd.velocity_ned_mps), 0.0, cmd.velocity_ned_mps)
-    gains = np.array([params.pos_p_xy_per_s, params.pos_p_xy_per_s, params.pos_p_z_per_s])
+    v_sp = np.where(np.isnan(cmd.velocity_ned_mps), 0.0, cmd.velocity_ned_mps)
     err = cmd.position_ned_m - state.position_ned_m
-    v_sp = v_ff + np.where(np.isnan(err), 0.0, gains * np.nan_to_num(err))
+    held = ~np.isnan(err)
+    if held.any():
+        gains = np.array([params.pos_p_xy_per_s, params.pos_p_xy_per_s, params.pos_p_z_per_s])
+        v_sp[held] += gains[held] * err[held]
     limit_xy = _limit(cmd.speed_limit_xy_mps, params.max_speed_xy_mps)
     speed_xy = math.hypot(v_sp[0], v_sp[1])
     if speed_xy > limit_xy:
