@@ -351,6 +351,15 @@ class MavEncoder:
         """
         _enable_signing(self._mav, key, timestamp_10us, link_id, True, None)
 
+    def advance_signing_clock(self, timestamp_10us: int) -> None:
+        """Move the signing timestamp forward to ``timestamp_10us`` (never backwards).
+
+        pymavlink only adds one tick per packet; without this the timestamp would fall behind
+        real time during a long session and a peer that restarts would reject the stream as
+        more than a minute old.
+        """
+        self._mav.signing.timestamp = max(self._mav.signing.timestamp, int(timestamp_10us))
+
     def encode(self, msg: Message) -> bytes:
         """The wire bytes of ``msg`` from this source; advances the sequence number."""
         buf = msg.pack(self._mav)
@@ -437,6 +446,11 @@ class MavParser:
             Which message ids may pass unsigned (default RADIO_STATUS/RADIO).
         """
         _enable_signing(self._mav, key, timestamp_10us, 0, False, allow_unsigned)
+
+    def advance_signing_clock(self, timestamp_10us: int) -> None:
+        """Move the local signing time forward (the reference for "a new stream more than one
+        minute old"); never backwards."""
+        self._mav.signing.timestamp = max(self._mav.signing.timestamp, int(timestamp_10us))
 
     def feed(self, data: bytes | bytearray | memoryview, datagram: bool = False) -> list[Message]:
         """Parse ``data`` (any length, any content) and return the complete messages in it.

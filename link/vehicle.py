@@ -449,6 +449,7 @@ class VehicleProtocol:
         self._check_link(now_s)
         self._step_follow(now_s)
         self._ensure_encoders()
+        self._advance_signing_clock(now_s)
         if now_s >= self._next_heartbeat_s:
             self._send(heartbeat(MAV_TYPE_ONBOARD_CONTROLLER), now_s)
             self._next_heartbeat_s = now_s + self.config.heartbeat_interval_s
@@ -727,6 +728,16 @@ class VehicleProtocol:
             self._encoder.enable_signing(cfg.signing.key, ts, cfg.signing.link_id)
             if self._camera_encoder is not None:
                 self._camera_encoder.enable_signing(cfg.signing.key, ts, cfg.signing.link_id)
+
+    def _advance_signing_clock(self, now_s: float) -> None:
+        signing = self.config.signing
+        if signing is None or self._t0_s is None:
+            return
+        ts = signing_timestamp(signing.unix_time_s + (now_s - self._t0_s))
+        self._parser.advance_signing_clock(ts)
+        for encoder in (self._encoder, self._camera_encoder):
+            if encoder is not None:
+                encoder.advance_signing_clock(ts)
 
     def _send(self, msg: Message, now_s: float, camera: bool = False) -> None:
         self._ensure_encoders()

@@ -225,6 +225,16 @@ def test_unsigned_and_wrongly_signed_commands_are_rejected_counted_and_not_acted
     assert stats.signature_rejected_by_id == {mav.MAVLINK_MSG_ID_COMMAND_LONG: 2}
 
 
+def test_signing_timestamp_follows_the_link_clock():
+    config = LinkConfig(signing=SigningConfig(KEY, UNIX), request_streams=False)
+    rig = Rig(config=config, sign_key=KEY).connect().run(100.0)
+    last = rig.peer.received[-1]
+    assert last.t_s > 99.0
+    ts = int.from_bytes(bytes(last.msg.get_msgbuf()[-12:-6]), "little")
+    # pymavlink alone would have advanced it by one tick per packet: ~100 packets = 1 ms
+    assert ts / 1e5 + 1420070400 == pytest.approx(UNIX + last.t_s, abs=0.02)
+
+
 def test_unsigned_autopilot_is_not_accepted_when_signing_is_on():
     config = LinkConfig(signing=SigningConfig(KEY, UNIX), request_streams=False, camera=None)
     rig = Rig(config=config).run(1.0)  # the peer does not sign

@@ -345,3 +345,15 @@ def test_camera_config_is_validated():
         CameraConfig(component_id=191)
     with pytest.raises(ValueError, match="resolution"):
         CameraConfig(resolution_px=(0, 720))
+
+
+def test_tracking_commands_also_arrive_as_command_int():
+    rig = _camera_rig()
+    gcs = mav.MAVLink(None, 255, 190)
+    msg = mav.MAVLink_command_int_message(
+        1, 100, 0, mav.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0, 0, 0.1, 0.2, 0.3, 0.4, 0, 0, 0
+    )
+    rig.peer.send_raw(msg.pack(gcs))
+    rig.run(0.02)
+    (req,) = rig.vehicle.camera.take_requests()
+    assert (req.top_left_x, req.bottom_right_y) == pytest.approx((0.1, 0.4))

@@ -473,3 +473,44 @@ def test_stale_attitude_stops_streaming_within_the_telemetry_timeout():
     rig.run(2.0)
     assert rig.vehicle.release_reason is ReleaseReason.LINK_LOST
     assert rig.setpoints()[-1].t_s - stop <= 1.05
+
+
+def test_pending_follow_request_is_cancelled_when_the_pilot_switches_during_engagement():
+    rig = Rig(ARDUPILOT, results={mav.MAV_CMD_DO_SET_MODE: None}).connect()
+    rig.vehicle.request_follow_mode()
+    rig.run(0.1)
+    assert rig.vehicle.follow_state is FollowState.ENGAGING
+    rig.peer.custom_mode = AP_LOITER
+    rig.peer.heartbeat()
+    rig.run(3.0)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    assert len(rig.peer.commands(mav.MAV_CMD_DO_SET_MODE)) == 1, "no retry after the override"
+
+
+# ------------------------------------------------------------------------------------------------
+# configuration
+# ------------------------------------------------------------------------------------------------
+
+
+def test_config_from_a_toml_table_and_unknown_keys_are_named():
+    cfg = LinkConfig.from_mapping(
+        {"setpoint_rate_hz": 10, "camera": {"resolution_px": (640, 480)}, "system_id": 3}
+    )
+    assert cfg.setpoint_rate_hz == 10 and cfg.camera.resolution_px == (640, 480)
+    with pytest.raises(ValueError, match="unknown link setting\\(s\\): setpoint_hz"):
+        LinkConfig.from_mapping({"setpoint_hz": 10})
+
+
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("setpoint_rate_hz", 1.0, "2..100"),
+        ("px4_prestream_s", 0.5, "> 1 s"),
+        ("system_id", 0, "1..255"),
+        ("ack_timeout_s", float("nan"), "> 0"),
+        ("command_stale_s", 5.0, "0.05..2"),
+    ],
+)
+def test_config_values_are_validated(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        LinkConfig(**{field: value})
