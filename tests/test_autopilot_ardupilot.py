@@ -203,3 +203,17 @@ def test_land_descends_fast_then_slowly_and_disarms(guided):
     assert guided.ap.vehicle.velocity_ned_mps[2] == pytest.approx(0.5, abs=0.05)   # LAND_SPEED
     guided.run(10.0)
     assert guided.ap.vehicle.landed and not guided.ap.armed
+
+
+def test_request_data_stream_sets_the_rate_of_a_group_and_stops_it(gcs):
+    gcs.send(mav.MAVLink_request_data_stream_message(1, 1, mav.MAV_DATA_STREAM_EXTRA1, 40, 1))
+    gcs.run(0.1)
+    since = gcs.t
+    gcs.run(2.0, dt=0.025)
+    assert len(gcs.of_type("ATTITUDE", since)) == pytest.approx(80, abs=2)
+    gcs.send(mav.MAVLink_request_data_stream_message(1, 1, mav.MAV_DATA_STREAM_ALL, 0, 0))
+    gcs.run(0.1)
+    since = gcs.t
+    gcs.run(2.0)
+    assert gcs.of_type("ATTITUDE", since) == [] and gcs.of_type("GLOBAL_POSITION_INT", since) == []
+    assert len(gcs.of_type("HEARTBEAT", since)) >= 1         # not a stream: always sent

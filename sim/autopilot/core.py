@@ -465,6 +465,20 @@ class FakeAutopilot:
     def _on_heartbeat(self, msg: Message) -> None:
         pass                                        # peers need no bookkeeping here
 
+    def _on_request_data_stream(self, msg: Message) -> None:
+        # Legacy rate request (no ACK). Stream ALL (0) sets every group.
+        groups = self.personality.data_stream_groups()
+        if not groups or not self._for_us(msg.target_system, msg.target_component):
+            self.ignored_messages += 1
+            return
+        wanted = groups.values() if msg.req_stream_id == R.MAV_DATA_STREAM_ALL else \
+            [groups.get(msg.req_stream_id, ())]
+        on = msg.start_stop and msg.req_message_rate > 0
+        for ids in wanted:
+            for msg_id in ids:
+                if msg_id in self._builders:
+                    self._set_interval(msg_id, 1e6 / msg.req_message_rate if on else -1)
+
     _handlers: dict[int, Callable[[FakeAutopilot, Message], None]] = {
         R.MAVLINK_MSG_ID_HEARTBEAT: _on_heartbeat,
         R.MAVLINK_MSG_ID_COMMAND_LONG: _on_command_long,
@@ -479,6 +493,7 @@ class FakeAutopilot:
         R.MAVLINK_MSG_ID_MISSION_COUNT: _on_mission_count,
         R.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: _on_mission_clear_all,
         R.MAVLINK_MSG_ID_TIMESYNC: _on_timesync,
+        R.MAVLINK_MSG_ID_REQUEST_DATA_STREAM: _on_request_data_stream,
     }
 
     # ================================================================== commands

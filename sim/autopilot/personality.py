@@ -109,6 +109,10 @@ class Personality:
         """The vehicle limits this autopilot's parameters impose on ``base``."""
         return base
 
+    def data_stream_groups(self) -> dict[int, tuple[int, ...]]:
+        """REQUEST_DATA_STREAM groups (MAV_DATA_STREAM → message ids); empty = not handled."""
+        return {}
+
     def mode(self, name: str) -> Mode:
         return mode_by_name(self.autopilot, name)
 
@@ -431,6 +435,17 @@ class ArduPilotPersonality(Personality):
                         max_speed_down_mps=p.get("WPNAV_SPEED_DN") / 100.0,
                         max_accel_xy_mps2=p.get("WPNAV_ACCEL") / 100.0,
                         max_tilt_rad=math.radians(p.get("ANGLE_MAX") / 100.0))
+
+    def data_stream_groups(self) -> dict[int, tuple[int, ...]]:
+        # ArduCopter's stream groups, restricted to what the simulator sends (§5.2).
+        m = _MSG
+        return {
+            dialect.MAV_DATA_STREAM_EXTENDED_STATUS: (m["SYS_STATUS"], m["GPS_RAW_INT"]),
+            dialect.MAV_DATA_STREAM_POSITION: (m["GLOBAL_POSITION_INT"], m["LOCAL_POSITION_NED"]),
+            dialect.MAV_DATA_STREAM_EXTRA1: (m["ATTITUDE"],),
+            dialect.MAV_DATA_STREAM_EXTRA2: (m["VFR_HUD"],),
+            dialect.MAV_DATA_STREAM_EXTRA3: (m["DISTANCE_SENSOR"], m["GIMBAL_DEVICE_ATTITUDE_STATUS"]),
+        }
 
     def arm(self, ap: FakeAutopilot, force: bool) -> int:
         if ap.armed:
