@@ -422,7 +422,6 @@ class VehicleProtocol:
         self._last_armed: bool | None = None
         self._next_heartbeat_s = -math.inf
         self._streams_requested = False
-        self._connected_once = False
 
     # ------------------------------------------------------------------------------------------
     # sans-I/O surface
@@ -832,7 +831,6 @@ class VehicleProtocol:
             )
             self.stats.ignored_heartbeats += 1
             return
-        self._connected_once = True
         state = self.telemetry.record_heartbeat(msg, self.autopilot, now_s)
         previous, self._last_mode = self._last_mode, state.mode
         was_armed, self._last_armed = self._last_armed, state.armed

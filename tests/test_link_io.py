@@ -337,3 +337,16 @@ def test_tlog_messages_filter(tmp_path):
 
 def test_px4_constants_used_in_these_tests_are_the_reference_values():
     assert OFFBOARD == 0x00060000 and PX4 == 12
+
+
+def test_signed_packets_are_logged_whole_and_read_back_without_the_key(tmp_path):
+    path = tmp_path / "signed.tlog"
+    config = LinkConfig(signing=SigningConfig(KEY, UNIX), request_streams=False)
+    rig = Rig(config=config, sign_key=KEY)
+    writer = TlogWriter(path)
+    rig.vehicle.set_packet_observer(writer.write)
+    rig.connect().run(1.0)
+    writer.close()
+    records = list(TlogReader(path))
+    assert records and all(r.message is not None for r in records)
+    assert all(r.packet[2] & 1 for r in records)  # the signed flag: logged as on the wire
