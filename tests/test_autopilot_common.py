@@ -433,6 +433,18 @@ def test_earth_frame_gimbal_yaw_holds_its_bearing_while_the_vehicle_turns():
     assert math.remainder(s.yaw_rad + g.yaw_rad - 0.5, 2 * math.pi) == pytest.approx(0.0, abs=0.02)
 
 
+def test_gimbal_manager_set_attitude_quaternion_points_the_camera():
+    gcs = Gcs("px4", config=AutopilotConfig(gimbal=GimbalParams(has_yaw=True)))
+    gcs.result(mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -2, -2, -1, -1)
+    pitch, yaw = math.radians(-30.0), math.radians(20.0)
+    cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    q = [cy * cp, -sy * sp, cy * sp, sy * cp]                   # ZYX with roll 0
+    msg = mav.MAVLink_gimbal_manager_set_attitude_message(1, 1, 0, 0, q, math.nan, math.nan, math.nan)
+    gcs.run(1.0, each=lambda t: gcs.send(msg))
+    assert math.degrees(gcs.ap.gimbal_state.pitch_rad) == pytest.approx(-30.0, abs=0.1)
+    assert math.degrees(gcs.ap.gimbal_state.yaw_rad) == pytest.approx(20.0, abs=0.1)
+
+
 def test_no_gimbal_means_gimbal_commands_are_unsupported():
     gcs = Gcs("px4", config=AutopilotConfig(gimbal=None))
     assert gcs.result(mav.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, -2, -2, -1, -1) == mav.MAV_RESULT_UNSUPPORTED

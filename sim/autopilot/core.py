@@ -405,6 +405,22 @@ class FakeAutopilot:
                                          msg.gimbal_device_id, msg.pitch, msg.yaw, msg.pitch_rate,
                                          msg.yaw_rate)
 
+    def _on_gimbal_set_attitude(self, msg: Message) -> None:
+        # GIMBAL_MANAGER_SET_ATTITUDE: a quaternion (w, x, y, z; NaN = rates only) whose yaw
+        # is in the vehicle or the earth frame per the flags, plus angular rates.
+        if self.gimbal_manager is None or not self._for_us(msg.target_system, msg.target_component):
+            self.ignored_messages += 1
+            return
+        w, x, y, z = (float(v) for v in msg.q)
+        if all(math.isfinite(v) for v in (w, x, y, z)) and abs(w * w + x * x + y * y + z * z - 1.0) < 0.05:
+            pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+            yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        else:
+            pitch = yaw = math.nan
+        self.gimbal_manager.set_pitchyaw(msg.get_srcSystem(), msg.get_srcComponent(), msg.flags,
+                                         msg.gimbal_device_id, pitch, yaw, msg.angular_velocity_y,
+                                         msg.angular_velocity_z)
+
     def _on_param_request_list(self, msg: Message) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
             return
@@ -486,6 +502,7 @@ class FakeAutopilot:
         R.MAVLINK_MSG_ID_SET_MODE: _on_set_mode,
         R.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_setpoint,
         R.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW: _on_gimbal_pitchyaw,
+        R.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_ATTITUDE: _on_gimbal_set_attitude,
         R.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
         R.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
         R.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
