@@ -1,0 +1,555 @@
+"""Parameters of the follow application: one frozen dataclass per component, one TOML file.
+
+Every field carries its documentation in ``dataclasses.field(metadata=...)``: unit, valid
+range, where the default comes from, and a one-line description. The loader, the checks and
+the printed default configuration (:func:`default_config_toml`) all read that metadata, so a
+field cannot be added without saying what it is.
+
+Angles are radians inside the code; the file spells them in degrees (keys ending ``_deg`` or
+``_degs`` / ``_degs2``) and the loader converts them. A field ``hfov_rad`` is written
+``hfov_deg`` in the file.
+
+File layout (sections = components)::
+
+    [camera]      GeometryParams     pixel → ray → NED, ground intersection, size range
+    [estimator]   EstimatorParams    Kalman filter of the target's horizontal motion
+    [control]     ControlParams      set distance/height, PID gains, feed-forward
+    [limits]      LimitParams        hard limits on every output
+    [state]       StateParams        follow state machine thresholds and timeouts
+
+Unknown sections or keys, wrong types, values out of range and inconsistent combinations are a
+:class:`ConfigError` that names the section and key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = [
+    "ConfigError",
+    "GeometryParams",
+    "EstimatorParams",
+    "ControlParams",
+    "LimitParams",
+    "StateParams",
+    "FollowConfig",
+    "load_config",
+    "loads_config",
+    "config_from_dict",
+    "default_config_toml",
+]
+
+
+class ConfigError(ValueError):
+    """The configuration cannot be used; the message names the section and key."""
+
+
+def _param(
+    default: Any,
+    doc: str,
+    *,
+    unit: str = "",
+    lo: float | None = None,
+    hi: float | None = None,
+    source: str = "our choice",
+    choices: tuple[str, ...] | None = None,
+    deg: bool = False,
+) -> Any:
+    """A documented dataclass field. ``deg=True``: the default is given in degrees (file
+    unit) and stored in radians; ``lo``/``hi`` are in the file's unit too."""
+    value = math.radians(default) if deg else default
+    meta = {
+        "doc": doc,
+        "unit": unit,
+        "lo": lo,
+        "hi": hi,
+        "source": source,
+        "choices": choices,
+        "deg": deg,
+    }
+    return field(default=value, metadata=meta)
+
+
+def _file_key(name: str, deg: bool) -> str:
+    if not deg:
+        return name
+    for internal, external in (("_rads2", "_degs2"), ("_rads", "_degs"), ("_rad", "_deg")):
+        if name.endswith(internal):
+            return name[: -len(internal)] + external
+    raise AssertionError(f"degree field {name!r} must end in _rad, _rads or _rads2")
+
+
+class _Validated:
+    """Mixin: type and range checks of every field from its metadata, at construction."""
+
+    _section = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            _check_field(self._section, f, getattr(self, f.name))
+        self._check_consistency()
+
+    def _check_consistency(self) -> None:  # pragma: no cover - overridden where needed
+        pass
+
+    def _fail(self, key: str, message: str) -> None:
+        raise ConfigError(f"[{self._section}] {key}: {message}")
+
+
+def _check_field(section: str, f: dataclasses.Field, value: Any) -> None:
+    meta = f.metadata
+    key = _file_key(f.name, meta["deg"])
+    where = f"[{section}] {key}"
+    default = f.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        if meta["choices"] and value not in meta["choices"]:
+            allowed = ", ".join(repr(c) for c in meta["choices"])
+            raise ConfigError(f"{where}: {value!r} is not one of {allowed}")
+        return
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        shown = value
+    else:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        shown = math.degrees(value) if meta["deg"] else value
+    lo, hi = meta["lo"], meta["hi"]
+    # A tiny slack so that a value given in degrees survives the round trip through radians.
+    eps = 1e-9 * max(1.0, abs(shown))
+    if (lo is not None and shown < lo - eps) or (hi is not None and shown > hi + eps):
+        unit = f" {meta['unit']}" if meta["unit"] else ""
+        raise ConfigError(f"{where}: {shown:g}{unit} is outside the range [{lo:g}, {hi:g}]")
+
+
+@dataclass(frozen=True)
+class GeometryParams(_Validated):
+    """Camera model and target-position geometry (``follow.geometry``)."""
+
+    _section = "camera"
+
+    hfov_rad: float = _param(
+        70.0, "horizontal field of view of the camera (used when no calibration file is given)",
+        unit="deg", lo=5.0, hi=170.0, deg=True,
+        source="typical small gimbal camera (60-90 deg); set it to your camera's value",
+    )
+    calibration_file: str = _param(
+        "", "TOML or JSON file with fx, fy, cx, cy [px] and k1, k2, p1, p2, k3 (OpenCV model); "
+        "empty: pinhole from hfov", unit="path",
+    )
+    mount: str = _param(
+        "gimbal", "how the camera is mounted: 'gimbal' (angles from telemetry) or 'fixed'",
+        choices=("gimbal", "fixed"),
+    )
+    gimbal_stabilised: bool = _param(
+        True, "gimbal pitch/roll are relative to the horizon (a stabilised gimbal, gimbal "
+        "protocol v2 pitch lock); false: relative to the airframe",
+        source="MAVLink gimbal protocol v2 (GIMBAL_MANAGER_FLAGS_PITCH_LOCK)",
+    )
+    fixed_pitch_rad: float = _param(
+        -20.0, "pitch of a fixed camera relative to the airframe (negative: looking down)",
+        unit="deg", lo=-90.0, hi=30.0, deg=True,
+    )
+    fixed_yaw_rad: float = _param(
+        0.0, "yaw of a fixed camera relative to the airframe (positive: right)",
+        unit="deg", lo=-180.0, hi=180.0, deg=True,
+    )
+    person_height_m: float = _param(
+        1.75, "assumed height of the followed person (range from the box height)",
+        unit="m", lo=0.3, hi=2.5, source="adult stature, typical value",
+    )
+    person_height_std_frac: float = _param(
+        0.12, "relative standard deviation of that assumption (stature, posture, box fit)",
+        unit="1", lo=0.0, hi=1.0, source="stature s.d. ~4 % plus box fit; our estimate",
+    )
+    box_std_px: float = _param(
+        2.0, "standard deviation of the tracker's box edges and centre",
+        unit="px", lo=0.0, hi=100.0, source="our estimate for correlation-filter trackers",
+    )
+    height_agl_std_m: float = _param(
+        0.5, "standard deviation of the height above ground (barometer, flat-ground assumption)",
+        unit="m", lo=0.0, hi=20.0,
+    )
+    min_depression_rad: float = _param(
+        4.0, "the ground intersection is used only when the feet ray points at least this far "
+        "below the horizon", unit="deg", lo=0.5, hi=45.0, deg=True,
+    )
+    min_box_height_px: float = _param(
+        8.0, "the range from the box height is used only for boxes at least this tall",
+        unit="px", lo=1.0, hi=1000.0,
+    )
+    max_range_m: float = _param(
+        150.0, "estimates farther than this are discarded", unit="m", lo=1.0, hi=2000.0,
+    )
+
+
+@dataclass(frozen=True)
+class EstimatorParams(_Validated):
+    """Constant-velocity Kalman filter of the target (``follow.estimator``)."""
+
+    _section = "estimator"
+
+    accel_std_mps2: float = _param(
+        1.5, "white-acceleration process noise of the person (standard deviation)",
+        unit="m/s^2", lo=0.01, hi=20.0, source="walking/jogging starts and turns; our estimate",
+    )
+    init_vel_std_mps: float = _param(
+        2.0, "standard deviation of the velocity at a (re)start of the filter",
+        unit="m/s", lo=0.01, hi=50.0, source="a person's walking-to-running speed",
+    )
+    meas_floor_std_m: float = _param(
+        0.3, "standard deviation added to every position measurement",
+        unit="m", lo=0.0, hi=50.0,
+    )
+    meas_range_std_frac: float = _param(
+        0.03, "further standard deviation per metre of range (attitude/timing errors)",
+        unit="1", lo=0.0, hi=1.0,
+    )
+    confidence_floor: float = _param(
+        0.2, "the measurement covariance is divided by max(confidence, this)^2",
+        unit="1", lo=0.01, hi=1.0,
+    )
+    gate_chi2: float = _param(
+        13.8, "Mahalanobis gate on the squared normalised innovation (2 degrees of freedom)",
+        unit="1", lo=1.0, hi=1000.0, source="chi-square 2 dof, 99.9 %",
+    )
+    max_consecutive_rejects: int = _param(
+        8, "after this many gated measurements in a row the filter restarts at the measurement",
+        unit="frames", lo=1, hi=1000,
+    )
+    command_latency_s: float = _param(
+        0.15, "time from the frame to the setpoint taking effect: the estimate is predicted "
+        "this far past the frame", unit="s", lo=0.0, hi=2.0,
+        source="autopilot velocity-loop lag plus link; measure on your vehicle",
+    )
+    max_predict_s: float = _param(
+        10.0, "the estimate is invalid after this long without an accepted measurement",
+        unit="s", lo=0.1, hi=120.0,
+    )
+
+
+@dataclass(frozen=True)
+class ControlParams(_Validated):
+    """Follow set points, PID gains and feed-forward (``follow.control``)."""
+
+    _section = "control"
+
+    follow_distance_m: float = _param(
+        8.0, "horizontal distance to keep from the person", unit="m", lo=1.0, hi=100.0,
+        source="PX4 FLW_TGT_DST default 8 m",
+    )
+    follow_height_m: float = _param(
+        8.0, "height above ground to hold while following", unit="m", lo=1.0, hi=120.0,
+        source="PX4 FLW_TGT_HT default 8 m",
+    )
+    yaw_kp: float = _param(1.5, "yaw-rate gain on the bearing error", unit="1/s", lo=0.0, hi=20.0)
+    yaw_ki: float = _param(0.05, "integral gain of the yaw loop", unit="1/s^2", lo=0.0, hi=20.0)
+    yaw_kd: float = _param(0.05, "derivative gain of the yaw loop (on the heading)", unit="1", lo=0.0, hi=5.0)
+    distance_kp: float = _param(
+        0.6, "speed toward the person per metre of distance error", unit="1/s", lo=0.0, hi=10.0,
+    )
+    distance_ki: float = _param(0.02, "integral gain of the distance loop", unit="1/s^2", lo=0.0, hi=5.0)
+    distance_kd: float = _param(0.0, "derivative gain of the distance loop", unit="1", lo=0.0, hi=5.0)
+    height_kp: float = _param(0.8, "climb rate per metre of height error", unit="1/s", lo=0.0, hi=10.0)
+    height_ki: float = _param(0.05, "integral gain of the height loop", unit="1/s^2", lo=0.0, hi=5.0)
+    gimbal_kp: float = _param(
+        3.0, "gimbal pitch rate per radian of vertical image error", unit="1/s", lo=0.0, hi=50.0,
+    )
+    gimbal_ki: float = _param(0.0, "integral gain of the gimbal loop", unit="1/s^2", lo=0.0, hi=50.0)
+    feedforward_gain: float = _param(
+        1.0, "fraction of the estimated target velocity fed forward", unit="1", lo=0.0, hi=1.5,
+    )
+    lateral_feedforward: bool = _param(
+        True, "feed forward the full target velocity (the vehicle translates sideways with the "
+        "person); false: only the component along the line of sight (turning does the rest)",
+    )
+    coast_decay_s: float = _param(
+        1.0, "time constant with which horizontal speed decays while coasting",
+        unit="s", lo=0.05, hi=30.0, source="mavlink-reference 9.2: decay forward velocity",
+    )
+    fence_brake_s: float = _param(
+        2.0, "near the radius and height limits, the outward speed is at most the remaining "
+        "margin divided by this", unit="s", lo=0.1, hi=30.0,
+    )
+    max_dt_s: float = _param(
+        0.5, "a longer step than this resets the derivative and rate history of the PIDs",
+        unit="s", lo=0.01, hi=10.0,
+    )
+
+
+@dataclass(frozen=True)
+class LimitParams(_Validated):
+    """Hard limits applied to every command, last (``follow.control.limit_command``)."""
+
+    _section = "limits"
+
+    max_horizontal_speed_mps: float = _param(
+        5.0, "largest horizontal speed commanded", unit="m/s", lo=0.0, hi=20.0,
+        source="mavlink-reference 9.1 (3-5 m/s outdoors); PX4 MPC_XY_VEL_MAX 12 m/s ceiling",
+    )
+    max_horizontal_accel_mps2: float = _param(
+        3.0, "largest change of the horizontal velocity command per second",
+        unit="m/s^2", lo=0.1, hi=20.0,
+    )
+    max_climb_rate_mps: float = _param(
+        1.0, "largest climb rate commanded", unit="m/s", lo=0.0, hi=10.0,
+        source="mavlink-reference 9.1 (vertical <= 1 m/s)",
+    )
+    max_descent_rate_mps: float = _param(
+        0.7, "largest descent rate commanded", unit="m/s", lo=0.0, hi=10.0,
+        source="below ArduPilot WPNAV_SPEED_DN 1.5 m/s",
+    )
+    max_yaw_rate_rads: float = _param(
+        45.0, "largest yaw rate commanded", unit="deg/s", lo=1.0, hi=360.0, deg=True,
+        source="PX4 MPC_YAWRAUTO_MAX 45 deg/s",
+    )
+    max_yaw_accel_rads2: float = _param(
+        120.0, "largest change of the yaw-rate command per second",
+        unit="deg/s^2", lo=1.0, hi=3600.0, deg=True,
+    )
+    min_height_m: float = _param(
+        3.0, "no descent commanded at or below this height above ground",
+        unit="m", lo=0.5, hi=500.0, source="mavlink-reference 9.1 (floor 3-5 m AGL)",
+    )
+    max_height_m: float = _param(
+        30.0, "no climb commanded at or above this height above ground",
+        unit="m", lo=1.0, hi=500.0, source="well below the 120 m regulatory ceiling",
+    )
+    max_radius_m: float = _param(
+        50.0, "no outward horizontal velocity at or beyond this distance from home",
+        unit="m", lo=1.0, hi=10000.0,
+    )
+    gimbal_min_pitch_rad: float = _param(
+        -90.0, "lowest gimbal pitch commanded", unit="deg", lo=-180.0, hi=0.0, deg=True,
+    )
+    gimbal_max_pitch_rad: float = _param(
+        20.0, "highest gimbal pitch commanded", unit="deg", lo=-90.0, hi=90.0, deg=True,
+    )
+    gimbal_max_rate_rads: float = _param(
+        60.0, "largest gimbal pitch rate commanded", unit="deg/s", lo=1.0, hi=720.0, deg=True,
+    )
+
+    def _check_consistency(self) -> None:
+        if self.min_height_m >= self.max_height_m:
+            self._fail("min_height_m", f"{self.min_height_m:g} m must be below max_height_m "
+                       f"({self.max_height_m:g} m)")
+        if self.gimbal_min_pitch_rad >= self.gimbal_max_pitch_rad:
+            self._fail("gimbal_min_pitch_deg", "must be below gimbal_max_pitch_deg")
+
+
+@dataclass(frozen=True)
+class StateParams(_Validated):
+    """Thresholds and timeouts of the follow state machine (``follow.state``)."""
+
+    _section = "state"
+
+    confidence_threshold: float = _param(
+        0.5, "a tracker result at or above this confidence counts as tracked",
+        unit="1", lo=0.0, hi=1.0, source="tracker confidence is calibrated to one threshold",
+    )
+    confirm_frames: int = _param(
+        10, "healthy frames in a row before engaging", unit="frames", lo=1, hi=1000,
+        source="DJI/Skydio confirm before moving (mavlink-reference 8.1)",
+    )
+    reacquire_frames: int = _param(
+        3, "healthy frames in a row, near the prediction, to resume after a hold",
+        unit="frames", lo=1, hi=1000,
+    )
+    engage_stream_s: float = _param(
+        1.2, "setpoints streamed before OFFBOARD/GUIDED is requested", unit="s", lo=0.0, hi=10.0,
+        source="PX4 needs > 1 s of >= 2 Hz stream (mavlink-reference 1.1)",
+    )
+    engage_timeout_s: float = _param(
+        5.0, "give up engaging when the mode is not confirmed this long after the request",
+        unit="s", lo=0.5, hi=60.0,
+    )
+    coast_timeout_s: float = _param(
+        2.0, "coasting on the prediction this long, then hold", unit="s", lo=0.0, hi=30.0,
+        source="mavlink-reference 9.2 (coast <= 1-2 s)",
+    )
+    hold_timeout_s: float = _param(
+        10.0, "holding (hovering) this long after the loss, then the lost action",
+        unit="s", lo=0.0, hi=600.0, source="mavlink-reference 9.2 (5-10 s; Skydio ~5 s)",
+    )
+    lost_action: str = _param(
+        "hold", "after the hold timeout: 'hold' (keep hovering, re-acquisition possible), "
+        "'loiter' (autopilot Hold/LOITER mode), 'rtl' or 'land'; the last three hand control "
+        "back to the autopilot", choices=("hold", "loiter", "rtl", "land"),
+    )
+    stop_action: str = _param(
+        "loiter", "mode requested when the user or ground station stops tracking while "
+        "following: 'loiter' or 'none' (just stop commanding: the autopilot's offboard-loss "
+        "failsafe acts)", choices=("loiter", "none"),
+    )
+    link_timeout_s: float = _param(
+        1.0, "telemetry older than this means the link is lost: stop commanding",
+        unit="s", lo=0.1, hi=30.0, source="mavlink-reference 9.3 (0.5-1 s)",
+    )
+
+
+_SECTIONS: dict[str, type] = {
+    "camera": GeometryParams,
+    "estimator": EstimatorParams,
+    "control": ControlParams,
+    "limits": LimitParams,
+    "state": StateParams,
+}
+
+
+@dataclass(frozen=True)
+class FollowConfig:
+    """The whole configuration of the follow application, one component per section."""
+
+    camera: GeometryParams = field(default_factory=GeometryParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    control: ControlParams = field(default_factory=ControlParams)
+    limits: LimitParams = field(default_factory=LimitParams)
+    state: StateParams = field(default_factory=StateParams)
+
+    def __post_init__(self) -> None:
+        c, lim = self.control, self.limits
+        if not lim.min_height_m <= c.follow_height_m <= lim.max_height_m:
+            raise ConfigError(
+                f"[control] follow_height_m: {c.follow_height_m:g} m is outside "
+                f"[limits] min_height_m..max_height_m ({lim.min_height_m:g}..{lim.max_height_m:g} m)"
+            )
+
+
+def _toml_module():
+    try:
+        import tomllib  # Python >= 3.11
+    except ModuleNotFoundError:  # pragma: no cover - Python 3.10 only
+        try:
+            import tomli as tomllib  # type: ignore[no-redef]
+        except ModuleNotFoundError as exc:
+            raise ConfigError(
+                "reading a TOML configuration on Python 3.10 needs the 'tomli' package "
+                "(pip install tomli), or use Python 3.11 or newer"
+            ) from exc
+    return tomllib
+
+
+def _section_from_dict(cls: type, section: str, table: Any) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{section}] must be a table, got {table!r}")
+    by_key = {_file_key(f.name, f.metadata["deg"]): f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        f = by_key.get(key)
+        if f is None:
+            hint = ""
+            stem = key.rsplit("_", 1)[0]
+            close = [k for k in by_key if k.rsplit("_", 1)[0] == stem]
+            if close:
+                hint = f" (did you mean {close[0]!r}?)"
+            raise ConfigError(f"[{section}] {key}: unknown key{hint}; known keys: "
+                              + ", ".join(sorted(by_key)))
+        if f.metadata["deg"] and isinstance(value, (int, float)) and not isinstance(value, bool):
+            if not math.isfinite(value):
+                raise ConfigError(f"[{section}] {key}: must be finite, got {value!r}")
+            value = math.radians(value)
+        elif isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def config_from_dict(data: Any) -> FollowConfig:
+    """Build a :class:`FollowConfig` from a parsed TOML document (a dict of tables).
+
+    Raises
+    ------
+    ConfigError
+        Unknown section or key, wrong type, value out of range, inconsistent values.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"the configuration must be a table of sections, got {type(data).__name__}")
+    parts: dict[str, Any] = {}
+    for section, table in data.items():
+        cls = _SECTIONS.get(section)
+        if cls is None:
+            raise ConfigError(f"[{section}]: unknown section; known sections: "
+                              + ", ".join(_SECTIONS))
+        parts[section] = _section_from_dict(cls, section, table)
+    return FollowConfig(**parts)
+
+
+def loads_config(text: str, source: str = "<string>") -> FollowConfig:
+    """Parse a TOML configuration given as text (``source`` names it in error messages)."""
+    tomllib = _toml_module()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def load_config(path: str | pathlib.Path | None) -> FollowConfig:
+    """Load a TOML configuration file; ``None`` gives the defaults.
+
+    Keys that are absent keep their defaults, so a file needs only what it changes.
+    """
+    if path is None:
+        return FollowConfig()
+    p = pathlib.Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read configuration file {p}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text ({exc.reason})") from exc
+    return loads_config(text, source=str(p))
+
+
+def _toml_value(value: Any, deg: bool) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if deg:
+        value = round(math.degrees(value), 9)
+    return repr(value)
+
+
+def default_config_toml(config: FollowConfig | None = None) -> str:
+    """The configuration as a commented TOML document (defaults when ``config`` is None).
+
+    Loading the text back gives the same configuration.
+    """
+    config = config or FollowConfig()
+    lines = ["# kaot-follow configuration. Angles in degrees; every key is optional.", ""]
+    for section, cls in _SECTIONS.items():
+        lines.append(f"# {cls.__doc__.strip().splitlines()[0]}")
+        lines.append(f"[{section}]")
+        part = getattr(config, section)
+        for f in dataclasses.fields(cls):
+            meta = f.metadata
+            key = _file_key(f.name, meta["deg"])
+            desc = meta["doc"]
+            details = []
+            if meta["unit"]:
+                details.append(meta["unit"])
+            if meta["lo"] is not None:
+                details.append(f"{meta['lo']:g}..{meta['hi']:g}")
+            if meta["choices"]:
+                details.append("one of " + ", ".join(meta["choices"]))
+            details.append(f"source: {meta['source']}")
+            lines.append(f"# {desc} ({'; '.join(details)})")
+            lines.append(f"{key} = {_toml_value(getattr(part, f.name), meta['deg'])}")
+        lines.append("")
+    return "\n".join(lines)
