@@ -1,0 +1,324 @@
+"""follow.control: PID invariants, the hard limits (property tests), the follow laws."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+from follow.config import ControlParams, GeometryParams, LimitParams
+from follow.control import (
+    ControlError,
+    FollowCommand,
+    FollowController,
+    Pid,
+    PidGains,
+    PidState,
+    VehicleState,
+    limit_command,
+    pid_step,
+    wrap_pi,
+)
+
+LIM = LimitParams()
+EPS = 1e-9
+anyfloat = st.floats(allow_nan=True, allow_infinity=True)
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+def level(pos=(0.0, 0.0, -8.0), yaw=0.0, h=8.0, gimbal=-0.5235987755982988):  # -30°
+    return VehicleState(pos, yaw, h, (0.0, 0.0), gimbal)
+
+
+# ---------------------------------------------------------------------------------------------
+# PID
+
+
+def test_pid_terms_add_up_to_the_output():
+    g = PidGains(2.0, 0.5, 0.1)
+    s = PidState()
+    s, t = pid_step(g, s, 1.0, 0.0, 0.1)
+    assert (t.p, t.i, t.d) == pytest.approx((2.0, 0.05, 0.0))  # no derivative on the first step
+    s, t = pid_step(g, s, 1.0, 0.2, 0.1)
+    assert t.d == pytest.approx(-0.1 * 0.2 / 0.1)
+    assert t.output == pytest.approx(t.p + t.i + t.d)
+
+
+def test_error_wraps_at_plus_minus_pi():
+    g = PidGains(1.0, wrap=True)
+    _, t = pid_step(g, PidState(), math.radians(179), math.radians(-179), 0.1)
+    assert math.degrees(t.p) == pytest.approx(-2.0)
+
+
+def test_derivative_wraps_when_the_measurement_crosses_pi():
+    g = PidGains(0.0, kd=1.0, wrap=True)
+    s = PidState(prev_measurement=math.radians(179))
+    _, t = pid_step(g, s, 0.0, math.radians(-179), 0.1)
+    assert math.degrees(t.d) == pytest.approx(-2.0 / 0.1)  # moved +2°, not −358°
+
+
+def test_setpoint_step_gives_no_derivative_kick():
+    g = PidGains(1.0, kd=5.0)
+    s, _ = pid_step(g, PidState(), 0.0, 3.0, 0.05)
+    s, t = pid_step(g, s, 100.0, 3.0, 0.05)
+    assert t.d == 0.0 and t.output == pytest.approx(97.0)
+
+
+def test_integral_stays_bounded_while_saturated_and_unwinds_at_once():
+    g = PidGains(1.0, ki=1.0, out_min=-1.0, out_max=1.0, i_min=-0.5, i_max=0.5)
+    s = PidState()
+    for _ in range(1000):
+        s, t = pid_step(g, s, 10.0, 0.0, 0.1)
+        assert abs(s.integral) <= 0.5 + EPS and t.output <= 1.0
+    # error reverses: the output leaves saturation on the first step (no wound-up integral)
+    s, t = pid_step(g, s, -1.0, 0.0, 0.1)
+    assert t.output < 0.0
+
+
+def test_conditional_integration_freezes_the_integral_in_saturation():
+    g = PidGains(5.0, ki=1.0, out_min=-1.0, out_max=1.0, i_min=-10, i_max=10)
+    s = PidState()
+    for _ in range(100):
+        s, _ = pid_step(g, s, 1.0, 0.0, 0.1)
+    assert s.integral == 0.0  # p alone saturates: integrating further would only wind up
+
+
+def test_rate_limit_bounds_output_change_per_second():
+    g = PidGains(100.0, out_min=-10, out_max=10, rate_limit=2.0)
+    s = PidState()
+    outs = []
+    for _ in range(10):
+        s, t = pid_step(g, s, 1.0, 0.0, 0.1)
+        outs.append(t.output)
+    assert np.allclose(np.diff([0.0] + outs), 0.2)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.1, math.nan, math.inf])
+def test_non_positive_or_broken_dt_holds_the_output(dt):
+    g = PidGains(1.0, ki=1.0, kd=1.0)
+    s, t0 = pid_step(g, PidState(), 1.0, 0.0, 0.1)
+    s2, t = pid_step(g, s, 5.0, -3.0, dt)
+    assert s2 == s and t.output == t0.output
+
+
+def test_huge_dt_restarts_derivative_and_caps_integration():
+    g = PidGains(0.0, ki=1.0, kd=10.0, rate_limit=1.0, max_dt_s=0.5)
+    s = PidState(prev_measurement=0.0)
+    s, t = pid_step(g, s, 1.0, 50.0, 100.0)
+    assert t.d == 0.0
+    assert t.i == pytest.approx(-49.0 * 0.5)  # integrated over max_dt, not 100 s
+
+
+def test_non_finite_inputs_raise_control_error():
+    with pytest.raises(ControlError):
+        pid_step(PidGains(1.0), PidState(), math.nan, 0.0, 0.1)
+    with pytest.raises(ControlError):
+        PidGains(1.0, out_min=2.0, out_max=1.0)
+
+
+@given(
+    st.lists(st.tuples(finite, finite, st.floats(-1.0, 2.0)), min_size=1, max_size=40),
+    st.floats(0, 10), st.floats(0, 10), st.floats(0, 10), st.floats(0.01, 100), st.floats(0.01, 50),
+    st.booleans(),
+)
+@settings(max_examples=150, deadline=None)
+def test_pid_output_never_leaves_its_limits(steps, kp, ki, kd, out_max, rate, wrap):
+    g = PidGains(kp, ki, kd, -out_max, out_max, rate_limit=rate, wrap=wrap)
+    pid = Pid(g)
+    prev = 0.0
+    for sp, meas, dt in steps:
+        out = pid.step(sp, meas, dt)
+        assert -out_max - EPS <= out <= out_max + EPS
+        lo, hi = g.integral_limits
+        assert lo - EPS <= pid.state.integral <= hi + EPS
+        if math.isfinite(dt) and 0 < dt <= g.max_dt_s:
+            assert abs(out - prev) <= rate * dt + 1e-6
+        prev = out
+
+
+def test_wrap_pi():
+    assert wrap_pi(math.pi) == pytest.approx(-math.pi)
+    assert wrap_pi(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+
+
+# ---------------------------------------------------------------------------------------------
+# Hard limits
+
+
+def _check_limits(out: FollowCommand, vehicle: VehicleState, prev, lim=LIM, dt=math.nan):
+    assert all(math.isfinite(v) for v in (out.vn_mps, out.ve_mps, out.vd_mps, out.yaw_rate_rads))
+    assert out.horizontal_speed_mps <= lim.max_horizontal_speed_mps + 1e-9
+    assert -out.vd_mps <= lim.max_climb_rate_mps + 1e-9
+    assert out.vd_mps <= lim.max_descent_rate_mps + 1e-9
+    assert abs(out.yaw_rate_rads) <= lim.max_yaw_rate_rads + 1e-9
+    if not math.isnan(out.gimbal_pitch_rad):
+        assert lim.gimbal_min_pitch_rad - 1e-9 <= out.gimbal_pitch_rad <= lim.gimbal_max_pitch_rad + 1e-9
+    h = vehicle.height_agl_m
+    if not math.isfinite(h):
+        assert out.vd_mps == 0.0
+    else:
+        if h <= lim.min_height_m:
+            assert out.vd_mps <= 0.0
+        if h >= lim.max_height_m:
+            assert out.vd_mps >= 0.0
+    pn, pe, _ = vehicle.pos_ned_m
+    if math.isfinite(pn) and math.isfinite(pe):
+        r = math.hypot(pn - vehicle.home_ne_m[0], pe - vehicle.home_ne_m[1])
+        if r >= lim.max_radius_m and r > 0:
+            outward = (out.vn_mps * (pn - vehicle.home_ne_m[0]) + out.ve_mps * (pe - vehicle.home_ne_m[1])) / r
+            assert outward <= 1e-9
+    else:
+        assert out.vn_mps == 0.0 and out.ve_mps == 0.0
+
+
+vehicle_states = st.builds(
+    VehicleState,
+    st.tuples(st.one_of(st.floats(-200, 200), anyfloat), st.floats(-200, 200), st.floats(-100, 0)),
+    st.floats(-4, 4),
+    st.one_of(st.floats(-5, 200), anyfloat),
+    st.tuples(st.floats(-50, 50), st.floats(-50, 50)),
+    st.one_of(st.floats(-3, 3), anyfloat),
+)
+commands = st.builds(FollowCommand, anyfloat, anyfloat, anyfloat, anyfloat, anyfloat)
+
+
+@given(commands, vehicle_states, st.one_of(st.none(), commands), st.one_of(anyfloat, st.floats(0.001, 1.0)))
+@settings(max_examples=400, deadline=None)
+def test_no_limited_command_ever_exceeds_a_limit(cmd, vehicle, prev, dt):
+    """Property: whatever the raw command, vehicle state, history and dt, the output obeys every
+    hard limit (speed, climb, descent, yaw rate, gimbal range, height floor/ceiling, radius)."""
+    if prev is not None:
+        prev = limit_command(prev, vehicle, LIM)
+    out = limit_command(cmd, vehicle, LIM, prev, dt)
+    _check_limits(out, vehicle, prev)
+
+
+@given(st.floats(0.0, 20.0), st.floats(1.0, 100.0), st.floats(0.0, 360.0), st.floats(0.5, 10.0))
+@settings(max_examples=100, deadline=None)
+def test_limits_hold_for_any_configured_limit_values(vmax, radius, yaw_deg, climb):
+    lim = LimitParams(max_horizontal_speed_mps=vmax, max_radius_m=radius,
+                      max_yaw_rate_rads=math.radians(max(yaw_deg, 1.0)), max_climb_rate_mps=climb)
+    v = VehicleState((radius, 0.0, -10.0), 0.0, 10.0)
+    out = limit_command(FollowCommand(50.0, 50.0, -50.0, 50.0), v, lim)
+    _check_limits(out, v, None, lim)
+
+
+def test_at_the_radius_outward_velocity_is_removed_but_tangential_kept():
+    v = VehicleState((50.0, 0.0, -10.0), 0.0, 10.0)  # exactly on the 50 m radius, north of home
+    out = limit_command(FollowCommand(3.0, 2.0, 0.0, 0.0), v, LIM)
+    assert out.vn_mps == pytest.approx(0.0) and out.ve_mps == pytest.approx(2.0)
+    assert "radius" in out.limited
+    inward = limit_command(FollowCommand(-3.0, 0.0, 0.0, 0.0), v, LIM)
+    assert inward.vn_mps == -3.0
+
+
+def test_near_the_height_floor_descent_slows_and_stops():
+    out = limit_command(FollowCommand(vd_mps=0.7), VehicleState((0, 0, -3.5), 0, 3.5), LIM, brake_s=2.0)
+    assert out.vd_mps == pytest.approx(0.25)
+    out = limit_command(FollowCommand(vd_mps=0.7), VehicleState((0, 0, -2.0), 0, 2.0), LIM)
+    assert out.vd_mps == 0.0
+
+
+def test_acceleration_limit_ramps_the_velocity():
+    v = level()
+    prev = FollowCommand(0.0, 0.0)
+    out = limit_command(FollowCommand(5.0, 0.0), v, LIM, prev, 0.1)
+    assert out.vn_mps == pytest.approx(LIM.max_horizontal_accel_mps2 * 0.1)
+
+
+def test_non_finite_command_becomes_zero_velocity():
+    out = limit_command(FollowCommand(math.nan, math.inf, math.nan, math.nan), level(), LIM)
+    assert (out.vn_mps, out.ve_mps, out.vd_mps, out.yaw_rate_rads) == (0.0, 0.0, 0.0, 0.0)
+    assert "non_finite" in out.limited
+
+
+# ---------------------------------------------------------------------------------------------
+# Follow laws
+
+
+def controller(**control):
+    return FollowController(ControlParams(**control), LIM, GeometryParams())
+
+
+def test_target_to_the_right_turns_right_and_target_far_closes_in():
+    c = controller()
+    v = level(yaw=0.0)
+    cmd = c.step(v, (20.0, 5.0), (0.0, 0.0), 0.05)
+    assert cmd.yaw_rate_rads > 0
+    assert cmd.vn_mps > 0  # 20 m away, 8 m set: approach
+    c2 = controller()
+    too_close = c2.step(v, (3.0, 0.0), (0.0, 0.0), 0.05)
+    assert too_close.vn_mps < 0
+
+
+def test_feedforward_matches_a_target_at_the_set_distance():
+    c = controller(distance_ki=0.0)
+    v = level()
+    cmd = None
+    for _ in range(200):  # let the acceleration limit settle
+        cmd = c.step(v, (8.0, 0.0), (1.5, 0.0), 0.05)
+    assert cmd.vn_mps == pytest.approx(1.5, abs=1e-6)
+
+
+def test_lateral_feedforward_can_be_turned_off():
+    c = controller(distance_ki=0.0, lateral_feedforward=False)
+    for _ in range(200):
+        cmd = c.step(level(), (8.0, 0.0), (0.0, 1.0), 0.05)
+    assert cmd.ve_mps == pytest.approx(0.0, abs=1e-9)
+    c = controller(distance_ki=0.0)
+    for _ in range(200):
+        cmd = c.step(level(), (8.0, 0.0), (0.0, 1.0), 0.05)
+    assert cmd.ve_mps == pytest.approx(1.0, abs=1e-6)
+
+
+def test_height_hold_climbs_when_low():
+    c = controller()
+    cmd = c.step(level(h=5.0), (8.0, 0.0), (0.0, 0.0), 0.05)
+    assert cmd.vd_mps < 0
+
+
+def test_gimbal_pitches_down_when_the_target_is_below_the_image_centre():
+    c = controller()
+    v = level(gimbal=math.radians(-20))
+    cmd = c.step(v, (8.0, 0.0), (0.0, 0.0), 0.05, elevation_ned_rad=math.radians(-40))
+    assert cmd.gimbal_pitch_rad < math.radians(-20)
+
+
+def test_fixed_camera_has_no_gimbal_command_and_derives_the_distance():
+    cam = GeometryParams(mount="fixed", fixed_pitch_rad=math.radians(-45))
+    c = FollowController(ControlParams(), LIM, cam)
+    assert c.distance_setpoint_m(8.0) == pytest.approx(8.0 - 0.875)
+    cmd = c.step(level(), (8.0, 0.0), (0.0, 0.0), 0.05)
+    assert math.isnan(cmd.gimbal_pitch_rad)
+
+
+def test_coasting_scales_the_horizontal_speed_down():
+    full = controller().step(level(), (20.0, 0.0), (0.0, 0.0), 0.05)
+    slow = controller().step(level(), (20.0, 0.0), (0.0, 0.0), 0.05, speed_scale=0.25)
+    assert full.vn_mps > 0 and slow.vn_mps == pytest.approx(0.25 * full.vn_mps)
+
+
+def test_unknown_target_gives_a_hover():
+    c = controller()
+    cmd = c.step(level(), (math.nan, 0.0), (0.0, 0.0), 0.05)
+    assert (cmd.vn_mps, cmd.ve_mps, cmd.vd_mps, cmd.yaw_rate_rads) == (0.0, 0.0, 0.0, 0.0)
+
+
+@given(
+    vehicle_states,
+    st.tuples(anyfloat, anyfloat), st.tuples(anyfloat, anyfloat),
+    st.lists(st.floats(-0.1, 1.0), min_size=1, max_size=10),
+    anyfloat, anyfloat, st.floats(-1, 2),
+)
+@settings(max_examples=150, deadline=None)
+def test_follow_controller_output_always_within_limits(vehicle, tpos, tvel, dts, bearing, elev, scale):
+    assume(math.isfinite(vehicle.yaw_rad))
+    c = controller()
+    for dt in dts:
+        out = c.step(vehicle, tpos, tvel, dt, bearing_ned_rad=bearing, elevation_ned_rad=elev,
+                     speed_scale=scale)
+        _check_limits(out, vehicle, None)
+        assert set(out.terms) == {"yaw", "distance", "height", "gimbal"} or out.terms == {}
