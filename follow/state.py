@@ -1,0 +1,317 @@
+"""The follow state machine: an explicit enum and a pure transition function.
+
+``transition(state, inputs, params) -> (state, actions)`` decides, once per tick, what the
+application does; it reads nothing but its arguments and changes nothing, so every path can be
+tested exhaustively and replayed from a log.
+
+::
+
+    IDLE ──select──► CONFIRM ──N healthy frames, airborne, link ok──► ENGAGE
+    ENGAGE: stream hover set points, after engage_stream_s request OFFBOARD/GUIDED once,
+            mode confirmed ──► FOLLOW;  not confirmed within engage_timeout_s ──► IDLE
+    FOLLOW ──unsure / not seen / inconsistent──► COAST (follow the prediction, slow down)
+    COAST ──good frame──► FOLLOW;  coast_timeout_s or estimate invalid ──► HOLD (hover)
+    HOLD ──good frame near the prediction──► REACQUIRE ──reacquire_frames──► FOLLOW
+    HOLD / REACQUIRE ──hold_timeout_s since the hold began──► LOST (the lost action)
+    LOST, action 'hold': keep hovering, re-acquisition still possible
+    LOST, action 'loiter' | 'rtl' | 'land': that mode is requested, control released
+    any commanding state ──the vehicle left our mode, landed or disarmed──► PILOT_OVERRIDE
+    any commanding state ──telemetry older than link_timeout_s──► LINK_LOST
+    PILOT_OVERRIDE / LINK_LOST / LOST (handed over): nothing is commanded until the user
+            selects a target or engages again — never on the machine's own initiative
+    any state ──stop (user or ground station STOP_TRACKING)──► IDLE
+
+Safe defaults: an unknown confidence is "not tracked"; unknown telemetry age is "link lost";
+a mode switch is requested only in ENGAGE and only once per engagement.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, replace
+
+from follow.config import StateParams
+
+__all__ = [
+    "Mode",
+    "UserCommand",
+    "Output",
+    "Inputs",
+    "MachineState",
+    "Actions",
+    "transition",
+    "is_commanding",
+    "tracking_status",
+]
+
+
+class Mode(enum.Enum):
+    """States of the follow state machine."""
+
+    IDLE = "idle"
+    CONFIRM = "confirm"
+    ENGAGE = "engage"
+    FOLLOW = "follow"
+    COAST = "coast"
+    HOLD = "hold"
+    REACQUIRE = "reacquire"
+    LOST = "lost"
+    PILOT_OVERRIDE = "pilot_override"
+    LINK_LOST = "link_lost"
+
+
+class UserCommand(enum.Enum):
+    """An explicit request from the user or the ground station this tick."""
+
+    NONE = "none"
+    SELECT = "select"  # a new target: box on the command line, GCS rectangle/point, automatic
+    ENGAGE = "engage"  # resume following the target still tracked (after override / link loss / lost)
+    STOP = "stop"  # stop tracking and following (GCS CAMERA_STOP_TRACKING or the user)
+
+
+class Output(enum.Enum):
+    """What the application sends to the vehicle this tick."""
+
+    NONE = "none"  # nothing: not our vehicle to command
+    HOVER = "hover"  # zero velocity and yaw rate (streamed: it is also the proof of life)
+    FOLLOW = "follow"  # the follow laws on the measured target
+    COAST = "coast"  # the follow laws on the prediction, slowing down
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What the machine knows at one tick.
+
+    Attributes
+    ----------
+    now_s : float
+        The tick's time (s, injected clock).
+    command : UserCommand
+    track_confidence : float
+        The tracker's confidence this tick (0..1); NaN when there is no result (no frame, no
+        target, tracker stopped).
+    near_prediction : bool
+        The measurement agrees with the estimator's prediction (gate or re-acquisition radius).
+    telemetry_age_s : float
+        Age of the newest vehicle telemetry (s); NaN or inf when none.
+    follow_mode_active : bool
+        The vehicle reports our mode (PX4 OFFBOARD / ArduPilot GUIDED).
+    airborne : bool
+        Armed and in the air.
+    estimate_valid : bool
+        The estimator can still predict the target (within its horizon).
+    """
+
+    now_s: float
+    command: UserCommand = UserCommand.NONE
+    track_confidence: float = math.nan
+    near_prediction: bool = True
+    telemetry_age_s: float = math.nan
+    follow_mode_active: bool = False
+    airborne: bool = False
+    estimate_valid: bool = True
+
+
+@dataclass(frozen=True)
+class MachineState:
+    """The machine's memory between ticks (all times in s of the injected clock)."""
+
+    mode: Mode = Mode.IDLE
+    since_s: float = 0.0  # when ``mode`` was entered
+    healthy_frames: int = 0  # good frames in a row (CONFIRM, REACQUIRE)
+    needed_frames: int = 0  # how many of them are needed to leave CONFIRM / REACQUIRE
+    stream_since_s: float = math.nan  # ENGAGE: set points streamed since
+    requested_s: float = math.nan  # ENGAGE: follow mode requested at (NaN: not yet)
+    hold_since_s: float = math.nan  # when the current hold began (HOLD, REACQUIRE, LOST)
+
+
+@dataclass(frozen=True)
+class Actions:
+    """What the application must do this tick (a transition's side effects, as data)."""
+
+    output: Output = Output.NONE
+    request_follow_mode: bool = False  # Vehicle.request_follow_mode()
+    release: bool = False  # Vehicle.release(): stop commanding
+    request_mode: str | None = None  # "loiter" | "rtl" | "land": ask the autopilot for it
+    statustext: str | None = None  # tell the ground station (STATUSTEXT)
+    start_tracker: bool = False  # (re)initialise the tracker on the selected box
+    stop_tracker: bool = False
+    reset_estimator: bool = False
+    reset_controller: bool = False
+    reason: str = ""  # why this tick did what it did (for the status log)
+
+
+_ENGAGED = {Mode.FOLLOW, Mode.COAST, Mode.HOLD, Mode.REACQUIRE}
+
+
+def _owns_vehicle(state: MachineState, params: StateParams) -> bool:
+    """In our mode and commanding (ENGAGE excluded: the mode is not confirmed yet)."""
+    return state.mode in _ENGAGED or (state.mode is Mode.LOST and params.lost_action == "hold")
+
+
+def is_commanding(mode: Mode, params: StateParams) -> bool:
+    """Whether set points are streamed in ``mode``."""
+    return mode in _ENGAGED or mode is Mode.ENGAGE or (mode is Mode.LOST and params.lost_action == "hold")
+
+
+def tracking_status(mode: Mode) -> str:
+    """CAMERA_TRACKING_IMAGE_STATUS meaning of a mode: "idle", "active", "coasting" or "error"."""
+    if mode is Mode.IDLE:
+        return "idle"
+    if mode is Mode.COAST:
+        return "coasting"
+    if mode in (Mode.HOLD, Mode.LOST):
+        return "error"
+    return "active"
+
+
+def _enter(state: MachineState, mode: Mode, now: float, **changes) -> MachineState:
+    return replace(state, mode=mode, since_s=now, **changes)
+
+
+def _fresh(mode: Mode, now: float, **fields) -> MachineState:
+    return MachineState(mode=mode, since_s=now, **fields)
+
+
+def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[MachineState, Actions]:
+    """One tick of the follow state machine (pure)."""
+    now = inp.now_s
+    mode = state.mode
+    conf = inp.track_confidence
+    healthy = math.isfinite(conf) and conf >= params.confidence_threshold
+    good = healthy and inp.near_prediction
+    age = inp.telemetry_age_s
+    link_ok = math.isfinite(age) and age <= params.link_timeout_s
+    owns = _owns_vehicle(state, params)
+    # ENGAGE counts as owning once the vehicle is in our mode (a stop must not leave it
+    # in OFFBOARD without set points).
+    in_control = owns or (mode is Mode.ENGAGE and inp.follow_mode_active)
+    handed_over = mode is Mode.LOST and params.lost_action != "hold"
+
+    # 1. explicit user / ground-station commands come first
+    if inp.command is UserCommand.STOP:
+        if in_control or mode is Mode.ENGAGE:
+            want = "loiter" if params.stop_action == "loiter" and in_control else None
+            return _fresh(Mode.IDLE, now), Actions(
+                release=True, request_mode=want, stop_tracker=True,
+                statustext="follow: stopped by request", reason="stop requested while following")
+        return _fresh(Mode.IDLE, now), Actions(stop_tracker=True, reason="stop requested")
+
+    if inp.command is UserCommand.SELECT:
+        if owns and inp.follow_mode_active and link_ok and inp.airborne:
+            # A new target while flying in our mode: hover while confirming it.
+            return _fresh(Mode.REACQUIRE, now, needed_frames=params.confirm_frames, hold_since_s=now), Actions(
+                output=Output.HOVER, start_tracker=True, reset_estimator=True, reset_controller=True,
+                reason="new target selected while engaged: hover and confirm")
+        release = in_control or mode is Mode.ENGAGE
+        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames), Actions(
+            release=release, start_tracker=True, reset_estimator=True, reset_controller=True,
+            reason="target selected")
+
+    if inp.command is UserCommand.ENGAGE and (
+        mode in (Mode.PILOT_OVERRIDE, Mode.LINK_LOST) or handed_over
+    ):
+        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames), Actions(
+            reset_estimator=True, reset_controller=True, reason="engage requested by the user")
+
+    # 2. losing the link or the vehicle stops all commanding at once
+    if in_control or mode is Mode.ENGAGE:
+        if not link_ok:
+            return _fresh(Mode.LINK_LOST, now), Actions(
+                release=True, statustext="follow: telemetry lost, stopped commanding",
+                reason=f"telemetry age {age:.2f} s > {params.link_timeout_s:g} s")
+        if not inp.airborne:
+            return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
+                release=True, statustext="follow: vehicle landed or disarmed, stopped",
+                reason="vehicle not airborne")
+    if owns and not inp.follow_mode_active:
+        return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
+            release=True, statustext="follow: mode changed by pilot or GCS, released control",
+            reason="vehicle left the follow mode")
+
+    # 3. the states
+    if mode is Mode.IDLE:
+        return state, Actions(reason="idle")
+
+    if mode is Mode.CONFIRM:
+        n = state.healthy_frames + 1 if healthy else 0
+        needed = state.needed_frames or params.confirm_frames
+        if n >= needed:
+            if not inp.airborne:
+                return replace(state, healthy_frames=n), Actions(reason="confirmed; waiting for the vehicle to be airborne")
+            if not link_ok:
+                return replace(state, healthy_frames=n), Actions(reason="confirmed; waiting for telemetry")
+            return _fresh(Mode.ENGAGE, now, stream_since_s=now), Actions(
+                output=Output.HOVER, reset_controller=True, reason=f"tracker healthy for {n} frames: engaging")
+        return replace(state, healthy_frames=n), Actions(reason=f"confirming ({n}/{needed})")
+
+    if mode is Mode.ENGAGE:
+        if inp.follow_mode_active:
+            return _fresh(Mode.FOLLOW, now), Actions(
+                output=Output.FOLLOW if good else Output.HOVER, reset_controller=True,
+                statustext="follow: following target", reason="follow mode confirmed")
+        if math.isnan(state.requested_s):
+            if now - state.stream_since_s >= params.engage_stream_s:
+                return replace(state, requested_s=now), Actions(
+                    output=Output.HOVER, request_follow_mode=True,
+                    reason="set points streamed: requesting the follow mode")
+            return state, Actions(output=Output.HOVER, reason="streaming before the mode request")
+        if now - state.requested_s >= params.engage_timeout_s:
+            return _fresh(Mode.IDLE, now), Actions(
+                release=True, stop_tracker=True,
+                statustext="follow: autopilot did not enter OFFBOARD/GUIDED, not following",
+                reason="engage timed out")
+        return state, Actions(output=Output.HOVER, reason="waiting for the follow mode")
+
+    if mode is Mode.FOLLOW:
+        if good:
+            return state, Actions(output=Output.FOLLOW, reason="following")
+        why = "not near the prediction" if healthy else "tracker unsure or no result"
+        return _fresh(Mode.COAST, now), Actions(output=Output.COAST, reason=f"coasting: {why}")
+
+    if mode is Mode.COAST:
+        if good:
+            return _fresh(Mode.FOLLOW, now), Actions(output=Output.FOLLOW, reason="target back")
+        if now - state.since_s >= params.coast_timeout_s or not inp.estimate_valid:
+            return _fresh(Mode.HOLD, now, hold_since_s=now), Actions(
+                output=Output.HOVER, reset_controller=True, statustext="follow: target lost, holding",
+                reason="coast timed out" if inp.estimate_valid else "estimate invalid")
+        return state, Actions(output=Output.COAST, reason="coasting")
+
+    if mode in (Mode.HOLD, Mode.REACQUIRE) or (mode is Mode.LOST and not handed_over):
+        hold_since = state.hold_since_s if math.isfinite(state.hold_since_s) else state.since_s
+        if mode is not Mode.LOST and now - hold_since >= params.hold_timeout_s:
+            return _lost(now, hold_since, params)
+        if mode is Mode.REACQUIRE:
+            if not good:
+                return _fresh(Mode.HOLD, now, hold_since_s=hold_since), Actions(
+                    output=Output.HOVER, reason="re-acquisition failed: holding")
+            n = state.healthy_frames + 1
+            if n >= (state.needed_frames or params.reacquire_frames):
+                return _fresh(Mode.FOLLOW, now), Actions(
+                    output=Output.FOLLOW, reset_estimator=True, reset_controller=True,
+                    statustext="follow: target re-acquired", reason=f"re-acquired after {n} frames")
+            return replace(state, healthy_frames=n), Actions(output=Output.HOVER, reason="re-acquiring")
+        if good:
+            if params.reacquire_frames <= 1:
+                return _fresh(Mode.FOLLOW, now), Actions(
+                    output=Output.FOLLOW, reset_estimator=True, reset_controller=True,
+                    statustext="follow: target re-acquired", reason="re-acquired")
+            return _fresh(Mode.REACQUIRE, now, healthy_frames=1, needed_frames=params.reacquire_frames,
+                          hold_since_s=hold_since), Actions(output=Output.HOVER, reason="target seen near the prediction")
+        return state, Actions(output=Output.HOVER, reason="holding" if mode is Mode.HOLD else "lost: holding")
+
+    # LOST after a hand-over, PILOT_OVERRIDE, LINK_LOST: wait for the user; command nothing.
+    return state, Actions(reason=f"{mode.value}: waiting for the user")
+
+
+def _lost(now: float, hold_since: float, params: StateParams) -> tuple[MachineState, Actions]:
+    action = params.lost_action
+    state = _fresh(Mode.LOST, now, hold_since_s=hold_since)
+    if action == "hold":
+        return state, Actions(output=Output.HOVER, statustext="follow: target lost, holding position",
+                              reason="hold timed out: holding")
+    return state, Actions(release=True, request_mode=action, stop_tracker=False,
+                          statustext=f"follow: target lost, switching to {action.upper()}",
+                          reason=f"hold timed out: {action}")

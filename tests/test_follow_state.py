@@ -1,0 +1,279 @@
+"""follow.state: every (state, event) pair has a defined outcome; safety invariants hold."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from follow.config import StateParams
+from follow.state import (
+    Actions,
+    Inputs,
+    MachineState,
+    Mode,
+    Output,
+    UserCommand,
+    is_commanding,
+    tracking_status,
+    transition,
+)
+
+P = StateParams()  # confirm 10, reacquire 3, stream 1.2 s, engage timeout 5 s, coast 2 s, hold 10 s
+P_RTL = replace(P, lost_action="rtl")
+NOW = 100.0
+
+# Representative states (at NOW) -------------------------------------------------------------
+STATES = {
+    "IDLE": (MachineState(Mode.IDLE, 90.0), P),
+    "CONFIRM": (MachineState(Mode.CONFIRM, 99.0, healthy_frames=P.confirm_frames - 1,
+                             needed_frames=P.confirm_frames), P),
+    "ENGAGE": (MachineState(Mode.ENGAGE, 97.5, stream_since_s=97.5, requested_s=99.0), P),
+    "FOLLOW": (MachineState(Mode.FOLLOW, 50.0), P),
+    "COAST": (MachineState(Mode.COAST, 99.5), P),
+    "HOLD": (MachineState(Mode.HOLD, 95.0, hold_since_s=95.0), P),
+    "REACQUIRE": (MachineState(Mode.REACQUIRE, 99.9, healthy_frames=P.reacquire_frames - 1,
+                               needed_frames=P.reacquire_frames, hold_since_s=95.0), P),
+    "LOST_HOLD": (MachineState(Mode.LOST, 90.0, hold_since_s=80.0), P),
+    "LOST_RTL": (MachineState(Mode.LOST, 90.0, hold_since_s=80.0), P_RTL),
+    "PILOT_OVERRIDE": (MachineState(Mode.PILOT_OVERRIDE, 90.0), P),
+    "LINK_LOST": (MachineState(Mode.LINK_LOST, 90.0), P),
+}
+# states in which the vehicle normally reports our mode
+IN_OUR_MODE = {"FOLLOW", "COAST", "HOLD", "REACQUIRE", "LOST_HOLD"}
+
+
+def event_inputs(state_name: str, event: str) -> Inputs:
+    base = Inputs(NOW, UserCommand.NONE, 0.9, True, 0.05, state_name in IN_OUR_MODE, True, True)
+    return {
+        "good": base,
+        "unsure": replace(base, track_confidence=0.1),
+        "no_result": replace(base, track_confidence=math.nan),
+        "far": replace(base, near_prediction=False),
+        "select": replace(base, command=UserCommand.SELECT),
+        "engage": replace(base, command=UserCommand.ENGAGE),
+        "stop": replace(base, command=UserCommand.STOP),
+        "link_lost": replace(base, telemetry_age_s=5.0),
+        "mode_lost": replace(base, follow_mode_active=False),
+        "mode_active": replace(base, follow_mode_active=True),
+        "landed": replace(base, airborne=False),
+        "timeout": replace(base, now_s=NOW + 1000.0, track_confidence=0.1),
+    }[event]
+
+
+EVENTS = ["good", "unsure", "no_result", "far", "select", "engage", "stop", "link_lost",
+          "mode_lost", "mode_active", "landed", "timeout"]
+
+# Expected next mode for every (state, event) ------------------------------------------------
+# (every event but "unsure", "no_result", "far" and "timeout" comes with a good frame, so an
+# "engage" where there is nothing to re-engage is a no-op and the good frame decides)
+C, E, F, CO, H, R, L, I, PO, LL = ("CONFIRM", "ENGAGE", "FOLLOW", "COAST", "HOLD", "REACQUIRE",
+                                   "LOST", "IDLE", "PILOT_OVERRIDE", "LINK_LOST")
+TABLE = {
+    #                 good unsure none far  select engage stop link_lost mode_lost mode_active landed timeout
+    "IDLE":           [I,   I,    I,   I,   C,     I,     I,   I,        I,        I,          I,     I],
+    "CONFIRM":        [E,   C,    C,   E,   C,     E,     I,   C,        E,        E,          C,     C],
+    "ENGAGE":         [E,   E,    E,   E,   C,     E,     I,   LL,       E,        F,          PO,    I],
+    "FOLLOW":         [F,   CO,   CO,  CO,  R,     F,     I,   LL,       PO,       F,          PO,    CO],
+    "COAST":          [F,   CO,   CO,  CO,  R,     F,    I,   LL,       PO,       F,          PO,    H],
+    "HOLD":           [R,   H,    H,   H,   R,     R,     I,   LL,       PO,       R,          PO,    L],
+    "REACQUIRE":      [F,   H,    H,   H,   R,     F,     I,   LL,       PO,       F,          PO,    L],
+    "LOST_HOLD":      [R,   L,    L,   L,   R,     R,     I,   LL,       PO,       R,          PO,    L],
+    "LOST_RTL":       [L,   L,    L,   L,   C,     C,     I,   L,        L,        L,          L,     L],
+    "PILOT_OVERRIDE": [PO,  PO,   PO,  PO,  C,     C,     I,   PO,       PO,       PO,         PO,    PO],
+    "LINK_LOST":      [LL,  LL,   LL,  LL,  C,     C,     I,   LL,       LL,       LL,         LL,    LL],
+}
+CASES = [(s, e, TABLE[s][i]) for s in TABLE for i, e in enumerate(EVENTS)]
+
+
+def test_the_table_covers_every_state_and_event():
+    assert {m.name for m in Mode} <= {n.split("_HOLD")[0].split("_RTL")[0] for n in TABLE} | {"LOST"}
+    assert all(len(row) == len(EVENTS) for row in TABLE.values())
+    assert len(CASES) == len(STATES) * len(EVENTS)
+
+
+@pytest.mark.parametrize("state_name, event, expected", CASES)
+def test_every_state_event_pair_has_the_defined_outcome(state_name, event, expected):
+    state, params = STATES[state_name]
+    new, actions = transition(state, event_inputs(state_name, event), params)
+    assert new.mode.name == expected, actions.reason
+    assert isinstance(actions, Actions) and actions.reason
+    # output agrees with the new state (transition ticks included)
+    if not is_commanding(new.mode, params):
+        assert actions.output is Output.NONE
+    if actions.release:
+        assert actions.output is Output.NONE
+    if actions.request_follow_mode:
+        assert state.mode is Mode.ENGAGE and new.mode is Mode.ENGAGE
+    if new.mode is Mode.FOLLOW and state.mode is not Mode.ENGAGE:
+        assert actions.output is Output.FOLLOW
+
+
+def test_confirm_needs_n_consecutive_healthy_frames():
+    s = transition(MachineState(), Inputs(0.0, UserCommand.SELECT), P)[0]
+    assert s.mode is Mode.CONFIRM
+    live = dict(telemetry_age_s=0.1, airborne=True)
+    for k in range(P.confirm_frames - 1):
+        s, a = transition(s, Inputs(0.1 * k + 0.1, track_confidence=0.9, **live), P)
+        assert s.mode is Mode.CONFIRM and a.output is Output.NONE
+    s, _ = transition(s, Inputs(2.0, track_confidence=0.2, **live), P)  # one bad frame resets
+    assert s.healthy_frames == 0
+    for k in range(P.confirm_frames):
+        s, a = transition(s, Inputs(3.0 + 0.1 * k, track_confidence=0.9, **live), P)
+    assert s.mode is Mode.ENGAGE and a.output is Output.HOVER
+
+
+def test_confirmed_target_waits_for_an_airborne_vehicle_and_never_arms():
+    s = MachineState(Mode.CONFIRM, 0.0, healthy_frames=50, needed_frames=10)
+    s, a = transition(s, Inputs(1.0, track_confidence=0.9, telemetry_age_s=0.1, airborne=False), P)
+    assert s.mode is Mode.CONFIRM and "airborne" in a.reason and a.output is Output.NONE
+
+
+def test_engage_streams_first_then_requests_the_mode_once():
+    s = MachineState(Mode.ENGAGE, 10.0, stream_since_s=10.0)
+    requests = 0
+    t = 10.0
+    while t < 14.0:
+        s, a = transition(s, Inputs(t, track_confidence=0.9, telemetry_age_s=0.1, airborne=True), P)
+        assert a.output is Output.HOVER
+        if a.request_follow_mode:
+            requests += 1
+            assert t - 10.0 >= P.engage_stream_s
+        t += 0.05
+    assert requests == 1 and s.mode is Mode.ENGAGE
+
+
+def test_coast_then_hold_then_lost_action_with_timings():
+    s = MachineState(Mode.FOLLOW, 0.0)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    seen = {}
+    t = 10.0
+    while t < 40.0:
+        s, a = transition(s, Inputs(t, track_confidence=0.0, **live), P_RTL)
+        seen.setdefault(s.mode, (t, a))
+        if s.mode is Mode.LOST:
+            break
+        t = round(t + 0.05, 10)
+    assert seen[Mode.COAST][0] == 10.0
+    assert seen[Mode.HOLD][0] == pytest.approx(10.0 + P.coast_timeout_s)
+    assert "holding" in seen[Mode.HOLD][1].statustext
+    t_lost, a_lost = seen[Mode.LOST]
+    assert t_lost == pytest.approx(10.0 + P.coast_timeout_s + P.hold_timeout_s)
+    assert a_lost.request_mode == "rtl" and a_lost.release and a_lost.output is Output.NONE
+
+
+def test_reacquisition_resets_the_estimator_and_counts_the_hold_from_its_start():
+    s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    # flapping (one good, one bad frame) never extends the hold past its timeout
+    t = 0.0
+    while s.mode is not Mode.LOST:
+        conf = 0.9 if int(t * 20) % 2 == 0 else 0.1
+        s, _ = transition(s, Inputs(t, track_confidence=conf, **live), P)
+        t = round(t + 0.05, 10)
+        assert t < P.hold_timeout_s + 0.2
+    s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
+    for k in range(P.reacquire_frames):
+        s, a = transition(s, Inputs(1.0 + 0.05 * k, track_confidence=0.9, **live), P)
+    assert s.mode is Mode.FOLLOW and a.reset_estimator and a.output is Output.FOLLOW
+
+
+def test_stop_while_following_hands_the_vehicle_to_loiter():
+    s, a = transition(MachineState(Mode.FOLLOW), Inputs(1.0, UserCommand.STOP, 0.9, True, 0.1, True, True), P)
+    assert s.mode is Mode.IDLE and a.release and a.request_mode == "loiter" and a.stop_tracker
+    s, a = transition(MachineState(Mode.FOLLOW), Inputs(1.0, UserCommand.STOP, 0.9, True, 0.1, True, True),
+                      replace(P, stop_action="none"))
+    assert a.request_mode is None and a.release
+
+
+def test_tracking_status_for_the_ground_station():
+    assert tracking_status(Mode.IDLE) == "idle"
+    assert tracking_status(Mode.COAST) == "coasting"
+    assert tracking_status(Mode.HOLD) == "error"
+    assert tracking_status(Mode.FOLLOW) == "active"
+
+
+# Invariants over random input sequences -----------------------------------------------------
+
+inputs_strategy = st.builds(
+    lambda dt, cmd, conf, near, age, active, air, est: (dt, Inputs(0.0, cmd, conf, near, age, active, air, est)),
+    st.floats(0.0, 3.0),
+    st.sampled_from(list(UserCommand)),
+    st.one_of(st.just(math.nan), st.floats(0.0, 1.0)),
+    st.booleans(),
+    st.one_of(st.just(math.nan), st.just(math.inf), st.floats(0.0, 3.0)),
+    st.booleans(), st.booleans(), st.booleans(),
+)
+params_strategy = st.sampled_from([P, P_RTL, replace(P, lost_action="land"), replace(P, lost_action="loiter"),
+                                   replace(P, reacquire_frames=1, confirm_frames=1)])
+
+
+starts = st.sampled_from([replace(state, since_s=0.0) for state, _ in STATES.values()])
+
+
+def run_sequence(params, steps, start):
+    s, t = start, 0.0
+    for dt, inp in steps:
+        t += dt
+        before = s
+        s, a = transition(s, replace(inp, now_s=t), params)
+        yield before, replace(inp, now_s=t), s, a
+
+
+@given(params_strategy, st.lists(inputs_strategy, max_size=60), starts)
+@settings(max_examples=300, deadline=None)
+def test_never_retakes_control_after_override_or_link_loss(params, steps, start):
+    """After PILOT_OVERRIDE or LINK_LOST nothing is commanded and no mode is requested until the
+    user explicitly selects a target or engages again."""
+    blocked = start.mode in (Mode.PILOT_OVERRIDE, Mode.LINK_LOST)
+    for _before, inp, after, a in run_sequence(params, steps, start):
+        if inp.command in (UserCommand.SELECT, UserCommand.ENGAGE, UserCommand.STOP):
+            blocked = False
+        if blocked:
+            assert not a.request_follow_mode
+            assert a.output is Output.NONE
+            assert a.request_mode is None
+        if after.mode in (Mode.PILOT_OVERRIDE, Mode.LINK_LOST):
+            blocked = True
+
+
+@given(params_strategy, st.lists(inputs_strategy, max_size=60), starts)
+@settings(max_examples=300, deadline=None)
+def test_safety_invariants_on_any_input_sequence(params, steps, start):
+    engagements = 1 if start.mode is Mode.ENGAGE else 0
+    requests = 0 if math.isnan(start.requested_s) else 1
+    for before, inp, after, a in run_sequence(params, steps, start):
+        link_ok = math.isfinite(inp.telemetry_age_s) and inp.telemetry_age_s <= params.link_timeout_s
+        if a.output is not Output.NONE:
+            assert link_ok  # never command on stale telemetry
+            assert inp.airborne
+        if a.release:
+            assert a.output is Output.NONE
+        if after.mode is Mode.ENGAGE and before.mode is not Mode.ENGAGE:
+            engagements += 1
+        if a.request_follow_mode:
+            requests += 1
+            assert before.mode is Mode.ENGAGE
+        assert requests <= engagements  # at most one request per engagement
+        if not is_commanding(after.mode, params):
+            assert a.output is Output.NONE
+
+
+@given(st.floats(0.01, 0.5), st.floats(0.0, 0.49))
+@settings(max_examples=50, deadline=None)
+def test_holds_within_the_coast_timeout_once_the_target_is_lost(tick, conf):
+    """From FOLLOW, with the target lost (tracker unsure) and nothing else happening, the output
+    is HOVER no later than one tick after the coast timeout."""
+    s = MachineState(Mode.FOLLOW, 0.0)
+    t = 0.0
+    while t < P.coast_timeout_s + P.hold_timeout_s:
+        t += tick
+        s, a = transition(s, Inputs(t, track_confidence=conf, telemetry_age_s=0.1,
+                                    follow_mode_active=True, airborne=True), P)
+        if t >= P.coast_timeout_s + tick:
+            assert a.output is Output.HOVER, (t, s.mode)
+        else:
+            assert a.output in (Output.COAST, Output.HOVER)
