@@ -447,6 +447,8 @@ def _section_from_dict(cls: type, section: str, table: Any) -> Any:
     by_key = {_file_key(f.name, f.metadata["deg"]): f for f in dataclasses.fields(cls)}
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
+        if not isinstance(key, str):
+            raise ConfigError(f"[{section}] {key!r}: keys must be strings")
         f = by_key.get(key)
         if f is None:
             hint = ""
@@ -478,7 +480,7 @@ def config_from_dict(data: Any) -> FollowConfig:
         raise ConfigError(f"the configuration must be a table of sections, got {type(data).__name__}")
     parts: dict[str, Any] = {}
     for section, table in data.items():
-        cls = _SECTIONS.get(section)
+        cls = _SECTIONS.get(section) if isinstance(section, str) else None
         if cls is None:
             raise ConfigError(f"[{section}]: unknown section; known sections: "
                               + ", ".join(_SECTIONS))
