@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from follow.config import GeometryParams
+from follow.config import ConfigError, GeometryParams
+from follow.config import _toml_module as _toml_module
 
 __all__ = [
     "GeometryError",
@@ -65,6 +66,13 @@ def wrap_angle(a):
     if np.ndim(a) == 0:
         return (float(a) + math.pi) % (2.0 * math.pi) - math.pi
     return (np.asarray(a, dtype=np.float64) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _toml_loads(text: str) -> dict:
+    try:
+        return _toml_module().loads(text)
+    except ConfigError as exc:  # Python 3.10 without tomli
+        raise GeometryError(str(exc)) from exc
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,9 +143,7 @@ class CameraIntrinsics:
             if p.suffix.lower() == ".json":
                 data = json.loads(text)
             else:
-                import tomllib
-
-                data = tomllib.loads(text)
+                data = _toml_loads(text)
         except (ValueError, UnicodeDecodeError) as exc:
             raise GeometryError(f"{p}: cannot parse calibration: {exc}") from exc
         if not isinstance(data, dict):

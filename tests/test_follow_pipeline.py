@@ -1,0 +1,163 @@
+"""The pure core end to end (no simulator, no tracker, no MAVLink): a person walking on flat
+ground, seen through the camera model as a noisy box, located, filtered, controlled and fed to a
+first-order kinematic vehicle, with the state machine deciding what is sent. The person is
+hidden twice: briefly (coast) and for 4 s (hold, then re-acquisition).
+
+This is not the closed-loop acceptance test of issue 6 (that one runs the simulator and a real
+tracker); it checks that the laws, signs and frames of the pieces fit together.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from follow.config import FollowConfig
+from follow.control import FollowController, VehicleState
+from follow.estimator import TargetEstimator, measurement_covariance
+from follow.geometry import (
+    Attitude,
+    CameraIntrinsics,
+    GimbalMount,
+    camera_to_ned,
+    locate_target,
+    ray_to_pixel,
+)
+from follow.state import Inputs, MachineState, Mode, Output, UserCommand, transition
+from tracker.base import Box
+
+DT = 1.0 / 30.0
+
+
+class KinematicVehicle:
+    """First-order lags on velocity, yaw rate and gimbal pitch, like an autopilot's loops."""
+
+    def __init__(self):
+        self.pos = np.array([0.0, 0.0, -8.0])
+        self.vel = np.zeros(3)
+        self.yaw = 0.0
+        self.yaw_rate = 0.0
+        self.gimbal = math.radians(-30.0)
+        self.cmd_vel = np.zeros(3)
+        self.cmd_yaw_rate = 0.0
+        self.cmd_gimbal = self.gimbal
+        self.mode_active = False
+        self.mode_request_at = math.nan
+
+    def step(self, dt):
+        a = 1.0 - math.exp(-dt / 0.4)
+        self.vel += a * (self.cmd_vel - self.vel)
+        self.pos += self.vel * dt
+        self.yaw_rate += (1.0 - math.exp(-dt / 0.15)) * (self.cmd_yaw_rate - self.yaw_rate)
+        self.yaw = (self.yaw + self.yaw_rate * dt + math.pi) % (2 * math.pi) - math.pi
+        self.gimbal += (1.0 - math.exp(-dt / 0.1)) * (self.cmd_gimbal - self.gimbal)
+
+
+def person_position(t):
+    """Walks north-east at 1.3 m/s, turns east after 15 s, stands still from 25 s."""
+    start = np.array([12.0, 3.0])
+    if t < 15.0:
+        return start + np.array([1.2, 0.5]) * t
+    p15 = start + np.array([1.2, 0.5]) * 15.0
+    if t < 25.0:
+        return p15 + np.array([0.0, 1.4]) * (t - 15.0)
+    return p15 + np.array([0.0, 1.4]) * 10.0
+
+
+OCCLUDED = ((18.0, 19.0), (28.0, 32.0))  # a short gap (coast) and a long one (hold, re-acquire)
+
+
+def observe(intr, r_ned_cam, cam_ned, feet_ne, rng):
+    feet = np.array([feet_ne[0], feet_ne[1], 0.0])
+    head = feet - np.array([0.0, 0.0, 1.75])
+    pix = []
+    for p in (feet, head):
+        v = r_ned_cam.T @ (p - cam_ned)
+        if v[2] <= 0.1:
+            return None
+        pix.append(ray_to_pixel(intr, v))
+    (uf, vf), (uh, vh) = pix
+    h = (vf - vh) + rng.normal(0, 1.5)
+    box = Box.from_center(0.5 * (uf + uh) + rng.normal(0, 1.5), 0.5 * (vf + vh) + rng.normal(0, 1.5), 0.4 * h, h)
+    inside = 0 <= box.cx < intr.width_px and 0 <= box.cy < intr.height_px
+    return box if inside else None
+
+
+@pytest.mark.slow
+def test_pure_core_keeps_a_walking_person_framed_at_the_set_distance():
+    cfg = FollowConfig()
+    rng = np.random.default_rng(7)
+    intr = CameraIntrinsics.from_fov(640, 480, cfg.camera.hfov_rad)
+    est = TargetEstimator(cfg.estimator)
+    ctl = FollowController(cfg.control, cfg.limits, cfg.camera)
+    veh = KinematicVehicle()
+    machine = MachineState()
+    t = 0.0
+    dist_err, centre_err, seen, modes, limits_ok = [], [], [], [], True
+    command = UserCommand.SELECT
+    while t < 40.0:
+        truth = person_position(t)
+        r = camera_to_ned(Attitude(0.0, 0.0, veh.yaw), GimbalMount(veh.gimbal))
+        box = observe(intr, r, veh.pos, truth, rng)
+        occluded = any(a <= t < b for a, b in OCCLUDED)
+        if occluded:
+            box = None
+        conf, near, fix = math.nan, True, None
+        if box is not None:
+            fix = locate_target(box, intr, r, veh.pos[:2], -veh.pos[2], cfg.camera)
+            if fix.valid:
+                conf = 0.9
+                rm = measurement_covariance(fix.cov_ne_m2, fix.range_m, conf, cfg.estimator)
+                near = est.is_consistent(fix.pos_ne_m, rm, t, radius_m=5.0)
+        # the fake autopilot enters our mode 0.3 s after the request
+        if not veh.mode_active and t - veh.mode_request_at >= 0.3:
+            veh.mode_active = True
+        machine, act = transition(machine, Inputs(t, command, conf, near, 0.02, veh.mode_active, True,
+                                                  est.predicted(t).valid or not est.initialised), cfg.state)
+        command = UserCommand.NONE
+        modes.append(machine.mode)
+        if act.reset_estimator:
+            est.clear()
+        if act.reset_controller:
+            ctl.reset()
+        if act.request_follow_mode:
+            veh.mode_request_at = t
+        if fix is not None and fix.valid:
+            est.update(fix.pos_ne_m, measurement_covariance(fix.cov_ne_m2, fix.range_m, conf, cfg.estimator), t)
+        state = VehicleState(tuple(veh.pos), veh.yaw, -veh.pos[2], (0.0, 0.0), veh.gimbal)
+        if act.output in (Output.FOLLOW, Output.COAST) and est.initialised:
+            e = est.predicted(t + cfg.estimator.command_latency_s)
+            cmd = ctl.step(state, e.pos_ne_m, e.vel_ne_mps, DT,
+                           bearing_ned_rad=fix.bearing_ned_rad if act.output is Output.FOLLOW and fix else math.nan,
+                           elevation_ned_rad=fix.elevation_ned_rad if act.output is Output.FOLLOW and fix else math.nan)
+        elif act.output is Output.HOVER:
+            cmd = ctl.hold(state, DT)
+        else:
+            cmd = None
+        if cmd is not None:
+            veh.cmd_vel = np.array([cmd.vn_mps, cmd.ve_mps, cmd.vd_mps])
+            veh.cmd_yaw_rate = cmd.yaw_rate_rads
+            if math.isfinite(cmd.gimbal_pitch_rad):
+                veh.cmd_gimbal = cmd.gimbal_pitch_rad
+            lim = cfg.limits
+            limits_ok &= cmd.horizontal_speed_mps <= lim.max_horizontal_speed_mps + 1e-9
+            limits_ok &= abs(cmd.yaw_rate_rads) <= lim.max_yaw_rate_rads + 1e-9
+        if machine.mode is Mode.FOLLOW and t > 8.0:
+            dist_err.append(float(np.hypot(*(truth - veh.pos[:2]))) - cfg.control.follow_distance_m)
+            seen.append(box is not None or occluded)
+            if box is not None:
+                centre_err.append(math.hypot(box.cx - intr.cx, box.cy - intr.cy))
+        veh.step(DT)
+        t += DT
+
+    assert Mode.ENGAGE in modes and modes[-1] is Mode.FOLLOW
+    # the short occlusion is coasted through, the long one held and re-acquired
+    assert Mode.COAST in modes and Mode.HOLD in modes and Mode.REACQUIRE in modes
+    assert Mode.LOST not in modes
+    assert limits_ok
+    assert np.mean(seen) == 1.0
+    dist_err = np.abs(dist_err)
+    assert np.mean(dist_err <= 2.0) >= 0.95, np.percentile(dist_err, [50, 95, 100])
+    assert np.median(centre_err) <= 0.10 * intr.width_px, np.median(centre_err)
