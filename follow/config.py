@@ -367,6 +367,10 @@ class StateParams(_Validated):
         3, "healthy frames in a row, near the prediction, to resume after a hold",
         unit="frames", lo=1, hi=1000,
     )
+    reacquire_radius_m: float = _param(
+        5.0, "a measurement this close to the predicted position counts as the same target even "
+        "outside the Mahalanobis gate (re-acquisition after a long hold)", unit="m", lo=0.0, hi=100.0,
+    )
     engage_stream_s: float = _param(
         1.2, "setpoints streamed before OFFBOARD/GUIDED is requested", unit="s", lo=0.0, hi=10.0,
         source="PX4 needs > 1 s of >= 2 Hz stream (mavlink-reference 1.1)",

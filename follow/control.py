@@ -40,6 +40,7 @@ __all__ = [
     "limit_command",
     "FollowController",
     "wrap_pi",
+    "coast_speed_scale",
 ]
 
 _INF = math.inf
@@ -365,6 +366,13 @@ def limit_command(
 
     return replace(cmd, vn_mps=vn, ve_mps=ve, vd_mps=vd, yaw_rate_rads=yr, gimbal_pitch_rad=gp,
                    limited=tuple(dict.fromkeys(limited)))
+
+
+def coast_speed_scale(coasting_for_s: float, decay_s: float) -> float:
+    """Factor (0..1] on the horizontal speed after coasting for a while: ``exp(−t / τ)``."""
+    if not math.isfinite(coasting_for_s) or coasting_for_s <= 0.0:
+        return 1.0
+    return math.exp(-coasting_for_s / decay_s)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -39,6 +39,9 @@ __all__ = [
     "GimbalMount",
     "FixedMount",
     "AngleHistory",
+    "TimedHistory",
+    "box_from_normalised_rect",
+    "box_from_normalised_point",
     "TargetFix",
     "PositionEstimate",
     "wrap_angle",
@@ -653,47 +656,115 @@ def interpolate_angles(times_s: np.ndarray, angles_rad: np.ndarray, t_s: float) 
     return wrap_angle(out)
 
 
-class AngleHistory:
-    """A bounded history of timestamped angle tuples (e.g. roll, pitch, yaw) for look-up at a
-    frame's time. Independent of the link package: the caller appends what telemetry gives.
+class TimedHistory:
+    """A bounded history of timestamped samples of K values for look-up at a frame's time
+    (attitude, gimbal angles, position, height). Independent of the link package: the caller
+    appends what telemetry gives.
 
     Parameters
     ----------
     k : int
-        Angles per sample.
+        Values per sample.
+    wrap : bool or sequence of K bool
+        Which values are angles (rad): unwrapped before interpolation, wrapped after.
     max_samples : int
         Oldest samples are dropped beyond this.
     """
 
-    def __init__(self, k: int = 3, max_samples: int = 512) -> None:
+    def __init__(self, k: int = 3, wrap: bool | Sequence[bool] = False, max_samples: int = 512) -> None:
         if k < 1 or max_samples < 2:
-            raise GeometryError("need k >= 1 angles and room for >= 2 samples")
+            raise GeometryError("need k >= 1 values and room for >= 2 samples")
+        self._wrap = np.array([wrap] * k if isinstance(wrap, bool) else list(wrap), dtype=bool)
+        if self._wrap.shape != (k,):
+            raise GeometryError(f"wrap must be one bool or {k} bools")
         self._k = k
         self._max = max_samples
         self._t: list[float] = []
-        self._a: list[tuple[float, ...]] = []
+        self._v: list[tuple[float, ...]] = []
 
     def __len__(self) -> int:
         return len(self._t)
 
-    def append(self, t_s: float, angles_rad: Sequence[float]) -> None:
+    @property
+    def latest_s(self) -> float:
+        """Time of the newest sample (NaN when empty)."""
+        return self._t[-1] if self._t else math.nan
+
+    def append(self, t_s: float, values: Sequence[float]) -> None:
         """Add a sample; one not newer than the last is ignored (telemetry repeats)."""
-        vals = tuple(float(a) for a in angles_rad)
+        vals = tuple(float(a) for a in values)
         if len(vals) != self._k or not all(math.isfinite(v) for v in vals) or not math.isfinite(t_s):
-            raise GeometryError(f"need {self._k} finite angles and a finite time, got {t_s}, {angles_rad}")
+            raise GeometryError(f"need {self._k} finite values and a finite time, got {t_s}, {values}")
         if self._t and t_s <= self._t[-1]:
             return
         self._t.append(float(t_s))
-        self._a.append(vals)
+        self._v.append(vals)
         if len(self._t) > self._max:
-            del self._t[0], self._a[0]
+            del self._t[0], self._v[0]
 
     def at(self, t_s: float) -> tuple[np.ndarray, float]:
-        """Angles at ``t_s`` and the distance (s) from ``t_s`` to the nearest covered time
-        (0 inside the history; > 0 means the ends were held, the caller decides if that is stale).
+        """Values at ``t_s`` (shape (K,)) and the distance (s) from ``t_s`` to the covered time
+        span (0 inside it; > 0 means an end sample was held — the caller decides if that is stale).
         """
         if not self._t:
-            raise GeometryError("no attitude samples yet")
+            raise GeometryError("no samples yet")
         t = np.asarray(self._t)
+        v = np.asarray(self._v)
         gap = max(t[0] - t_s, t_s - t[-1], 0.0)
-        return interpolate_angles(t, np.asarray(self._a), t_s), float(gap)
+        out = np.empty(self._k)
+        if self._wrap.any():
+            out[self._wrap] = interpolate_angles(t, v[:, self._wrap], t_s)
+        for j in np.flatnonzero(~self._wrap):
+            out[j] = np.interp(t_s, t, v[:, j])
+        return out, float(gap)
+
+
+class AngleHistory(TimedHistory):
+    """A :class:`TimedHistory` whose values are all angles (e.g. roll, pitch, yaw)."""
+
+    def __init__(self, k: int = 3, max_samples: int = 512) -> None:
+        super().__init__(k, wrap=True, max_samples=max_samples)
+
+
+# ---------------------------------------------------------------------------------------------
+# Target selection from the ground station (MAVLink camera protocol, normalised coordinates)
+
+
+def box_from_normalised_rect(x0: float, y0: float, x1: float, y1: float, width_px: int, height_px: int):
+    """``MAV_CMD_CAMERA_TRACK_RECTANGLE``: top-left and bottom-right corners in 0..1 → ``Box``.
+
+    Raises
+    ------
+    GeometryError
+        Corners not finite, outside 0..1, or not top-left before bottom-right.
+    """
+    from tracker.base import Box  # lazily: importing the tracker package may be heavy
+
+    vals = (x0, y0, x1, y1)
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= 1.0 for v in vals):
+        raise GeometryError(f"rectangle corners must be in 0..1, got {vals}")
+    if not (x1 > x0 and y1 > y0):
+        raise GeometryError(f"rectangle must go from top-left to bottom-right, got {vals}")
+    # normalised 0 and 1 are the image's outer edges; pixel centres are on integers
+    # Normalised 0 and 1 are the image's outer edges (pixel coordinates −0.5 and W−0.5); a
+    # Box's x is the centre of its first pixel column, half a pixel inside its left edge.
+    return Box(x0 * width_px, y0 * height_px, (x1 - x0) * width_px, (y1 - y0) * height_px)
+
+
+def box_from_normalised_point(x: float, y: float, radius: float, width_px: int, height_px: int,
+                              aspect_w_over_h: float = 0.4, min_height_px: float = 24.0):
+    """``MAV_CMD_CAMERA_TRACK_POINT``: a point (0..1) and a radius (0..1 of the image width,
+    0 = one pixel) → a person-shaped ``Box`` centred on the point.
+
+    The box is ``2·radius·W`` tall (at least ``min_height_px``) and ``aspect_w_over_h`` as wide,
+    clipped to the image.
+    """
+    from tracker.base import Box  # lazily: importing the tracker package may be heavy
+
+    vals = (x, y, radius)
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) and 0.0 <= v <= 1.0 for v in vals):
+        raise GeometryError(f"point and radius must be in 0..1, got {vals}")
+    h = min(max(2.0 * radius * width_px, min_height_px), float(height_px))
+    w = max(aspect_w_over_h * h, 2.0)
+    cx, cy = x * width_px - 0.5, y * height_px - 0.5
+    return Box.from_center(cx, cy, w, h).clipped(width_px, height_px)

@@ -18,6 +18,7 @@ from follow.control import (
     PidGains,
     PidState,
     VehicleState,
+    coast_speed_scale,
     limit_command,
     pid_step,
     wrap_pi,
@@ -299,6 +300,12 @@ def test_coasting_scales_the_horizontal_speed_down():
     full = controller().step(level(), (20.0, 0.0), (0.0, 0.0), 0.05)
     slow = controller().step(level(), (20.0, 0.0), (0.0, 0.0), 0.05, speed_scale=0.25)
     assert full.vn_mps > 0 and slow.vn_mps == pytest.approx(0.25 * full.vn_mps)
+
+
+def test_coast_speed_scale_decays_from_one():
+    assert coast_speed_scale(0.0, 1.0) == 1.0 and coast_speed_scale(math.nan, 1.0) == 1.0
+    assert coast_speed_scale(1.0, 1.0) == pytest.approx(math.exp(-1.0))
+    assert coast_speed_scale(2.0, 1.0) < coast_speed_scale(1.0, 1.0)
 
 
 def test_unknown_target_gives_a_hover():

@@ -19,7 +19,10 @@ from follow.geometry import (
     GeometryError,
     GimbalMount,
     PositionEstimate,
+    TimedHistory,
     bearing_elevation,
+    box_from_normalised_point,
+    box_from_normalised_rect,
     camera_to_ned,
     fuse_estimates,
     ground_intersection,
@@ -310,3 +313,36 @@ def test_angle_history_interpolates_and_reports_the_gap():
         AngleHistory().at(0.0)
     with pytest.raises(GeometryError):
         interpolate_angles(np.array([1.0, 0.0]), np.zeros((2, 1)), 0.5)
+
+
+def test_timed_history_interpolates_positions_linearly_and_angles_across_pi():
+    hist = TimedHistory(k=2, wrap=(False, True))
+    hist.append(0.0, (10.0, math.radians(179)))
+    hist.append(1.0, (20.0, math.radians(-179)))
+    values, gap = hist.at(0.5)
+    assert values[0] == pytest.approx(15.0) and abs(values[1]) == pytest.approx(math.pi)
+    assert gap == 0.0 and hist.latest_s == 1.0
+    with pytest.raises(GeometryError):
+        TimedHistory(k=2, wrap=(True,))
+    with pytest.raises(GeometryError, match="finite"):
+        hist.append(2.0, (math.nan, 0.0))
+
+
+def test_ground_station_rectangle_becomes_a_pixel_box():
+    box = box_from_normalised_rect(0.25, 0.5, 0.75, 1.0, 640, 480)
+    assert box.as_tuple() == (160.0, 240.0, 320.0, 240.0)
+    full = box_from_normalised_rect(0.0, 0.0, 1.0, 1.0, 640, 480)
+    assert (full.cx, full.cy) == (INTR.cx, INTR.cy)
+    for bad in ((0.5, 0.5, 0.4, 0.9), (0.0, 0.0, 1.2, 1.0), (math.nan, 0.0, 1.0, 1.0)):
+        with pytest.raises(GeometryError):
+            box_from_normalised_rect(*bad, 640, 480)
+
+
+def test_ground_station_point_becomes_a_person_shaped_box_around_it():
+    box = box_from_normalised_point(0.5, 0.5, 0.1, 640, 480)
+    assert (box.cx, box.cy) == pytest.approx((INTR.cx, INTR.cy))
+    assert box.h == pytest.approx(128.0) and box.w == pytest.approx(0.4 * 128.0)
+    tiny = box_from_normalised_point(0.5, 0.5, 0.0, 640, 480)
+    assert tiny.h == 24.0
+    with pytest.raises(GeometryError):
+        box_from_normalised_point(0.5, 1.5, 0.1, 640, 480)

@@ -110,7 +110,7 @@ def test_pure_core_keeps_a_walking_person_framed_at_the_set_distance():
             if fix.valid:
                 conf = 0.9
                 rm = measurement_covariance(fix.cov_ne_m2, fix.range_m, conf, cfg.estimator)
-                near = est.is_consistent(fix.pos_ne_m, rm, t, radius_m=5.0)
+                near = est.is_consistent(fix.pos_ne_m, rm, t, radius_m=cfg.state.reacquire_radius_m)
         # the fake autopilot enters our mode 0.3 s after the request
         if not veh.mode_active and t - veh.mode_request_at >= 0.3:
             veh.mode_active = True
