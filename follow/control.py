@@ -471,6 +471,8 @@ class FollowController:
             tv = np.zeros(2)
         rel = tp - np.array([pn, pe])
         dist = float(np.hypot(rel[0], rel[1]))
+        if not math.isfinite(dist):
+            return self.hold(vehicle, dt_s)  # numbers too large to mean anything
         if dist > 0.05:
             u = rel / dist
         else:

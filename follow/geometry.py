@@ -10,9 +10,10 @@ are valid (:func:`locate_target`):
 
 * **ground**: the ray through the bottom centre of the box (the feet) meets flat ground at the
   vehicle's height above ground. Invalid when that ray is near or above the horizon.
-* **size**: the slant range from the box height and an assumed person height,
-  ``r = H cos δ / θ`` (θ the angle the box subtends, δ the depression of the centre ray: a
-  standing person seen from above is foreshortened by cos δ).
+* **size**: the horizontal distance at which an upright person of assumed height H spans the
+  box's top and bottom rays, ``d = H / (tan δ_bottom − tan δ_top)`` (δ the rays' depressions
+  below the horizon). Exact for a vertical person at any view angle, and independent of the
+  height above ground.
 
 Each estimate comes with a 2×2 covariance (along and across the line of sight); they are fused
 by inverse-variance (information) weighting. The camera is assumed to sit at the vehicle's
@@ -437,14 +438,25 @@ def ground_intersection(
     return PositionEstimate(True, offset, _los_covariance(az, max(along, 1e-6), across), d)
 
 
-def range_from_box_height(subtended_rad: float, person_height_m: float, depression_rad: float) -> float:
-    """Slant range (m) to a standing person of height H subtending θ, seen δ below the horizon.
+def range_from_box_height(depression_top_rad: float, depression_bottom_rad: float,
+                          person_height_m: float) -> float:
+    """Horizontal distance (m) at which an upright person of height H spans the top and bottom
+    rays of the box: ``d = H / (tan δ_bottom − tan δ_top)``, δ the depressions below the
+    horizon (negative above it).
 
-    ``r = H cos δ / θ`` (small-angle; the person's vertical extent is foreshortened by cos δ).
+    Raises
+    ------
+    GeometryError
+        If the bottom ray is not below the top ray, or a ray is vertical.
     """
-    if not subtended_rad > 0.0:
-        raise GeometryError(f"subtended angle must be positive, got {subtended_rad!r}")
-    return person_height_m * math.cos(depression_rad) / subtended_rad
+    lim = math.radians(89.9)
+    if not (abs(depression_top_rad) < lim and abs(depression_bottom_rad) < lim):
+        raise GeometryError("a vertical ray cannot measure a person's height")
+    span = math.tan(depression_bottom_rad) - math.tan(depression_top_rad)
+    if not span > 0.0:
+        raise GeometryError(f"the box's bottom ray must be below its top ray "
+                            f"(depressions {depression_bottom_rad!r} ≤ {depression_top_rad!r})")
+    return person_height_m / span
 
 
 def fuse_estimates(estimates: Sequence[PositionEstimate]) -> PositionEstimate:
@@ -586,17 +598,25 @@ def locate_target(
     elif h < params.min_box_height_px:
         size = _invalid(f"box {h:.1f} px tall, needs {params.min_box_height_px:g}")
     else:
-        theta = math.acos(float(np.clip(ray_top @ ray_bot, -1.0, 1.0)))
-        slant = range_from_box_height(theta, params.person_height_m, max(-el_c, 0.0))
-        horiz = slant * math.cos(el_c)
-        if horiz > params.max_range_m:
-            size = _invalid(f"size range {horiz:.0f} m beyond {params.max_range_m:.0f} m")
+        dep_top = -bearing_elevation(ray_top)[1]
+        dep_bot = -bearing_elevation(ray_bot)[1]
+        span = math.tan(dep_bot) - math.tan(dep_top)
+        lim = math.radians(85.0)
+        if abs(dep_top) > lim or abs(dep_bot) > lim or span <= 0.0:
+            size = _invalid("camera looks too steeply for a height measurement")
         else:
-            rel = math.hypot(params.person_height_std_frac, params.box_std_px * math.sqrt(2.0) / h)
-            along = max(horiz * rel, 1e-6)
-            across = max(slant * angle_std, 1e-6)
-            offset = horiz * np.array([math.cos(az_c), math.sin(az_c)])
-            size = PositionEstimate(True, offset, _los_covariance(az_c, along, across), horiz)
+            horiz = params.person_height_m / span
+            if horiz > params.max_range_m:
+                size = _invalid(f"size range {horiz:.0f} m beyond {params.max_range_m:.0f} m")
+            else:
+                # σ_d/d = hypot(σ_H/H, σ_span/span), σ_span from the two edges' angle errors
+                span_std = angle_std * math.hypot(1.0 / math.cos(dep_top) ** 2, 1.0 / math.cos(dep_bot) ** 2)
+                rel = math.hypot(params.person_height_std_frac, span_std / span)
+                slant = horiz / max(math.cos(el_c), 1e-6)
+                along = max(horiz * rel, 1e-6)
+                across = max(slant * angle_std, 1e-6)
+                offset = horiz * np.array([math.cos(az_c), math.sin(az_c)])
+                size = PositionEstimate(True, offset, _los_covariance(az_c, along, across), horiz)
 
     fused = fuse_estimates([ground, size])
     if ground.valid and size.valid:

@@ -135,7 +135,7 @@ documents = st.one_of(
 
 
 @given(documents)
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400, deadline=None, derandomize=True)
 def test_fuzzed_documents_give_a_config_or_a_config_error(doc):
     try:
         cfg = config_from_dict(doc)
@@ -146,7 +146,7 @@ def test_fuzzed_documents_give_a_config_or_a_config_error(doc):
 
 
 @given(st.text(max_size=200))
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)
 def test_fuzzed_text_gives_a_config_or_a_config_error(text):
     try:
         loads_config(text)

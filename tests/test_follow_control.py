@@ -125,7 +125,7 @@ def test_non_finite_inputs_raise_control_error():
     st.floats(0, 10), st.floats(0, 10), st.floats(0, 10), st.floats(0.01, 100), st.floats(0.01, 50),
     st.booleans(),
 )
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 def test_pid_output_never_leaves_its_limits(steps, kp, ki, kd, out_max, rate, wrap):
     g = PidGains(kp, ki, kd, -out_max, out_max, rate_limit=rate, wrap=wrap)
     pid = Pid(g)
@@ -187,7 +187,7 @@ commands = st.builds(FollowCommand, anyfloat, anyfloat, anyfloat, anyfloat, anyf
 
 
 @given(commands, vehicle_states, st.one_of(st.none(), commands), st.one_of(anyfloat, st.floats(0.001, 1.0)))
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=400, deadline=None, derandomize=True)
 def test_no_limited_command_ever_exceeds_a_limit(cmd, vehicle, prev, dt):
     """Property: whatever the raw command, vehicle state, history and dt, the output obeys every
     hard limit (speed, climb, descent, yaw rate, gimbal range, height floor/ceiling, radius)."""
@@ -198,7 +198,7 @@ def test_no_limited_command_ever_exceeds_a_limit(cmd, vehicle, prev, dt):
 
 
 @given(st.floats(0.0, 20.0), st.floats(1.0, 100.0), st.floats(0.0, 360.0), st.floats(0.5, 10.0))
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True)
 def test_limits_hold_for_any_configured_limit_values(vmax, radius, yaw_deg, climb):
     lim = LimitParams(max_horizontal_speed_mps=vmax, max_radius_m=radius,
                       max_yaw_rate_rads=math.radians(max(yaw_deg, 1.0)), max_climb_rate_mps=climb)
@@ -320,7 +320,7 @@ def test_unknown_target_gives_a_hover():
     st.lists(st.floats(-0.1, 1.0), min_size=1, max_size=10),
     anyfloat, anyfloat, st.floats(-1, 2),
 )
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 def test_follow_controller_output_always_within_limits(vehicle, tpos, tvel, dts, bearing, elev, scale):
     assume(math.isfinite(vehicle.yaw_rad))
     c = controller()

@@ -30,6 +30,7 @@ from follow.geometry import (
     interpolate_angles,
     locate_target,
     pixel_to_ray,
+    range_from_box_height,
     ray_to_pixel,
     rot_zyx,
     wrap_angle,
@@ -63,7 +64,7 @@ def test_intrinsics_from_fov_put_the_image_edge_at_half_the_fov():
 
 
 @given(st.floats(0, 639), st.floats(0, 479))
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 def test_pixel_ray_pixel_round_trip_with_and_without_distortion(u, v):
     for intr in (INTR, DISTORTED):
         ray = pixel_to_ray(intr, u, v)
@@ -121,7 +122,7 @@ def test_missing_calibration_file_names_it(tmp_path):
 
 
 @given(angle, st.floats(-1.5, 1.5), angle)
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, derandomize=True)
 def test_rot_zyx_is_a_rotation(roll, pitch, yaw):
     r = rot_zyx(roll, pitch, yaw)
     assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
@@ -171,7 +172,7 @@ def test_non_finite_angles_are_refused():
     st.floats(-40, 40), st.floats(-40, 40), st.floats(3, 40), angle,
     st.floats(-0.2, 0.2), st.floats(-0.2, 0.2), st.booleans(),
 )
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=80, deadline=None, derandomize=True)
 def test_ground_intersection_inverts_the_projection_of_the_feet(dn, de, h, yaw, roll, pitch, stab):
     """Given a camera aimed at a person on flat ground, when the feet are projected and located
     again, then the ground estimate lands on the feet (exactly) and the size estimate nearby."""
@@ -202,8 +203,9 @@ def test_ground_intersection_inverts_the_projection_of_the_feet(dn, de, h, yaw, 
     assert fix.ground.valid
     assert np.allclose(fix.ground.offset_ne_m, [dn, de], atol=1e-6 * max(1.0, math.hypot(dn, de)))
     if fix.size.valid:
-        # H cos δ / θ is a small-angle approximation: a few per cent at these views
-        assert fix.size.range_m == pytest.approx(math.hypot(dn, de), rel=0.05)
+        # exact for a person on the centre column; off it the box's centre column is not the
+        # person's (a vertical line leans in a pitched image): well under a per cent here
+        assert fix.size.range_m == pytest.approx(math.hypot(dn, de), rel=0.01)
     assert fix.valid and fix.method in ("fused", "ground")
     assert np.allclose(fix.pos_ne_m, [10.0 + dn, -5.0 + de], rtol=0.05, atol=0.3)
 
@@ -251,6 +253,16 @@ def test_box_cut_by_the_bottom_edge_gives_no_estimate_of_either_kind():
     fix = locate_target(Box(300, 400, 30, 80), INTR, r, (0.0, 0.0), 8.0, GeometryParams())
     assert not fix.valid and fix.method == "none"
     assert "bottom edge" in fix.ground.why
+
+
+def test_range_from_box_height_is_exact_for_an_upright_person():
+    # camera 10 m up, person 6 m away: feet 59.04° and head 53.97° below the horizon
+    dep_b, dep_t = math.atan2(10.0, 6.0), math.atan2(10.0 - 1.75, 6.0)
+    assert range_from_box_height(dep_t, dep_b, 1.75) == pytest.approx(6.0)
+    with pytest.raises(GeometryError, match="below"):
+        range_from_box_height(dep_b, dep_t, 1.75)
+    with pytest.raises(GeometryError, match="vertical"):
+        range_from_box_height(0.1, math.pi / 2, 1.75)
 
 
 def test_fusion_is_inverse_variance_weighting():

@@ -224,7 +224,7 @@ def run_sequence(params, steps, start):
 
 
 @given(params_strategy, st.lists(inputs_strategy, max_size=60), starts)
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 def test_never_retakes_control_after_override_or_link_loss(params, steps, start):
     """After PILOT_OVERRIDE or LINK_LOST nothing is commanded and no mode is requested until the
     user explicitly selects a target or engages again."""
@@ -241,7 +241,7 @@ def test_never_retakes_control_after_override_or_link_loss(params, steps, start)
 
 
 @given(params_strategy, st.lists(inputs_strategy, max_size=60), starts)
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)
 def test_safety_invariants_on_any_input_sequence(params, steps, start):
     engagements = 1 if start.mode is Mode.ENGAGE else 0
     requests = 0 if math.isnan(start.requested_s) else 1
@@ -263,7 +263,7 @@ def test_safety_invariants_on_any_input_sequence(params, steps, start):
 
 
 @given(st.floats(0.01, 0.5), st.floats(0.0, 0.49))
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=50, deadline=None, derandomize=True)
 def test_holds_within_the_coast_timeout_once_the_target_is_lost(tick, conf):
     """From FOLLOW, with the target lost (tracker unsure) and nothing else happening, the output
     is HOVER no later than one tick after the coast timeout."""
