@@ -298,8 +298,11 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                 return _fresh(Mode.FOLLOW, now), Actions(
                     output=Output.FOLLOW, reset_estimator=True, reset_controller=True,
                     statustext="follow: target re-acquired", reason="re-acquired")
+            # From LOST (action 'hold') the hold timeout has already run out: a failed
+            # re-acquisition starts a new hold window rather than re-entering LOST at once.
+            since = now if mode is Mode.LOST else hold_since
             return _fresh(Mode.REACQUIRE, now, healthy_frames=1, needed_frames=params.reacquire_frames,
-                          hold_since_s=hold_since), Actions(output=Output.HOVER, reason="target seen near the prediction")
+                          hold_since_s=since), Actions(output=Output.HOVER, reason="target seen near the prediction")
         return state, Actions(output=Output.HOVER, reason="holding" if mode is Mode.HOLD else "lost: holding")
 
     # LOST after a hand-over, PILOT_OVERRIDE, LINK_LOST: wait for the user; command nothing.

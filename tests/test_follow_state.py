@@ -181,6 +181,14 @@ def test_reacquisition_resets_the_estimator_and_counts_the_hold_from_its_start()
     assert s.mode is Mode.FOLLOW and a.reset_estimator and a.output is Output.FOLLOW
 
 
+def test_target_found_again_long_after_the_lost_action_hold_is_followed_again():
+    s = MachineState(Mode.LOST, 50.0, hold_since_s=38.0)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    for k in range(P.reacquire_frames):
+        s, a = transition(s, Inputs(100.0 + 0.05 * k, track_confidence=0.9, **live), P)
+    assert s.mode is Mode.FOLLOW and a.reset_estimator
+
+
 def test_stop_while_following_hands_the_vehicle_to_loiter():
     s, a = transition(MachineState(Mode.FOLLOW), Inputs(1.0, UserCommand.STOP, 0.9, True, 0.1, True, True), P)
     assert s.mode is Mode.IDLE and a.release and a.request_mode == "loiter" and a.stop_tracker
@@ -277,3 +285,28 @@ def test_holds_within_the_coast_timeout_once_the_target_is_lost(tick, conf):
             assert a.output is Output.HOVER, (t, s.mode)
         else:
             assert a.output in (Output.COAST, Output.HOVER)
+
+
+@given(st.floats(0.0, 40.0), st.sampled_from(["hold", "rtl"]), st.floats(0.02, 0.2))
+@settings(max_examples=80, deadline=None, derandomize=True)
+def test_target_back_after_any_loss_is_followed_again_unless_handed_over(loss_s, action, tick):
+    """Given FOLLOW, when the target is lost for loss_s and then seen steadily for 1 s, then the
+    machine follows again — unless the loss outlasted coast + hold and the lost action handed the
+    vehicle to the autopilot."""
+    params = replace(P, lost_action=action)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    s, t = MachineState(Mode.FOLLOW, 0.0), 0.0
+    while t < loss_s:
+        t += tick
+        s, _ = transition(s, Inputs(t, track_confidence=0.0, **live), params)
+    handed_over = s.mode is Mode.LOST and action == "rtl"
+    end = t + 1.0
+    while t < end:
+        t += tick
+        s, a = transition(s, Inputs(t, track_confidence=0.9, **{**live, "follow_mode_active": not handed_over}),
+                          params)
+    if handed_over:
+        assert s.mode is Mode.LOST and a.output is Output.NONE
+        assert loss_s >= P.coast_timeout_s + P.hold_timeout_s - tick
+    else:
+        assert s.mode is Mode.FOLLOW and a.output is Output.FOLLOW
