@@ -507,7 +507,8 @@ class FollowController:
                 current = self.prev.gimbal_pitch_rad
             if math.isfinite(aim_el) and math.isfinite(current):
                 rate = self.gimbal.step(aim_el, current, dt_s)
-                gimbal = current + rate * (dt_s if math.isfinite(dt_s) and dt_s > 0 else 0.0)
+                step_s = min(dt_s, c.max_dt_s) if math.isfinite(dt_s) and dt_s > 0 else 0.0
+                gimbal = current + rate * step_s
             elif math.isfinite(aim_el):
                 gimbal = aim_el
         terms = {"yaw": self.yaw.terms, "distance": self.distance.terms,

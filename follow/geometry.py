@@ -30,8 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from follow.config import ConfigError, GeometryParams
-from follow.config import _toml_module as _toml_module
+from follow.config import ConfigError, GeometryParams, _toml_module
 
 __all__ = [
     "GeometryError",
@@ -49,6 +48,7 @@ __all__ = [
     "rot_zyx",
     "OPTICAL_TO_MOUNT",
     "camera_to_ned",
+    "mount_from_params",
     "pixel_to_ray",
     "ray_to_pixel",
     "bearing_elevation",
@@ -172,6 +172,13 @@ class CameraIntrinsics:
             (float(data["cx"]) + 0.5) * sx - 0.5, (float(data["cy"]) + 0.5) * sy - 0.5,
             dist,  # type: ignore[arg-type]
         )
+
+    @classmethod
+    def from_params(cls, params: GeometryParams, width_px: int, height_px: int) -> CameraIntrinsics:
+        """The calibration file named in ``params`` if any, else a pinhole from ``hfov_rad``."""
+        if params.calibration_file:
+            return cls.from_file(params.calibration_file, width_px, height_px)
+        return cls.from_fov(width_px, height_px, params.hfov_rad)
 
     @property
     def matrix(self) -> np.ndarray:
@@ -308,6 +315,17 @@ class FixedMount:
     pitch_rad: float
     yaw_rad: float = 0.0
     roll_rad: float = 0.0
+
+
+def mount_from_params(params: GeometryParams, gimbal_pitch_rad: float = math.nan,
+                      gimbal_yaw_rad: float = 0.0) -> GimbalMount | FixedMount:
+    """The camera mount at a frame's time: the configured fixed mount, or the gimbal at the
+    given angles (from telemetry; NaN pitch raises, a gimbal's angles must be known)."""
+    if params.mount == "fixed":
+        return FixedMount(params.fixed_pitch_rad, params.fixed_yaw_rad)
+    if not (math.isfinite(gimbal_pitch_rad) and math.isfinite(gimbal_yaw_rad)):
+        raise GeometryError("gimbal mount: the gimbal's pitch and yaw at the frame's time are unknown")
+    return GimbalMount(gimbal_pitch_rad, gimbal_yaw_rad, stabilised=params.gimbal_stabilised)
 
 
 def rot_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:

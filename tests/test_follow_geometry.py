@@ -29,6 +29,7 @@ from follow.geometry import (
     image_errors,
     interpolate_angles,
     locate_target,
+    mount_from_params,
     pixel_to_ray,
     range_from_box_height,
     ray_to_pixel,
@@ -358,3 +359,16 @@ def test_ground_station_point_becomes_a_person_shaped_box_around_it():
     assert tiny.h == 24.0
     with pytest.raises(GeometryError):
         box_from_normalised_point(0.5, 1.5, 0.1, 640, 480)
+
+
+def test_intrinsics_and_mount_from_the_configuration(tmp_path):
+    assert CameraIntrinsics.from_params(GeometryParams(), 640, 480) == INTR
+    cal = tmp_path / "cam.json"
+    cal.write_text(json.dumps({"fx": 500, "fy": 500, "cx": 320, "cy": 240}))
+    assert CameraIntrinsics.from_params(GeometryParams(calibration_file=str(cal)), 640, 480).fx == 500
+    fixed = mount_from_params(GeometryParams(mount="fixed", fixed_pitch_rad=-0.3))
+    assert isinstance(fixed, FixedMount) and fixed.pitch_rad == -0.3
+    gimbal = mount_from_params(GeometryParams(gimbal_stabilised=False), -0.5, 0.1)
+    assert gimbal == GimbalMount(-0.5, 0.1, stabilised=False)
+    with pytest.raises(GeometryError, match="unknown"):
+        mount_from_params(GeometryParams())
