@@ -154,7 +154,10 @@ class StatusWriter:
     def __init__(self, path: str | pathlib.Path, fsync: bool = False) -> None:
         self.path = pathlib.Path(path)
         self._fsync = fsync
-        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        except OSError as exc:
+            raise StatusLogError(f"cannot open status log {self.path}: {exc.strerror}") from exc
         self._cut_torn_tail()
         self.lines_written = 0
 

@@ -82,6 +82,25 @@ def test_unknown_keys_from_a_newer_writer_are_ignored():
         StatusRecord.from_dict({"frame_index": 1})
 
 
+def test_pid_terms_enums_and_numpy_values_are_written_as_plain_json(tmp_path):
+    from follow.control import PidTerms
+    from follow.state import Mode
+
+    rec = StatusRecord(t_s=1.0, pid={"yaw": PidTerms(0.1, 0.0, -0.2, -0.1, False, 0.05)},
+                       state=Mode.FOLLOW, est_pos_ne_m=np.array([1.0, 2.0]), confidence=np.float32(0.5))
+    path = tmp_path / "s.jsonl"
+    with StatusWriter(path) as w:
+        w.write(rec)
+    back = read_status(path).records[0]
+    assert back.pid["yaw"]["d"] == -0.2 and back.state == "follow"
+    assert back.est_pos_ne_m == (1.0, 2.0) and back.confidence == 0.5
+
+
+def test_unwritable_log_path_is_a_status_log_error(tmp_path):
+    with pytest.raises(StatusLogError, match="cannot open"):
+        StatusWriter(tmp_path / "no" / "such" / "dir" / "s.jsonl")
+
+
 def test_writer_refuses_after_close(tmp_path):
     w = StatusWriter(tmp_path / "s.jsonl")
     w.close()
