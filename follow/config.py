@@ -367,6 +367,10 @@ class StateParams(_Validated):
         3, "healthy frames in a row, near the prediction, to resume after a hold",
         unit="frames", lo=1, hi=1000,
     )
+    frame_timeout_s: float = _param(
+        0.5, "no processed frame for this long counts as losing the target (video stall)",
+        unit="s", lo=0.05, hi=10.0, source="mavlink-reference 9.3: video pipeline stall = target loss",
+    )
     reacquire_radius_m: float = _param(
         5.0, "a measurement this close to the predicted position counts as the same target even "
         "outside the Mahalanobis gate (re-acquisition after a long hold)", unit="m", lo=0.0, hi=100.0,

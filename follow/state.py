@@ -22,7 +22,11 @@ tested exhaustively and replayed from a log.
     any state ──stop (user or ground station STOP_TRACKING)──► IDLE
 
 Safe defaults: an unknown confidence is "not tracked"; unknown telemetry age is "link lost";
-a mode switch is requested only in ENGAGE and only once per engagement.
+no processed frame for ``frame_timeout_s`` is "not tracked" (video stall); a mode switch is
+requested only in ENGAGE and only once per engagement.
+
+Call it on every tick of the application (per processed frame, and on a timer when frames
+stall, so that a dead camera still leads to COAST and HOLD); ``new_frame`` tells the two apart.
 """
 
 from __future__ import annotations
@@ -89,10 +93,16 @@ class Inputs:
         The tick's time (s, injected clock).
     command : UserCommand
     track_confidence : float
-        The tracker's confidence this tick (0..1); NaN when there is no result (no frame, no
-        target, tracker stopped).
+        The tracker's confidence for the latest processed frame (0..1); NaN when there is no
+        result (no target, tracker stopped).
     near_prediction : bool
-        The measurement agrees with the estimator's prediction (gate or re-acquisition radius).
+        That measurement agrees with the estimator's prediction (gate or re-acquisition radius).
+    new_frame : bool
+        A frame was processed since the previous tick (only new frames count toward CONFIRM
+        and REACQUIRE; ticks between frames keep the counts).
+    frame_age_s : float
+        Time since the latest processed frame (s); beyond ``frame_timeout_s`` the target
+        counts as lost (video stall). NaN: no frame yet.
     telemetry_age_s : float
         Age of the newest vehicle telemetry (s); NaN or inf when none.
     follow_mode_active : bool
@@ -111,6 +121,8 @@ class Inputs:
     follow_mode_active: bool = False
     airborne: bool = False
     estimate_valid: bool = True
+    new_frame: bool = True
+    frame_age_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -179,7 +191,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
     now = inp.now_s
     mode = state.mode
     conf = inp.track_confidence
-    healthy = math.isfinite(conf) and conf >= params.confidence_threshold
+    fresh = math.isfinite(inp.frame_age_s) and inp.frame_age_s <= params.frame_timeout_s
+    healthy = fresh and math.isfinite(conf) and conf >= params.confidence_threshold
     good = healthy and inp.near_prediction
     age = inp.telemetry_age_s
     link_ok = math.isfinite(age) and age <= params.link_timeout_s
@@ -235,7 +248,10 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         return state, Actions(reason="idle")
 
     if mode is Mode.CONFIRM:
-        n = state.healthy_frames + 1 if healthy else 0
+        if not inp.new_frame and fresh:
+            n = state.healthy_frames  # between frames: nothing new to count
+        else:
+            n = state.healthy_frames + 1 if healthy else 0
         needed = state.needed_frames or params.confirm_frames
         if n >= needed:
             if not inp.airborne:
@@ -267,7 +283,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
     if mode is Mode.FOLLOW:
         if good:
             return state, Actions(output=Output.FOLLOW, reason="following")
-        why = "not near the prediction" if healthy else "tracker unsure or no result"
+        why = ("not near the prediction" if healthy else
+               f"no frame for {inp.frame_age_s:.2f} s" if not fresh else "tracker unsure or no result")
         return _fresh(Mode.COAST, now), Actions(output=Output.COAST, reason=f"coasting: {why}")
 
     if mode is Mode.COAST:
@@ -284,6 +301,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         if mode is not Mode.LOST and now - hold_since >= params.hold_timeout_s:
             return _lost(now, hold_since, params)
         if mode is Mode.REACQUIRE:
+            if not inp.new_frame and fresh:
+                return state, Actions(output=Output.HOVER, reason="re-acquiring (between frames)")
             if not good:
                 return _fresh(Mode.HOLD, now, hold_since_s=hold_since), Actions(
                     output=Output.HOVER, reason="re-acquisition failed: holding")
@@ -293,7 +312,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                     output=Output.FOLLOW, reset_estimator=True, reset_controller=True,
                     statustext="follow: target re-acquired", reason=f"re-acquired after {n} frames")
             return replace(state, healthy_frames=n), Actions(output=Output.HOVER, reason="re-acquiring")
-        if good:
+        if good and inp.new_frame:
             if params.reacquire_frames <= 1:
                 return _fresh(Mode.FOLLOW, now), Actions(
                     output=Output.FOLLOW, reset_estimator=True, reset_controller=True,

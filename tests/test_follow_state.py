@@ -61,11 +61,12 @@ def event_inputs(state_name: str, event: str) -> Inputs:
         "mode_active": replace(base, follow_mode_active=True),
         "landed": replace(base, airborne=False),
         "timeout": replace(base, now_s=NOW + 1000.0, track_confidence=0.1),
+        "stalled": replace(base, new_frame=False, frame_age_s=2.0),
     }[event]
 
 
 EVENTS = ["good", "unsure", "no_result", "far", "select", "engage", "stop", "link_lost",
-          "mode_lost", "mode_active", "landed", "timeout"]
+          "mode_lost", "mode_active", "landed", "timeout", "stalled"]
 
 # Expected next mode for every (state, event) ------------------------------------------------
 # (every event but "unsure", "no_result", "far" and "timeout" comes with a good frame, so an
@@ -73,18 +74,18 @@ EVENTS = ["good", "unsure", "no_result", "far", "select", "engage", "stop", "lin
 C, E, F, CO, H, R, L, I, PO, LL = ("CONFIRM", "ENGAGE", "FOLLOW", "COAST", "HOLD", "REACQUIRE",
                                    "LOST", "IDLE", "PILOT_OVERRIDE", "LINK_LOST")
 TABLE = {
-    #                 good unsure none far  select engage stop link_lost mode_lost mode_active landed timeout
-    "IDLE":           [I,   I,    I,   I,   C,     I,     I,   I,        I,        I,          I,     I],
-    "CONFIRM":        [E,   C,    C,   E,   C,     E,     I,   C,        E,        E,          C,     C],
-    "ENGAGE":         [E,   E,    E,   E,   C,     E,     I,   LL,       E,        F,          PO,    I],
-    "FOLLOW":         [F,   CO,   CO,  CO,  R,     F,     I,   LL,       PO,       F,          PO,    CO],
-    "COAST":          [F,   CO,   CO,  CO,  R,     F,    I,   LL,       PO,       F,          PO,    H],
-    "HOLD":           [R,   H,    H,   H,   R,     R,     I,   LL,       PO,       R,          PO,    L],
-    "REACQUIRE":      [F,   H,    H,   H,   R,     F,     I,   LL,       PO,       F,          PO,    L],
-    "LOST_HOLD":      [R,   L,    L,   L,   R,     R,     I,   LL,       PO,       R,          PO,    L],
-    "LOST_RTL":       [L,   L,    L,   L,   C,     C,     I,   L,        L,        L,          L,     L],
-    "PILOT_OVERRIDE": [PO,  PO,   PO,  PO,  C,     C,     I,   PO,       PO,       PO,         PO,    PO],
-    "LINK_LOST":      [LL,  LL,   LL,  LL,  C,     C,     I,   LL,       LL,       LL,         LL,    LL],
+    #                 good unsure none far select engage stop link_lost mode_lost mode_active landed timeout stalled
+    "IDLE":           [I,   I,     I,   I,  C,     I,     I,   I,        I,        I,          I,     I,      I],
+    "CONFIRM":        [E,   C,     C,   E,  C,     E,     I,   C,        E,        E,          C,     C,      C],
+    "ENGAGE":         [E,   E,     E,   E,  C,     E,     I,   LL,       E,        F,          PO,    I,      E],
+    "FOLLOW":         [F,   CO,    CO,  CO, R,     F,     I,   LL,       PO,       F,          PO,    CO,     CO],
+    "COAST":          [F,   CO,    CO,  CO, R,     F,     I,   LL,       PO,       F,          PO,    H,      CO],
+    "HOLD":           [R,   H,     H,   H,  R,     R,     I,   LL,       PO,       R,          PO,    L,      H],
+    "REACQUIRE":      [F,   H,     H,   H,  R,     F,     I,   LL,       PO,       F,          PO,    L,      H],
+    "LOST_HOLD":      [R,   L,     L,   L,  R,     R,     I,   LL,       PO,       R,          PO,    L,      L],
+    "LOST_RTL":       [L,   L,     L,   L,  C,     C,     I,   L,        L,        L,          L,     L,      L],
+    "PILOT_OVERRIDE": [PO,  PO,    PO,  PO, C,     C,     I,   PO,       PO,       PO,         PO,    PO,     PO],
+    "LINK_LOST":      [LL,  LL,    LL,  LL, C,     C,     I,   LL,       LL,       LL,         LL,    LL,     LL],
 }
 CASES = [(s, e, TABLE[s][i]) for s in TABLE for i, e in enumerate(EVENTS)]
 
@@ -110,6 +111,20 @@ def test_every_state_event_pair_has_the_defined_outcome(state_name, event, expec
         assert state.mode is Mode.ENGAGE and new.mode is Mode.ENGAGE
     if new.mode is Mode.FOLLOW and state.mode is not Mode.ENGAGE:
         assert actions.output is Output.FOLLOW
+
+
+def test_ticks_between_frames_neither_count_nor_break_confirmation():
+    s = MachineState(Mode.CONFIRM, 0.0, healthy_frames=4, needed_frames=10)
+    s, _ = transition(s, Inputs(1.0, track_confidence=0.9, new_frame=False, frame_age_s=0.02), P)
+    assert s.healthy_frames == 4
+    s, _ = transition(s, Inputs(1.0, track_confidence=0.9, new_frame=True, frame_age_s=0.0), P)
+    assert s.healthy_frames == 5
+    follow = MachineState(Mode.FOLLOW, 0.0)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    s, a = transition(follow, Inputs(1.0, track_confidence=0.9, new_frame=False, frame_age_s=0.03, **live), P)
+    assert s.mode is Mode.FOLLOW and a.output is Output.FOLLOW
+    s, a = transition(follow, Inputs(1.0, track_confidence=0.9, new_frame=False, frame_age_s=0.8, **live), P)
+    assert s.mode is Mode.COAST and "no frame" in a.reason
 
 
 def test_confirm_needs_n_consecutive_healthy_frames():
@@ -207,13 +222,15 @@ def test_tracking_status_for_the_ground_station():
 # Invariants over random input sequences -----------------------------------------------------
 
 inputs_strategy = st.builds(
-    lambda dt, cmd, conf, near, age, active, air, est: (dt, Inputs(0.0, cmd, conf, near, age, active, air, est)),
+    lambda dt, cmd, conf, near, age, active, air, est, new, frame_age: (
+        dt, Inputs(0.0, cmd, conf, near, age, active, air, est, new, frame_age)),
     st.floats(0.0, 3.0),
     st.sampled_from(list(UserCommand)),
     st.one_of(st.just(math.nan), st.floats(0.0, 1.0)),
     st.booleans(),
     st.one_of(st.just(math.nan), st.just(math.inf), st.floats(0.0, 3.0)),
-    st.booleans(), st.booleans(), st.booleans(),
+    st.booleans(), st.booleans(), st.booleans(), st.booleans(),
+    st.one_of(st.just(math.nan), st.floats(0.0, 2.0)),
 )
 params_strategy = st.sampled_from([P, P_RTL, replace(P, lost_action="land"), replace(P, lost_action="loiter"),
                                    replace(P, reacquire_frames=1, confirm_frames=1)])
