@@ -54,6 +54,8 @@ class StatusRecord:
     t_s: float  # the tick's time (injected clock)
     frame_index: int | None = None
     frame_time_s: float | None = None
+    new_frame: bool = False  # a frame was processed this tick
+    frame_age_s: float | None = None  # time since the latest processed frame
     # tracker
     box: Vec | None = None  # x, y, w, h (px, 0-based top-left)
     confidence: float | None = None
