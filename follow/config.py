@@ -376,11 +376,14 @@ class StateParams(_Validated):
         "outside the Mahalanobis gate (re-acquisition after a long hold)", unit="m", lo=0.0, hi=100.0,
     )
     engage_stream_s: float = _param(
-        1.2, "setpoints streamed before OFFBOARD/GUIDED is requested", unit="s", lo=0.0, hi=10.0,
-        source="PX4 needs > 1 s of >= 2 Hz stream (mavlink-reference 1.1)",
+        0.0, "hover set points streamed by the application before it asks the link for the "
+        "follow mode; 0: ask at once — the link's request_follow_mode applies PX4's stream-first "
+        "rule itself (ARCHITECTURE.md); set about 1.2 for a link that does not", unit="s",
+        lo=0.0, hi=10.0, source="PX4 needs > 1 s of >= 2 Hz stream (mavlink-reference 1.1)",
     )
     engage_timeout_s: float = _param(
-        5.0, "give up engaging when the mode is not confirmed this long after the request",
+        5.0, "give up engaging when the mode is not confirmed this long after the request "
+        "(covers the link's pre-stream and the autopilot's answer)",
         unit="s", lo=0.5, hi=60.0,
     )
     coast_timeout_s: float = _param(

@@ -7,8 +7,9 @@ tested exhaustively and replayed from a log.
 ::
 
     IDLE ──select──► CONFIRM ──N healthy frames, airborne, link ok──► ENGAGE
-    ENGAGE: stream hover set points, after engage_stream_s request OFFBOARD/GUIDED once,
-            mode confirmed ──► FOLLOW;  not confirmed within engage_timeout_s ──► IDLE
+    ENGAGE: stream hover set points, after engage_stream_s (default 0: the link pre-streams)
+            request OFFBOARD/GUIDED once; mode confirmed ──► FOLLOW;
+            not confirmed within engage_timeout_s ──► IDLE
     FOLLOW ──unsure / not seen / inconsistent──► COAST (follow the prediction, slow down)
     COAST ──good frame──► FOLLOW;  coast_timeout_s or estimate invalid ──► HOLD (hover)
     HOLD ──good frame near the prediction──► REACQUIRE ──reacquire_frames──► FOLLOW
@@ -22,8 +23,8 @@ tested exhaustively and replayed from a log.
     any state ──stop (user or ground station STOP_TRACKING)──► IDLE
 
 Safe defaults: an unknown confidence is "not tracked"; unknown telemetry age is "link lost";
-no processed frame for ``frame_timeout_s`` is "not tracked" (video stall); a mode switch is
-requested only in ENGAGE and only once per engagement.
+no processed frame for ``frame_timeout_s`` is "not tracked" (video stall); the follow mode is
+requested only on entering or in ENGAGE, and only once per engagement.
 
 Call it on every tick of the application (per processed frame, and on a timer when frames
 stall, so that a dead camera still leads to COAST and HOLD); ``new_frame`` tells the two apart.
@@ -258,6 +259,11 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                 return replace(state, healthy_frames=n), Actions(reason="confirmed; waiting for the vehicle to be airborne")
             if not link_ok:
                 return replace(state, healthy_frames=n), Actions(reason="confirmed; waiting for telemetry")
+            if params.engage_stream_s <= 0.0:
+                # The link streams first itself (Vehicle.request_follow_mode): ask at once.
+                return _fresh(Mode.ENGAGE, now, stream_since_s=now, requested_s=now), Actions(
+                    output=Output.HOVER, request_follow_mode=True, reset_controller=True,
+                    reason=f"tracker healthy for {n} frames: requesting the follow mode")
             return _fresh(Mode.ENGAGE, now, stream_since_s=now), Actions(
                 output=Output.HOVER, reset_controller=True, reason=f"tracker healthy for {n} frames: engaging")
         return replace(state, healthy_frames=n), Actions(reason=f"confirming ({n}/{needed})")

@@ -22,7 +22,7 @@ from follow.state import (
     transition,
 )
 
-P = StateParams()  # confirm 10, reacquire 3, stream 1.2 s, engage timeout 5 s, coast 2 s, hold 10 s
+P = StateParams()  # confirm 10, reacquire 3, stream 0 s, engage timeout 5 s, coast 2 s, hold 10 s
 P_RTL = replace(P, lost_action="rtl")
 NOW = 100.0
 
@@ -108,7 +108,7 @@ def test_every_state_event_pair_has_the_defined_outcome(state_name, event, expec
     if actions.release:
         assert actions.output is Output.NONE
     if actions.request_follow_mode:
-        assert state.mode is Mode.ENGAGE and new.mode is Mode.ENGAGE
+        assert new.mode is Mode.ENGAGE and state.mode in (Mode.CONFIRM, Mode.ENGAGE)
     if new.mode is Mode.FOLLOW and state.mode is not Mode.ENGAGE:
         assert actions.output is Output.FOLLOW
 
@@ -139,6 +139,7 @@ def test_confirm_needs_n_consecutive_healthy_frames():
     for k in range(P.confirm_frames):
         s, a = transition(s, Inputs(3.0 + 0.1 * k, track_confidence=0.9, **live), P)
     assert s.mode is Mode.ENGAGE and a.output is Output.HOVER
+    assert a.request_follow_mode  # engage_stream_s = 0: the link pre-streams, ask at once
 
 
 def test_confirmed_target_waits_for_an_airborne_vehicle_and_never_arms():
@@ -148,15 +149,16 @@ def test_confirmed_target_waits_for_an_airborne_vehicle_and_never_arms():
 
 
 def test_engage_streams_first_then_requests_the_mode_once():
+    params = replace(P, engage_stream_s=1.2)  # for a link that does not pre-stream itself
     s = MachineState(Mode.ENGAGE, 10.0, stream_since_s=10.0)
     requests = 0
     t = 10.0
     while t < 14.0:
-        s, a = transition(s, Inputs(t, track_confidence=0.9, telemetry_age_s=0.1, airborne=True), P)
+        s, a = transition(s, Inputs(t, track_confidence=0.9, telemetry_age_s=0.1, airborne=True), params)
         assert a.output is Output.HOVER
         if a.request_follow_mode:
             requests += 1
-            assert t - 10.0 >= P.engage_stream_s
+            assert t - 10.0 >= params.engage_stream_s
         t += 0.05
     assert requests == 1 and s.mode is Mode.ENGAGE
 
@@ -233,7 +235,8 @@ inputs_strategy = st.builds(
     st.one_of(st.just(math.nan), st.floats(0.0, 2.0)),
 )
 params_strategy = st.sampled_from([P, P_RTL, replace(P, lost_action="land"), replace(P, lost_action="loiter"),
-                                   replace(P, reacquire_frames=1, confirm_frames=1)])
+                                   replace(P, reacquire_frames=1, confirm_frames=1),
+                                   replace(P, engage_stream_s=1.2, confirm_frames=2)])
 
 
 starts = st.sampled_from([replace(state, since_s=0.0) for state, _ in STATES.values()])
@@ -281,7 +284,7 @@ def test_safety_invariants_on_any_input_sequence(params, steps, start):
             engagements += 1
         if a.request_follow_mode:
             requests += 1
-            assert before.mode is Mode.ENGAGE
+            assert after.mode is Mode.ENGAGE and before.mode in (Mode.CONFIRM, Mode.ENGAGE)
         assert requests <= engagements  # at most one request per engagement
         if not is_commanding(after.mode, params):
             assert a.output is Output.NONE
