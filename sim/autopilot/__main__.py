@@ -45,7 +45,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--udpin", type=_address, metavar="HOST:PORT",
                    help="listen on HOST:PORT and answer whoever sends")
     p.add_argument("--rate-hz", type=float, default=100.0, help="poll rate of the real-time loop")
-    p.add_argument("--duration-s", type=float, default=math.inf, help="stop after this long")
+    p.add_argument("--duration-s", type=float, default=math.inf,
+                   help="stop after this long (autopilot seconds)")
+    p.add_argument("--speedup", type=float, default=1.0,
+                   help="run the autopilot's clock this many times faster than real time, "
+                        "like ArduPilot SITL's --speedup (0.1..50; default 1)")
     p.add_argument("--home", type=str, default=None, metavar="LAT,LON,AMSL",
                    help="home position (deg, deg, m)")
     p.add_argument("--no-gimbal", action="store_true", help="no gimbal (no gimbal manager)")
@@ -63,6 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         args.udpout = ("127.0.0.1", 14540 if args.personality == "px4" else 14550)
     if not (math.isfinite(args.rate_hz) and 1.0 <= args.rate_hz <= 1000.0):
         print(f"--rate-hz must be in [1, 1000], got {args.rate_hz}", file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.speedup) and 0.1 <= args.speedup <= 50.0):
+        print(f"--speedup must be in [0.1, 50], got {args.speedup}", file=sys.stderr)
         return 2
     kwargs = {}
     if args.home:
@@ -88,11 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     start = time.monotonic()
     try:
         while True:
-            now = time.monotonic() - start
+            now = (time.monotonic() - start) * args.speedup
             if now >= args.duration_s:
                 break
             autopilot.poll(now)
-            time.sleep(max(0.0, period - (time.monotonic() - start - now)))
+            time.sleep(max(0.0, period - (time.monotonic() - start - now / args.speedup)))
     except KeyboardInterrupt:
         pass
     finally:
