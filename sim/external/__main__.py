@@ -32,6 +32,7 @@ from sim.external.observer import GIMBAL_MODES, ObserverConfig
 from sim.external.runner import ExternalRun, ExternalRunConfig
 from sim.mjpeg import MjpegError
 from sim.scenarios import SCENARIOS, UnknownScenarioError
+from sim.world import GroundParams
 
 __all__ = ["main", "parser"]
 
@@ -69,6 +70,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="walk", help="scenario name (--list-scenarios)")
     p.add_argument("--seed", type=int, default=None, help="scenario seed (default: its own)")
     p.add_argument("--list-scenarios", action="store_true", help="list the scenarios and exit")
+    p.add_argument("--ground-m-per-px", type=float, default=None, metavar="M",
+                   help="ground texture resolution (default 0.05 m/px; coarser starts faster)")
     p.add_argument("--size", type=_size, default=(640, 480), metavar="WxH", help="image size")
     p.add_argument("--hfov-deg", type=float, default=80.0, help="horizontal field of view")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate in autopilot time")
@@ -154,7 +157,9 @@ def main(argv: list[str] | None = None) -> int:
             observer=ObserverConfig(gimbal_mode=args.gimbal), duration_s=args.duration_s,
             max_wall_s=args.max_wall_s, connect_timeout_s=args.connect_timeout_s,
             out_dir=str(_fresh(args.out)), limits=FlightLimits(),
-            follow_distance_m=args.follow_distance_m, initial_gimbal_pitch_rad=gimbal_pitch)
+            follow_distance_m=args.follow_distance_m, initial_gimbal_pitch_rad=gimbal_pitch,
+            ground=(GroundParams(m_per_px=args.ground_m_per_px) if args.ground_m_per_px
+                    else None))
         run = ExternalRun(config)
     except (UnknownScenarioError, ValueError, BadConnectionStringError, LinkConnectionError,
             MjpegError, OSError) as exc:

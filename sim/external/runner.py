@@ -33,7 +33,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from link.mavlink import MavParser
-from link.transport import UdpInTransport, open_transport
+from link.transport import UdpInTransport, open_transport, parse_connection_string
 from sim.camera import PinholeCamera
 from sim.external.camera import ExternalCamera, ExternalCameraParams, ExternalFrame
 from sim.external.metrics import FlightLimits, external_metrics
@@ -146,6 +146,8 @@ class ExternalRun:
 
     def __init__(self, config: ExternalRunConfig, autopilot_transport=None) -> None:
         self.config = config
+        if autopilot_transport is None:
+            parse_connection_string(config.autopilot)  # a typo fails before the slow part
         self.scenario = make_scenario(config.scenario, config.seed, config.ground)
         pitch = (config.initial_gimbal_pitch_rad if config.initial_gimbal_pitch_rad is not None
                  else self.scenario.start.gimbal_pitch_rad)
