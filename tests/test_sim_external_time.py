@@ -163,3 +163,30 @@ def test_autopilot_runner_refuses_an_absurd_speedup():
 
     assert main(["--speedup", "0", "--duration-s", "0"]) == 2
     assert main(["--speedup", "nan", "--duration-s", "0"]) == 2
+
+
+def test_people_wait_until_the_take_off_has_ended():
+    """The scenario clock starts at the start height only once the vehicle stops climbing."""
+    from link.mavlink import MavEncoder, dialect
+
+    obs = TelemetryObserver()
+    enc = MavEncoder(1, 1)
+    obs.receive(enc.encode(dialect.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)), 0.0)
+    obs.receive(enc.encode(dialect.MAVLink_home_position_message(
+        473977420, 85455940, 488000, 0.0, 0.0, 0.0, [1, 0, 0, 0], 0, 0, 0, 0)), 0.0)
+    sc = make_scenario("walk", ground=SMALL)
+    cam = ExternalCamera(sc, PinholeCamera.from_fov_deg(160, 120, 80.0), obs,
+                         ExternalCameraParams(fps=10.0, start_height_m=2.0), FAST_RENDER)
+    started_at = None
+    for k in range(80):  # climb at 1 m/s to 5 m, then hover
+        t = 0.1 * k
+        h, vd = (t, -1.0) if t < 5.0 else (5.0, 0.0)
+        ms = int(round(t * 1000))
+        obs.receive(enc.encode(dialect.MAVLink_local_position_ned_message(
+            ms, 0.0, 0.0, -h, 0.0, 0.0, vd)), t)
+        obs.receive(enc.encode(dialect.MAVLink_attitude_message(ms, 0, 0, 0, 0, 0, 0)), t)
+        f = cam.render_due(t)
+        if f is not None and f.record.started and started_at is None:
+            started_at = f.record.t_s
+    assert started_at == pytest.approx(5.0, abs=0.11)  # not at 2 m (t = 2 s), mid-climb
+    assert cam.world_time(7.9) == pytest.approx(7.9 - started_at)

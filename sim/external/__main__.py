@@ -77,8 +77,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=float, default=30.0, help="frame rate in autopilot time")
     p.add_argument("--jpeg-quality", type=int, default=85)
     p.add_argument("--start-height-m", type=float, default=2.0,
-                   help="people start walking when the vehicle first reports this height "
-                        "above home (0 = at once)")
+                   help="people start walking when the vehicle reports at least this height "
+                        "above home and has stopped climbing (0 = at once)")
     p.add_argument("--home-ne", type=_pair, default=None, metavar="N,E",
                    help="home's place in the scenario world (default: the scenario's start, "
                         "behind the target)")

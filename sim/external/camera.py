@@ -14,7 +14,8 @@ frame rate **in the autopilot's time**, with one :class:`TruthRecord` per frame.
   turned so that the vehicle's heading at that moment is the scenario's start heading (the target
   is then straight ahead whatever way the SITL vehicle was spawned).
 * The scenario's clock starts when the vehicle first reports ``start_height_m`` above home
-  (0: at the first pose); until then people stand where they start. Scenario time is autopilot
+  and no longer climbs (the take-off has ended; 0: at the first pose); until then people stand
+  where they start. Scenario time is autopilot
   time since that moment, so people walk at their speed in the vehicle's time, whatever the
   SITL's speed-up.
 """
@@ -44,8 +45,11 @@ class ExternalCameraParams:
     fps : float
         Frame rate in autopilot time, frames/s (1..120). Default 30.
     start_height_m : float
-        The scenario clock starts when the reported height above home first reaches this
-        (metres, 0..100; 0 = at the first pose). Default 2 m: people wait for the take-off.
+        The scenario clock starts when the reported height above home is at least this and the
+        vehicle has stopped climbing (vertical speed within ``start_max_climb_mps``) — metres,
+        0..100; 0 = at the first pose. Default 2 m: people wait for the take-off to end.
+    start_max_climb_mps : float
+        The "stopped climbing" threshold, m/s (0.05..5). Default 0.3.
     home_ne_m : tuple of 2 float or None
         Where home is in the scenario's world (north, east metres); None = the scenario's start
         position (``follow_distance_m`` behind the target).
@@ -56,6 +60,7 @@ class ExternalCameraParams:
 
     fps: float = 30.0
     start_height_m: float = 2.0
+    start_max_climb_mps: float = 0.3
     home_ne_m: tuple[float, float] | None = None
     align_heading: bool = True
 
@@ -64,6 +69,9 @@ class ExternalCameraParams:
             raise ValueError(f"fps must be in 1..120, got {self.fps!r}")
         if not (math.isfinite(self.start_height_m) and 0.0 <= self.start_height_m <= 100.0):
             raise ValueError(f"start_height_m must be in 0..100 m, got {self.start_height_m!r}")
+        if not (math.isfinite(self.start_max_climb_mps) and 0.05 <= self.start_max_climb_mps <= 5.0):
+            raise ValueError(f"start_max_climb_mps must be in 0.05..5 m/s, got "
+                             f"{self.start_max_climb_mps!r}")
         if self.home_ne_m is not None and (len(self.home_ne_m) != 2 or not all(
                 math.isfinite(v) for v in self.home_ne_m)):
             raise ValueError(f"home_ne_m must be 2 finite metres, got {self.home_ne_m!r}")
@@ -203,6 +211,13 @@ class ExternalCamera:
             return WorldAnchor.facing(home, self.scenario.start.yaw_rad, pose.yaw_rad)
         return WorldAnchor(float(home[0]), float(home[1]), 0.0)
 
+    def _start_condition(self, pose: VehiclePose) -> bool:
+        p = self.params
+        if p.start_height_m <= 0.0:
+            return True
+        return (pose.height_m >= p.start_height_m
+                and abs(float(pose.velocity_ned_mps[2])) <= p.start_max_climb_mps)
+
     def render_due(self, now_s: float) -> ExternalFrame | None:
         """Render the frame that is due, if one is (None: no pose yet or not time yet).
 
@@ -221,7 +236,7 @@ class ExternalCamera:
         skipped = max(0, slot - self._last_slot - 1) if self._last_slot >= 0 else 0
         self._last_slot = slot
         self.frames_skipped += skipped
-        if self.start_t_s is None and pose_home.height_m >= self.params.start_height_m:
+        if self.start_t_s is None and self._start_condition(pose_home):
             self.start_t_s = t
         assert self.anchor is not None
         pose = self.anchor.pose_to_world(pose_home)
