@@ -8,7 +8,9 @@
                        ``Content-Type: image/jpeg``, ``Content-Length`` and the frame's
                        ``X-Timestamp`` (autopilot seconds) and ``X-Frame`` (index)
 ``/frame.jpg``         the newest frame as one JPEG (503 until the first frame)
-``/``                  a short text page naming the two
+``/meta.json``         what the publisher attached to the newest frame (the simulator's ground
+                       truth of that frame; ``{}`` when nothing was attached)
+``/``                  a short text page naming them
 =====================  ==========================================================================
 
 OpenCV reads the stream directly: ``cv2.VideoCapture("http://127.0.0.1:PORT/stream.mjpg")``
@@ -22,6 +24,7 @@ Only loopback addresses are served: the simulator never talks to the network.
 from __future__ import annotations
 
 import http.client
+import json
 import logging
 import threading
 import urllib.parse
@@ -66,6 +69,7 @@ class _Latest:
         self.seq = 0
         self.t_s = 0.0
         self.frame = -1
+        self.meta = b"{}"
         self.closed = False
 
 
@@ -95,16 +99,25 @@ class _Handler(BaseHTTPRequestHandler):
             self.send_header("Cache-Control", "no-cache")
             self.end_headers()
             self.wfile.write(jpeg)
+        elif path == "/meta.json":
+            with latest.cond:
+                body = latest.meta
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Cache-Control", "no-cache")
+            self.end_headers()
+            self.wfile.write(body)
         elif path == "/":
             body = (b"kaot-follow simulated camera\n/stream.mjpg  MJPEG stream\n"
-                    b"/frame.jpg   newest frame\n")
+                    b"/frame.jpg   newest frame\n/meta.json   its ground truth\n")
             self.send_response(200)
             self.send_header("Content-Type", "text/plain; charset=utf-8")
             self.send_header("Content-Length", str(len(body)))
             self.end_headers()
             self.wfile.write(body)
         else:
-            self.send_error(404, "only /stream.mjpg and /frame.jpg are served")
+            self.send_error(404, "only /stream.mjpg, /frame.jpg and /meta.json are served")
 
     def _stream(self, latest: _Latest) -> None:
         self.send_response(200)
@@ -189,16 +202,23 @@ class MjpegServer:
         """Frames written to stream clients, all clients together."""
         return int(self._httpd.frames_sent)  # type: ignore[attr-defined]
 
-    def publish(self, image: np.ndarray, t_s: float = 0.0, frame: int = -1) -> bytes:
-        """Encode ``image`` and make it the newest frame; returns the JPEG bytes."""
+    def publish(self, image: np.ndarray, t_s: float = 0.0, frame: int = -1,
+                meta: dict | None = None) -> bytes:
+        """Encode ``image`` and make it the newest frame; returns the JPEG bytes.
+
+        ``meta`` (JSON-serialisable) is served at ``/meta.json`` with it.
+        """
         jpeg = encode_jpeg(image, self.jpeg_quality)
-        self.publish_jpeg(jpeg, t_s, frame)
+        self.publish_jpeg(jpeg, t_s, frame, meta)
         return jpeg
 
-    def publish_jpeg(self, jpeg: bytes, t_s: float = 0.0, frame: int = -1) -> None:
+    def publish_jpeg(self, jpeg: bytes, t_s: float = 0.0, frame: int = -1,
+                     meta: dict | None = None) -> None:
         """Make already-encoded JPEG bytes the newest frame."""
+        body = json.dumps(meta if meta is not None else {}, allow_nan=False).encode("utf-8")
         lat = self._latest
         with lat.cond:
+            lat.meta = body
             lat.jpeg, lat.t_s, lat.frame = bytes(jpeg), float(t_s), int(frame)
             lat.seq += 1
             lat.cond.notify_all()

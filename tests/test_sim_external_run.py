@@ -9,6 +9,7 @@ import math
 import socket
 import threading
 import time
+import urllib.request
 
 import cv2
 import numpy as np
@@ -81,6 +82,11 @@ def test_commanded_vehicle_moves_the_rendered_view(personality, gimbal, tmp_path
         ok, img = cap.read()
         cap.release()
         assert ok and img.shape == (240, 320, 3)
+        # and the truth of the newest frame beside it (a client can take its start box there)
+        meta_url = run.stream_url.replace("stream.mjpg", "meta.json")
+        with urllib.request.urlopen(meta_url, timeout=5) as resp:
+            meta = json.loads(resp.read())
+        assert meta["frame"] >= near["frame"] and len(meta["box"]) == 4
 
         # 2) turn right: the target slides to the left of the image
         client.fly(heading_velocity(0.0, 0.0), 0.35, 1.5 / SPEEDUP, gimbal_pitch_rad=-0.6)
@@ -120,3 +126,39 @@ def test_cli_reports_a_missing_autopilot_and_bad_options(tmp_path, capsys):
     assert rc == 1
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["stop_reason"] == "no autopilot" and summary["frames_rendered"] == 0
+
+
+def test_relay_hands_whole_frames_to_the_application_from_a_tcp_autopilot(tmp_path):
+    """ArduPilot SITL's SERIAL ports are TCP byte streams: the relay must cut them into whole
+    MAVLink frames before sending them to the application as datagrams."""
+    from link.transport import TcpServerTransport
+    from link.vehicle import LinkConfig, Vehicle
+    from sim.autopilot import FakeAutopilot
+
+    server = TcpServerTransport("127.0.0.1", 0)
+    ap = FakeAutopilot("ardupilot", transport=server)
+    app_port = _free_udp_port()
+    cfg = ExternalRunConfig(autopilot=f"tcp:127.0.0.1:{server.local_address[1]}",
+                            app_port=app_port, http_port=0, width_px=160, height_px=120,
+                            ground=GroundParams(size_m=40.0, m_per_px=0.25),
+                            render=RenderParams(noise_std_dn=0.0), max_wall_s=30.0)
+    run = ExternalRun(cfg)
+    app = Vehicle.connect(f"udpout:127.0.0.1:{app_port}", LinkConfig())
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 4.0:
+            now = time.monotonic() - t0
+            ap.poll(now)
+            run.step(now)
+            app.poll(now)
+            if app.connected(now) and app.telemetry.attitude is not None and run.records:
+                break
+            time.sleep(0.005)
+        assert app.connected(now) and app.telemetry.attitude is not None
+        assert app.stats.parser.bad_frames == 0  # no frame cut by a datagram boundary
+        assert run.relay.to_app > 0 and run.relay.from_app > 0
+        assert run.records and run.observer.autopilot.name == "ARDUPILOT"
+    finally:
+        app.close()
+        run.close()
+        server.close()

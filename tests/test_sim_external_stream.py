@@ -82,6 +82,16 @@ def test_snapshot_and_unknown_paths(server):
     assert e.value.code == 404
 
 
+def test_meta_of_the_newest_frame_is_served_as_json():
+    with MjpegServer("127.0.0.1", 0) as srv:
+        url = f"http://127.0.0.1:{srv.port}/meta.json"
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            assert json.loads(resp.read()) == {}
+        srv.publish(_frame(3), 1.5, 3, {"frame": 3, "box": [1.0, 2.0, 3.0, 4.0]})
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            assert json.loads(resp.read()) == {"frame": 3, "box": [1.0, 2.0, 3.0, 4.0]}
+
+
 def test_snapshot_before_the_first_frame_is_503_and_close_ends_streams():
     with MjpegServer("127.0.0.1", 0) as srv:
         with pytest.raises(urllib.error.HTTPError) as e:

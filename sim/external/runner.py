@@ -212,9 +212,9 @@ class ExternalRun:
         if frame is None:
             return None
         assert self.server is not None
-        self.server.publish(frame.image, frame.record.t_s, frame.record.frame)
-        self.render_ms.append(1000.0 * (perf() - t0))
         rec = frame.record.to_dict()
+        self.server.publish(frame.image, frame.record.t_s, frame.record.frame, rec)
+        self.render_ms.append(1000.0 * (perf() - t0))
         self.records.append(rec)
         if self._truth_fh is not None:
             self._truth_fh.write(json.dumps(rec, allow_nan=False) + "\n")
