@@ -189,4 +189,6 @@ def test_people_wait_until_the_take_off_has_ended():
         if f is not None and f.record.started and started_at is None:
             started_at = f.record.t_s
     assert started_at == pytest.approx(5.0, abs=0.11)  # not at 2 m (t = 2 s), mid-climb
+    # attitude at exactly the frame rate (10 Hz, time_boot_ms rounded): a frame for every one
+    assert cam.frames == 80 and cam.frames_skipped == 0
     assert cam.world_time(7.9) == pytest.approx(7.9 - started_at)

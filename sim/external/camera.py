@@ -5,7 +5,8 @@ pose and renders the scenario's world and people from it (:mod:`sim.render`) at 
 frame rate **in the autopilot's time**, with one :class:`TruthRecord` per frame.
 
 * Frame k is due at autopilot time ``t0 + k / fps`` (t0 = the first pose); it is rendered from
-  the first attitude sample at or after that time and stamped with that sample's time. When the
+  the first attitude sample at or after that time (up to a quarter period early counts) and
+  stamped with that sample's time. When the
   renderer cannot keep up (a SITL running several times faster than real time), the frames in
   between are skipped, not delayed: the next frame rendered is the one due now and its record
   says how many were skipped.
@@ -230,7 +231,9 @@ class ExternalCamera:
         if self._t0 is None:
             self._t0 = t
             self.anchor = self._place_world(pose_home)
-        slot = int(math.floor((t - self._t0) * self.params.fps + 1e-6))
+        # a sample up to a quarter period early counts for its slot: time_boot_ms is rounded
+        # to 1 ms, and an attitude stream at exactly the frame rate must give every frame
+        slot = int(math.floor((t - self._t0) * self.params.fps + 0.25))
         if slot <= self._last_slot:
             return None
         skipped = max(0, slot - self._last_slot - 1) if self._last_slot >= 0 else 0
