@@ -275,3 +275,27 @@ def test_without_a_reported_gimbal_the_applications_commands_drive_the_camera():
     assert obs.stats.gimbal_commands_seen == 1
     fixed = _observer_with([dialect.MAV_AUTOPILOT_PX4], gimbal_mode="fixed")
     assert fixed.gimbal_at(1.0, 0.0).source == "fixed"
+
+
+def test_world_is_placed_with_the_vehicle_at_the_scenario_start_facing_its_heading():
+    from sim.camera import PinholeCamera
+    from sim.external.camera import ExternalCamera, ExternalCameraParams
+    from sim.scenarios import make_scenario
+    from sim.world import GroundParams
+
+    d = dialect
+    # a vehicle already flying 30 m north-east of home, heading 2 rad, when the camera joins
+    obs = _observer_with([d.MAV_AUTOPILOT_PX4,
+                          d.MAVLink_home_position_message(473977420, 85455940, 488000, 0.0, 0.0,
+                                                          0.0, [1, 0, 0, 0], 0, 0, 0, 0),
+                          d.MAVLink_local_position_ned_message(5000, 20.0, 22.0, -6.0, 0, 0, 0),
+                          d.MAVLink_attitude_message(5000, 0.0, 0.0, 2.0, 0.0, 0.0, 0.0)])
+    sc = make_scenario("walk", ground=GroundParams(size_m=40.0, m_per_px=0.25))
+    cam = ExternalCamera(sc, PinholeCamera.from_fov_deg(160, 120, 80.0), obs,
+                         ExternalCameraParams(start_height_m=0.0))
+    rec = cam.render_due(0.0).record
+    np.testing.assert_allclose(rec.vehicle_ned_m[:2], sc.start.position_ned_m[:2], atol=1e-3)
+    assert rec.vehicle_yaw_rad == pytest.approx(sc.start.yaw_rad, abs=1e-4)
+    assert rec.distance_m == pytest.approx(sc.follow_distance_m, abs=1e-3)
+    home = np.asarray(rec.home_ne_m)
+    assert np.hypot(*(home - np.asarray(rec.vehicle_ned_m[:2]))) == pytest.approx(math.hypot(20, 22), abs=1e-3)

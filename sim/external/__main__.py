@@ -80,8 +80,8 @@ def parser() -> argparse.ArgumentParser:
                    help="people start walking when the vehicle reports at least this height "
                         "above home and has stopped climbing (0 = at once)")
     p.add_argument("--home-ne", type=_pair, default=None, metavar="N,E",
-                   help="home's place in the scenario world (default: the scenario's start, "
-                        "behind the target)")
+                   help="home's place in the scenario world (default: the vehicle's first "
+                        "position is the scenario's start, behind the target)")
     p.add_argument("--no-align-heading", action="store_true",
                    help="keep the autopilot's north as the world's (default: turn the world so "
                         "the target is ahead of the vehicle's first heading)")

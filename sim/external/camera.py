@@ -10,10 +10,11 @@ frame rate **in the autopilot's time**, with one :class:`TruthRecord` per frame.
   renderer cannot keep up (a SITL running several times faster than real time), the frames in
   between are skipped, not delayed: the next frame rendered is the one due now and its record
   says how many were skipped.
-* The world is placed once, at the first pose (:class:`~sim.external.pose.WorldAnchor`): home at
-  the scenario's start position (by default 8 m behind the target) and, with ``align_heading``,
-  turned so that the vehicle's heading at that moment is the scenario's start heading (the target
-  is then straight ahead whatever way the SITL vehicle was spawned).
+* The world is placed once, at the first pose (:class:`~sim.external.pose.WorldAnchor`): the
+  vehicle's position then at the scenario's start position (by default 8 m behind the target)
+  and, with ``align_heading``, turned so that the vehicle's heading at that moment is the
+  scenario's start heading (the target is then straight ahead whatever way the SITL vehicle was
+  spawned, and wherever it flies when the camera joins).
 * The scenario's clock starts when the vehicle first reports ``start_height_m`` above home
   and no longer climbs (the take-off has ended; 0: at the first pose); until then people stand
   where they start. Scenario time is autopilot
@@ -30,7 +31,7 @@ import numpy as np
 
 from sim.camera import CameraMount, CameraPose, PinholeCamera, camera_pose
 from sim.external.observer import TelemetryObserver
-from sim.external.pose import VehiclePose, WorldAnchor
+from sim.external.pose import VehiclePose, WorldAnchor, wrap_pi
 from sim.render import RenderedFrame, Renderer, RenderParams, angular_rate_between
 from sim.scenarios import Scenario
 
@@ -52,8 +53,10 @@ class ExternalCameraParams:
     start_max_climb_mps : float
         The "stopped climbing" threshold, m/s (0.05..5). Default 0.3.
     home_ne_m : tuple of 2 float or None
-        Where home is in the scenario's world (north, east metres); None = the scenario's start
-        position (``follow_distance_m`` behind the target).
+        Where home is in the scenario's world (north, east metres); None = place the world so
+        that the vehicle's first reported position is the scenario's start position
+        (``follow_distance_m`` behind the target) — home itself when the camera starts before
+        the take-off, the vehicle wherever it is when the camera joins a flight.
     align_heading : bool
         Turn the world so that the vehicle's first reported heading is the scenario's start
         heading (default True); False keeps the autopilot's north as the world's north.
@@ -205,12 +208,17 @@ class ExternalCamera:
         return 0.0 if self.start_t_s is None else max(0.0, t_s - self.start_t_s)
 
     def _place_world(self, pose: VehiclePose) -> WorldAnchor:
-        home = self.params.home_ne_m
-        if home is None:
-            home = tuple(self.scenario.start.position_ned_m[:2])
-        if self.params.align_heading:
-            return WorldAnchor.facing(home, self.scenario.start.yaw_rad, pose.yaw_rad)
-        return WorldAnchor(float(home[0]), float(home[1]), 0.0)
+        """The anchor: the vehicle's first position at the scenario's start (or home at
+        ``home_ne_m``), turned so that its first heading is the start heading."""
+        rot = (wrap_pi(self.scenario.start.yaw_rad - pose.yaw_rad) if self.params.align_heading
+               else 0.0)
+        turned = WorldAnchor(0.0, 0.0, rot)
+        if self.params.home_ne_m is not None:
+            return WorldAnchor(float(self.params.home_ne_m[0]), float(self.params.home_ne_m[1]),
+                               rot)
+        start = np.asarray(self.scenario.start.position_ned_m[:2], dtype=np.float64)
+        offset = start - turned.to_world(pose.position_ned_m)[:2]
+        return WorldAnchor(float(offset[0]), float(offset[1]), rot)
 
     def _start_condition(self, pose: VehiclePose) -> bool:
         p = self.params
@@ -288,4 +296,4 @@ class ExternalCamera:
             visible_fraction=round(vis, 4), in_image=in_image,
             centre_px=_tuple(centre, 2) if centre else None, rel_position_ned_m=_tuple(rel),
             frames_skipped=skipped,
-            home_ne_m=_tuple((self.anchor.north_m, self.anchor.east_m)))
+            home_ne_m=_tuple(self.anchor.to_world(np.zeros(3))[:2]))
