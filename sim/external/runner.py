@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from link.mavlink import MavParser
+from link.mavlink import MavParser, dialect
 from link.transport import UdpInTransport, open_transport, parse_connection_string
 from sim.camera import PinholeCamera
 from sim.external.camera import ExternalCamera, ExternalCameraParams, ExternalFrame
@@ -161,9 +161,16 @@ class ExternalRun:
                           else open_transport(config.autopilot))
         self._datagram = bool(getattr(self.transport, "datagram", True))
         self._framer = None if self._datagram else MavParser()
-        self.relay = _Relay(config.app_port) if config.app_port is not None else None
+        self.relay: _Relay | None = None
         self.server: MjpegServer | None = None
-        self.server = MjpegServer("127.0.0.1", config.http_port, config.jpeg_quality)
+        try:
+            self.relay = _Relay(config.app_port) if config.app_port is not None else None
+            self.server = MjpegServer("127.0.0.1", config.http_port, config.jpeg_quality)
+        except Exception:
+            if self.relay is not None:
+                self.relay.app.close()
+            self.transport.close()
+            raise
         self.folder = pathlib.Path(config.out_dir) if config.out_dir else None
         self._truth_fh = None
         if self.folder is not None:
@@ -284,7 +291,7 @@ class ExternalRun:
             "scenario_start_autopilot_s": self.camera.start_t_s,
             "autopilot_speedup": round(rate, 4) if rate is not None else None,
             "autopilot_reboots": obs.boot.reboots,
-            "rate_requests": {str(k): v for k, v in obs.rate_requests.items()},
+            "rate_requests": {_msg_name(k): _result_name(v) for k, v in obs.rate_requests.items()},
             "gimbal_commands_seen": obs.stats.gimbal_commands_seen,
             "timesync_replies": obs.stats.timesync_replies,
             "frames_rendered": self.camera.frames,
@@ -320,6 +327,18 @@ class ExternalRun:
             self.transport.close()
         except OSError:
             pass
+
+
+def _msg_name(msg_id: int) -> str:
+    cls = dialect.mavlink_map.get(msg_id)
+    return cls.msgname if cls is not None else str(msg_id)
+
+
+def _result_name(result: int | None) -> str:
+    if result is None:
+        return "no answer"
+    entry = dialect.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(result)
 
 
 def _json_default(o):
