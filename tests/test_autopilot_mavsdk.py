@@ -1,4 +1,4 @@
-"""MAVSDK, an independent MAVLink implementation, flies the fake autopilot (PX4 personality).
+"""MAVSDK, an independent MAVLink implementation, flies the fake autopilot (both personalities).
 
 MAVSDK-Python 4.x (PyPI ``mavsdk``) is a ctypes wrapper around the bundled C++ library
 (``mavsdk/lib/libcmavsdk.so``), no server process. It is an optional test dependency: the test is
@@ -53,11 +53,11 @@ async def _until(predicate, timeout_s: float, what: str, period_s: float = 0.1):
     raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
 
 
-@pytest.fixture
-def px4_sitl():
+@pytest.fixture(params=["px4", "ardupilot"])
+def sitl(request):
     port = _free_udp_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.autopilot", "--personality", "px4",
+        [sys.executable, "-m", "sim.autopilot", "--personality", request.param,
          "--udpout", f"127.0.0.1:{port}", "--duration-s", "120"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     yield port
@@ -69,8 +69,11 @@ def px4_sitl():
         proc.wait()
 
 
-def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(px4_sitl):
-    asyncio.run(_fly(px4_sitl))
+def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(sitl):
+    # MAVSDK's own autopilot-specific paths: on PX4 it writes MIS_TAKEOFF_ALT and sends
+    # NAV_TAKEOFF with NaN, "Offboard" is OFFBOARD; on ArduPilot it switches to GUIDED and sends
+    # the relative height in param7, "Offboard" is GUIDED.
+    asyncio.run(_fly(sitl))
 
 
 async def _fly(port: int) -> None:
@@ -94,7 +97,7 @@ async def _fly(port: int) -> None:
         assert not await telemetry.armed()
         assert not await telemetry.in_air()
 
-        # Arm and take off: MAVSDK writes MIS_TAKEOFF_ALT (PARAM_SET), then NAV_TAKEOFF with NaN.
+        # Arm and take off.
         await action.set_takeoff_altitude(4.0)
         assert await action.get_takeoff_altitude() == pytest.approx(4.0)
         await action.arm()
