@@ -217,3 +217,10 @@ def test_request_data_stream_sets_the_rate_of_a_group_and_stops_it(gcs):
     gcs.run(2.0)
     assert gcs.of_type("ATTITUDE", since) == [] and gcs.of_type("GLOBAL_POSITION_INT", since) == []
     assert len(gcs.of_type("HEARTBEAT", since)) >= 1         # not a stream: always sent
+
+
+def test_sticks_change_no_mode_on_ardupilot(guided):
+    guided.ap.pilot.move_sticks()
+    guided.run(0.5)
+    assert guided.ap.mode.name == "GUIDED"
+    assert guided.ap.pilot.log[-1][1] == "sticks"

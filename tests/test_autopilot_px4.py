@@ -257,3 +257,23 @@ def test_int32_parameters_read_back_bytewise(gcs):
     sysid = values["MAV_SYS_ID"]
     assert sysid.param_type == mav.MAV_PARAM_TYPE_INT32
     assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1
+
+
+def test_stick_override_leaves_offboard_only_when_com_rc_override_allows_it(flying):
+    flying.follow_mode()
+    sp = velocity_setpoint(1.0, 0, 0)
+    flying.ap.pilot.move_sticks()
+    flying.stream(sp, 0.5)
+    assert flying.ap.mode.name == "OFFBOARD"                  # default COM_RC_OVERRIDE = 1
+    flying.ap.set_param("COM_RC_OVERRIDE", 3)
+    flying.ap.pilot.move_sticks()
+    flying.stream(sp, 0.5)
+    assert flying.ap.mode.name == "POSCTL"
+    assert flying.ap.mode_log[-1][2] == "pilot sticks"
+
+
+def test_stick_override_leaves_auto_modes_by_default(flying):
+    assert flying.result(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mav.MAV_RESULT_ACCEPTED
+    flying.ap.pilot.move_sticks(at_s=flying.t + 0.5)
+    flying.run(1.0)
+    assert flying.ap.mode.name == "POSCTL"

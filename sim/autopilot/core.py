@@ -104,24 +104,33 @@ class AutopilotConfig:
 
 
 class SimulatedPilot:
-    """A pilot with an RC transmitter who can flip the mode switch at any moment.
+    """A pilot with an RC transmitter who can take over at any moment.
 
-    ``switch_mode("POSCTL")`` flips it at the autopilot's next step; ``at_s=`` schedules it.
-    The switch goes through the same mode rules as a MAVLink request (an RC switch cannot enter
-    OFFBOARD without a setpoint stream either). :attr:`log` records (time, mode, MAV_RESULT).
+    ``switch_mode("POSCTL")`` flips the mode switch at the autopilot's next step; ``at_s=``
+    schedules it. The switch goes through the same mode rules as a MAVLink request (an RC switch
+    cannot enter OFFBOARD without a setpoint stream either). ``move_sticks()`` deflects the
+    sticks: PX4 then leaves auto modes / OFFBOARD for Position mode where ``COM_RC_OVERRIDE``
+    allows it (bit 0 auto modes, default on; bit 1 offboard, default off); ArduPilot changes no
+    mode for sticks. :attr:`log` records (time, mode or "sticks", MAV_RESULT or None).
     """
 
     def __init__(self) -> None:
-        self._pending: list[tuple[float, str]] = []
-        self.log: list[tuple[float, str, int]] = []
+        self._pending: list[tuple[float, str, str]] = []
+        self.log: list[tuple[float, str, int | None]] = []
 
     def switch_mode(self, name: str, at_s: float = -math.inf) -> None:
-        self._pending.append((float(at_s), name))
+        self._schedule(at_s, "mode", name)
+
+    def move_sticks(self, at_s: float = -math.inf) -> None:
+        self._schedule(at_s, "sticks", "")
+
+    def _schedule(self, at_s: float, kind: str, arg: str) -> None:
+        self._pending.append((float(at_s), kind, arg))
         self._pending.sort(key=lambda p: p[0])
 
-    def due(self, now_s: float) -> list[str]:
-        out = [name for t, name in self._pending if t <= now_s]
-        self._pending = [(t, n) for t, n in self._pending if t > now_s]
+    def due(self, now_s: float) -> list[tuple[str, str]]:
+        out = [(kind, arg) for t, kind, arg in self._pending if t <= now_s]
+        self._pending = [p for p in self._pending if p[0] > now_s]
         return out
 
 
@@ -310,8 +319,15 @@ class FakeAutopilot:
 
     def _physics_step(self, t_new: float, dt: float) -> None:
         assert self.now_s is not None
-        for name in self.pilot.due(t_new):
-            self._pilot_switch(name, t_new)
+        for kind, arg in self.pilot.due(t_new):
+            if kind == "mode":
+                self._pilot_switch(arg, t_new)
+            else:
+                before = self.mode.name
+                self.personality.on_pilot_sticks(self)
+                if self.mode.name != before and self.mode_log:
+                    self.mode_log[-1] = (self.mode_log[-1][0], self.mode.name, "pilot sticks")
+                self.pilot.log.append((t_new, "sticks", None))
         self.personality.on_step(self, t_new)
         command = self.task.command(self.vehicle, t_new) if self.armed else Idle().command(self.vehicle, t_new)
         self.vehicle = step(self.vehicle, command, self.vehicle_params, dt)

@@ -147,6 +147,9 @@ class Personality:
     def on_step(self, ap: FakeAutopilot, now_s: float) -> None:
         """Timeouts and task completions, once per physics step."""
 
+    def on_pilot_sticks(self, ap: FakeAutopilot) -> None:
+        """The pilot moved the sticks (default: no mode change)."""
+
     def land_disarm_delay_s(self, ap: FakeAutopilot) -> float:
         raise NotImplementedError
 
@@ -201,6 +204,7 @@ class Px4Personality(Personality):
             ParamSpec("COM_OF_LOSS_T", 1.0, f, "offboard-loss timeout (s)"),
             ParamSpec("COM_OBL_RC_ACT", 0, i, "offboard-loss action: 0 Position 1 Altitude "
                       "2 Stabilized 3 Return 4 Land 5 Hold 6 Terminate 7 Disarm"),
+            ParamSpec("COM_RC_OVERRIDE", 1, i, "stick override: bit 0 auto modes, bit 1 offboard"),
             ParamSpec("COM_DISARM_LAND", 2.0, f, "auto-disarm after landing (s)"),
             ParamSpec("COM_DISARM_PRFLT", 10.0, f, "auto-disarm if no take-off (s)"),
             ParamSpec("RTL_RETURN_ALT", 60.0, f, "return height (m)"),
@@ -311,6 +315,14 @@ class Px4Personality(Personality):
                 self._offboard_lost(ap)
         if ap.mode.name == "AUTO.TAKEOFF" and ap.task.finished:
             ap.enter_mode(self.mode("AUTO.LOITER"), "takeoff complete")
+
+    def on_pilot_sticks(self, ap: FakeAutopilot) -> None:
+        # COM_RC_OVERRIDE: bit 0 auto modes, bit 1 offboard → Position mode (§1.9).
+        bits = int(ap.params.get("COM_RC_OVERRIDE"))
+        name = ap.mode.name
+        if (name.startswith("AUTO.") and bits & 1) or (name == "OFFBOARD" and bits & 2):
+            ap.statustext(R.MAV_SEVERITY_WARNING, "Pilot took over using sticks")
+            ap.enter_mode(self.mode("POSCTL"), "stick override")
 
     def _offboard_lost(self, ap: FakeAutopilot) -> None:
         action = int(ap.params.get("COM_OBL_RC_ACT"))
