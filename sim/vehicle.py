@@ -369,6 +369,23 @@ class MulticopterCommand:
                    speed_limit_down_mps=speed_limit_down_mps)
 
     @classmethod
+    def takeoff(cls, north_m: float, east_m: float, height_m: float, climb_mps: float,
+                yaw_rad: float = math.nan) -> MulticopterCommand:
+        """Climb vertically to ``height_m`` above ground at most at ``climb_mps``, then hold."""
+        if not (math.isfinite(height_m) and height_m > 0.0):
+            raise VehicleModelError(f"take-off height must be > 0 m, got {height_m!r}")
+        return cls.hold([north_m, east_m, -height_m], yaw_rad, speed_limit_up_mps=climb_mps)
+
+    @classmethod
+    def land(cls, north_m: float, east_m: float, descent_mps: float,
+             yaw_rad: float = math.nan) -> MulticopterCommand:
+        """Descend at ``descent_mps`` holding north/east until touch-down."""
+        if not (math.isfinite(descent_mps) and descent_mps > 0.0):
+            raise VehicleModelError(f"descent rate must be > 0 m/s, got {descent_mps!r}")
+        return cls(position_ned_m=[north_m, east_m, math.nan],
+                   velocity_ned_mps=[math.nan, math.nan, descent_mps], yaw_rad=yaw_rad)
+
+    @classmethod
     def idle(cls) -> MulticopterCommand:
         """Motors off."""
         return cls(motors_on=False)

@@ -201,11 +201,12 @@ def test_a_landed_vehicle_stays_put_until_told_to_climb():
 def test_take_off_to_a_height_then_land_where_it_hovered():
     params = MulticopterParams()
     ground = MulticopterState.on_ground()
-    up = run(ground, MulticopterCommand.hold([0.0, 0.0, -2.5], speed_limit_up_mps=1.5), params, 8.0)
+    up = run(ground, MulticopterCommand.takeoff(0.0, 0.0, 10.0, climb_mps=1.5), params, 15.0)
     assert max(-s.velocity_ned_mps[2] for s in up) <= 1.5 + 1e-9
-    assert up[-1].height_m == pytest.approx(2.5, abs=0.01)
-    land = MulticopterCommand(position_ned_m=[0.0, 0.0, math.nan], velocity_ned_mps=[math.nan, math.nan, 0.7])
-    down = run(up[-1], land, params, 8.0)
+    assert max(-s.velocity_ned_mps[2] for s in up) == pytest.approx(1.5, abs=0.01)
+    assert up[-1].height_m == pytest.approx(10.0, abs=0.01)
+    down = run(up[-1], MulticopterCommand.land(0.0, 0.0, descent_mps=0.7), params, 16.0)
+    assert max(s.velocity_ned_mps[2] for s in down) <= 0.7 + 1e-9
     assert down[-1].landed and np.allclose(down[-1].position_ned_m, 0.0, atol=1e-6)
 
 
@@ -275,6 +276,10 @@ def test_bad_commands_and_parameters_name_the_problem():
         MulticopterParams(max_accel_down_mps2=12.0)
     with pytest.raises(VehicleModelError, match="gust_std_mps must be >= 0"):
         WindParams(gust_std_mps=-1.0)
+    with pytest.raises(VehicleModelError, match="take-off height"):
+        MulticopterCommand.takeoff(0.0, 0.0, -1.0, 1.0)
+    with pytest.raises(VehicleModelError, match="descent rate"):
+        MulticopterCommand.land(0.0, 0.0, 0.0)
     with pytest.raises(VehicleModelError, match="above ground"):
         MulticopterState.hovering([0.0, 0.0, 1.0])
     with pytest.raises(VehicleModelError, match="pitch limits"):

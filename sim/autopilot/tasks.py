@@ -83,8 +83,10 @@ class Takeoff(FlightTask):
     def command(self, state: MulticopterState, now_s: float) -> MulticopterCommand:
         if state.height_m >= self.height_m - _ARRIVED_M:
             self.finished = True
-        return MulticopterCommand.hold([self.north_m, self.east_m, -self.height_m], self.yaw_rad,
-                                       speed_limit_up_mps=self.climb_mps)
+        if self.height_m <= 0.0:
+            return MulticopterCommand.hold([self.north_m, self.east_m, 0.0], self.yaw_rad)
+        return MulticopterCommand.takeoff(self.north_m, self.east_m, self.height_m, self.climb_mps,
+                                          self.yaw_rad)
 
 
 @dataclass(frozen=True)
@@ -103,9 +105,7 @@ class Descent:
 
 def _descend(north: float, east: float, descent: Descent, state: MulticopterState,
              yaw_rad: float) -> MulticopterCommand:
-    return MulticopterCommand(position_ned_m=[north, east, math.nan],
-                              velocity_ned_mps=[math.nan, math.nan, descent.rate_mps(state.height_m)],
-                              yaw_rad=yaw_rad)
+    return MulticopterCommand.land(north, east, descent.rate_mps(state.height_m), yaw_rad)
 
 
 @dataclass
