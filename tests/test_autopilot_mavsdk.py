@@ -63,10 +63,11 @@ def sitl(request):
     yield port
     proc.terminate()
     try:
-        proc.wait(timeout=5)
+        _, stderr = proc.communicate(timeout=5)
     except subprocess.TimeoutExpired:
         proc.kill()
-        proc.wait()
+        _, stderr = proc.communicate()
+    assert b"Traceback" not in stderr, stderr.decode(errors="replace")
 
 
 def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(sitl):

@@ -140,7 +140,7 @@ def test_the_standalone_runner_talks_to_another_process(personality):
     sock.settimeout(0.2)
     proc = subprocess.Popen([sys.executable, "-m", "sim.autopilot", "--personality", personality,
                              "--udpout", f"127.0.0.1:{port}", "--duration-s", "8"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         parser = mav.MAVLink(None, 255, 190)
         parser.robust_parsing = True
@@ -164,8 +164,9 @@ def test_the_standalone_runner_talks_to_another_process(personality):
         assert (seen["COMMAND_ACK"].target_system, seen["COMMAND_ACK"].target_component) == (255, 190)
     finally:
         proc.terminate()
-        proc.wait(timeout=5)
+        _, stderr = proc.communicate(timeout=5)
         sock.close()
+    assert b"Traceback" not in stderr, stderr.decode(errors="replace")
     assert proc.returncode in (0, -15)
 
 

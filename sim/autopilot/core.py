@@ -323,10 +323,7 @@ class FakeAutopilot:
             if kind == "mode":
                 self._pilot_switch(arg, t_new)
             else:
-                before = self.mode.name
                 self.personality.on_pilot_sticks(self)
-                if self.mode.name != before and self.mode_log:
-                    self.mode_log[-1] = (self.mode_log[-1][0], self.mode.name, "pilot sticks")
                 self.pilot.log.append((t_new, "sticks", None))
         self.personality.on_step(self, t_new)
         command = self.task.command(self.vehicle, t_new) if self.armed else Idle().command(self.vehicle, t_new)
@@ -343,7 +340,7 @@ class FakeAutopilot:
             self.has_flown = True
             self._landed_since_s = None
             return
-        if isinstance(self.task, Takeoff) and not self.task.finished and self.has_flown is False \
+        if isinstance(self.task, Takeoff) and not self.task.finished \
                 and self.task.height_m > self.vehicle.height_m + 0.05:
             self._landed_since_s = None            # about to climb
             return
@@ -361,9 +358,7 @@ class FakeAutopilot:
             _log.warning("simulated pilot: %s", exc)
             self.pilot.log.append((now_s, name, R.MAV_RESULT_DENIED))
             return
-        result = self.personality.request_mode(self, mode)
-        if result == R.MAV_RESULT_ACCEPTED and self.mode_log and self.mode_log[-1][1] == mode.name:
-            self.mode_log[-1] = (self.mode_log[-1][0], mode.name, "pilot")
+        result = self.personality.request_mode(self, mode, source="pilot")
         self.pilot.log.append((now_s, mode.name, result))
 
     # ================================================================== dispatch

@@ -133,8 +133,9 @@ class Personality:
     def takeoff(self, ap: FakeAutopilot, param7: float) -> int:
         raise NotImplementedError
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
-        """A mode change asked for over MAVLink (DO_SET_MODE or SET_MODE)."""
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
+        """A mode change asked for over MAVLink (DO_SET_MODE, SET_MODE, LAND/RTL commands) or,
+        with ``source="pilot"``, by the RC mode switch; returns a MAV_RESULT."""
         raise NotImplementedError
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
@@ -266,7 +267,7 @@ class Px4Personality(Personality):
         ap.enter_mode(self.mode("AUTO.TAKEOFF"), "takeoff")
         return R.MAV_RESULT_ACCEPTED
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
         if mode.name not in self._FLYABLE:
             return self.refusal
         if mode.name == "OFFBOARD" and not self._offboard_available(ap, ap.now_s):
@@ -275,7 +276,7 @@ class Px4Personality(Personality):
         if mode.name == "AUTO.TAKEOFF":
             ap.takeoff_height_m = ap.params.get("MIS_TAKEOFF_ALT")
         if mode.name != ap.mode.name:
-            ap.enter_mode(mode, "mavlink")
+            ap.enter_mode(mode, source)
         return R.MAV_RESULT_ACCEPTED
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
@@ -322,7 +323,7 @@ class Px4Personality(Personality):
         name = ap.mode.name
         if (name.startswith("AUTO.") and bits & 1) or (name == "OFFBOARD" and bits & 2):
             ap.statustext(R.MAV_SEVERITY_WARNING, "Pilot took over using sticks")
-            ap.enter_mode(self.mode("POSCTL"), "stick override")
+            ap.enter_mode(self.mode("POSCTL"), "pilot sticks")
 
     def _offboard_lost(self, ap: FakeAutopilot) -> None:
         action = int(ap.params.get("COM_OBL_RC_ACT"))
@@ -483,13 +484,13 @@ class ArduPilotPersonality(Personality):
                           ap.params.get("WPNAV_SPEED_UP") / 100.0, state.yaw_rad)
         return R.MAV_RESULT_ACCEPTED
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
         if mode.name not in self._FLYABLE:
             return self.refusal
         if mode.name in ("RTL", "SMART_RTL") and ap.vehicle.landed:
             return self.refusal                    # RTL cannot be entered on the ground
         if mode.name != ap.mode.name:
-            ap.enter_mode(mode, "mavlink")
+            ap.enter_mode(mode, source)
         return R.MAV_RESULT_ACCEPTED
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
