@@ -524,6 +524,15 @@ def test_the_same_inputs_give_the_same_bytes(gcs):
     assert session() == session()
 
 
+def test_a_vehicle_that_starts_in_the_air_is_armed_and_holds(gcs):
+    from sim.vehicle import MulticopterState
+
+    g = Gcs(gcs.ap.personality.name, initial_state=MulticopterState.hovering([5.0, 0.0, -20.0]))
+    assert g.ap.armed
+    g.run(5.0)
+    assert g.ap.vehicle.position_ned_m == pytest.approx([5.0, 0.0, -20.0], abs=1e-6)
+
+
 def test_time_is_only_what_the_caller_passes():
     a, b = memory_pair()
     ap = FakeAutopilot("px4", transport=b)

@@ -177,5 +177,7 @@ def test_the_runner_refuses_addresses_off_the_loopback():
         main(["--udpout", "10.0.0.1:14550"])
     assert main(["--rate-hz", "0", "--duration-s", "0"]) == 2
     assert main(["--home", "47.3,nope,400", "--duration-s", "0"]) == 2
+    assert main(["--wind-ned-mps", "1,2", "--duration-s", "0"]) == 2
+    assert main(["--gust-std-mps", "-1", "--duration-s", "0"]) == 2
     port = _free_udp_port()                 # never the well-known ports: others may listen there
     assert main(["--home", "47.3,8.5,400", "--udpout", f"127.0.0.1:{port}", "--duration-s", "0.05"]) == 0

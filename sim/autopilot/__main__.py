@@ -24,6 +24,7 @@ import time
 
 from sim.autopilot.core import AutopilotConfig, FakeAutopilot
 from sim.autopilot.transport import UdpTransport
+from sim.vehicle import MulticopterParams, WindParams
 
 __all__ = ["main"]
 
@@ -50,6 +51,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="home position (deg, deg, m)")
     p.add_argument("--no-gimbal", action="store_true", help="no gimbal (no gimbal manager)")
     p.add_argument("--rangefinder", action="store_true", help="report DISTANCE_SENSOR")
+    p.add_argument("--gust-std-mps", type=float, default=0.0, help="horizontal wind gusts (m/s std)")
+    p.add_argument("--wind-ned-mps", type=str, default="0,0,0", metavar="N,E,D", help="mean wind (m/s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the gusts")
     p.add_argument("-v", "--verbose", action="count", default=0, help="-v info, -vv debug")
     return p
 
@@ -74,6 +78,14 @@ def main(argv: list[str] | None = None) -> int:
         kwargs.update(home_lat_deg=lat, home_lon_deg=lon, home_amsl_m=amsl)
     if args.no_gimbal:
         kwargs["gimbal"] = None
+    try:
+        mean = tuple(float(v) for v in args.wind_ned_mps.split(","))
+        if args.gust_std_mps != 0 or any(mean):
+            kwargs["vehicle"] = MulticopterParams(wind=WindParams(
+                mean_ned_mps=mean, gust_std_mps=args.gust_std_mps, seed=args.seed))
+    except ValueError as exc:
+        print(f"bad wind: {exc}", file=sys.stderr)
+        return 2
     try:
         config = AutopilotConfig(rangefinder=args.rangefinder, **kwargs)
         transport = UdpTransport(bind=args.udpin or ("127.0.0.1", 0), remote=args.udpout)

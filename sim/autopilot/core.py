@@ -155,7 +155,8 @@ class FakeAutopilot:
     config : AutopilotConfig, optional
         Identity, home, rates, vehicle and gimbal.
     initial_state : MulticopterState, optional
-        Default: on the ground at home, facing north.
+        Default: on the ground at home, facing north. A state in the air starts armed and
+        holding position in the personality's initial mode (for tests that begin in flight).
 
     Attributes worth reading in tests: ``mode``, ``armed``, ``vehicle`` (MulticopterState),
     ``gimbal_state``, ``params``, ``pilot``, ``acks_sent``, ``commands_received``,
@@ -207,6 +208,8 @@ class FakeAutopilot:
             for msg_id, hz in defaults.items() if msg_id in self._builders
         }
         self.task = self.personality.task_for_mode(self, self.mode)
+        if not self.vehicle.landed:
+            self.armed = self.has_flown = True
 
     # ================================================================== driving
 
