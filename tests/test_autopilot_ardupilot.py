@@ -224,3 +224,10 @@ def test_sticks_change_no_mode_on_ardupilot(guided):
     guided.run(0.5)
     assert guided.ap.mode.name == "GUIDED"
     assert guided.ap.pilot.log[-1][1] == "sticks"
+
+
+def test_nan_in_ignored_fields_is_fine_but_nan_in_a_used_field_stops(guided):
+    guided.stream(velocity_setpoint(2.0, 0, 0, x=math.nan, y=math.nan, z=math.nan, yaw=math.nan), 3.0)
+    assert guided.ap.vehicle.velocity_ned_mps[0] == pytest.approx(2.0, abs=0.05)
+    guided.stream(velocity_setpoint(math.nan, 0, 0), 5.0)
+    assert np.linalg.norm(guided.ap.vehicle.velocity_ned_mps) < 0.05

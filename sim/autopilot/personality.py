@@ -561,8 +561,12 @@ def decode_ardupilot_setpoint(msg: dialect.MAVLink_set_position_target_local_ned
     use_pos = not mask & _POS_BITS
     use_vel = not mask & _VEL_BITS
     use_acc = not mask & _ACC_BITS
-    values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate)
-    if not all(math.isfinite(v) for v in values):
+    use_yaw = not mask & TypeMask.YAW_IGNORE
+    use_rate = not mask & TypeMask.YAW_RATE_IGNORE
+    # Only the fields in use must be sane (ArduPilot's sane_vector checks per group).
+    used = ((use_pos, (msg.x, msg.y, msg.z)), (use_vel, (msg.vx, msg.vy, msg.vz)),
+            (use_acc, (msg.afx, msg.afy, msg.afz)), (use_yaw, (msg.yaw,)), (use_rate, (msg.yaw_rate,)))
+    if not all(math.isfinite(v) for flag, group in used if flag for v in group):
         return None
     body = frame in (dialect.MAV_FRAME_BODY_NED, dialect.MAV_FRAME_BODY_OFFSET_NED)
     offset = frame != dialect.MAV_FRAME_LOCAL_NED
@@ -578,8 +582,6 @@ def decode_ardupilot_setpoint(msg: dialect.MAVLink_set_position_target_local_ned
         return None
     if use_acc and not use_vel and not use_pos:
         vel = _accel_to_velocity(acc, state, params)
-    use_yaw = not mask & TypeMask.YAW_IGNORE
-    use_rate = not mask & TypeMask.YAW_RATE_IGNORE
     yaw = float(msg.yaw) + (state.yaw_rad if body else 0.0) if use_yaw else math.nan
     yaw_rate = float(msg.yaw_rate) if use_rate else math.nan
     if use_yaw and use_rate:
