@@ -356,6 +356,11 @@ def test_gimbal_manager_information_describes_the_gimbal(gcs):
     assert info.gimbal_device_id == GIMBAL_DEVICE_ID
     assert info.cap_flags & mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
     assert info.pitch_min == pytest.approx(-math.pi / 2) and info.pitch_max == pytest.approx(math.radians(30))
+    since = gcs.t
+    assert gcs.result(mav.MAV_CMD_REQUEST_MESSAGE, 283) == mav.MAV_RESULT_ACCEPTED
+    device = gcs.of_type("GIMBAL_DEVICE_INFORMATION", since)[0]
+    assert device.gimbal_device_id == GIMBAL_DEVICE_ID
+    assert device.cap_flags == info.cap_flags & 0xFFFF
 
 
 def _pitch_from_q(q) -> float:

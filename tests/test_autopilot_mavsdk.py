@@ -24,8 +24,10 @@ mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio", reason="mavsdk without it
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.gimbal import GimbalAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+from mavsdk.plugins.gimbal import ControlMode, GimbalMode, SendMode  # noqa: E402
 from mavsdk.plugins.offboard import VelocityBodyYawspeed, VelocityNedYaw  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -140,6 +142,37 @@ async def _fly(port: int) -> None:
             return not await telemetry.armed() and not await telemetry.in_air()
 
         await _until(down_and_disarmed, 20.0, "landed and disarmed")
+
+
+def test_mavsdk_gimbal_plugin_finds_controls_and_reads_the_gimbal(sitl):
+    asyncio.run(_gimbal(sitl))
+
+
+async def _gimbal(port: int) -> None:
+    # MAVSDK's gimbal plugin (protocol v2): REQUEST_MESSAGE GIMBAL_MANAGER_INFORMATION and
+    # GIMBAL_DEVICE_INFORMATION, CONFIGURE to take control, DO_GIMBAL_MANAGER_PITCHYAW,
+    # GIMBAL_DEVICE_ATTITUDE_STATUS read back, CONFIGURE -3 to release.
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        gimbal = GimbalAsync(system)
+
+        async def listed():
+            return (await gimbal.gimbal_list()).gimbals
+
+        gimbals = await _until(listed, 8.0, "a gimbal in MAVSDK's list")
+        gimbal_id = gimbals[0].gimbal_id
+        await gimbal.take_control(gimbal_id, ControlMode.PRIMARY)
+        await gimbal.set_angles(gimbal_id, 0.0, -40.0, 0.0, GimbalMode.YAW_FOLLOW, SendMode.ONCE)
+
+        async def pointed():
+            a = await gimbal.get_attitude(gimbal_id)
+            return abs(a.euler_angle_forward.pitch_deg + 40.0) < 0.5 and a
+
+        await _until(pointed, 4.0, "the gimbal at -40° pitch")
+        await gimbal.release_control(gimbal_id)
 
 
 async def _finite_position(telemetry):

@@ -638,6 +638,8 @@ class FakeAutopilot:
             return self._autopilot_version()
         if msg_id == R.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION and self.gimbal_manager is not None:
             return self.gimbal_manager.information(self.time_boot_ms)
+        if msg_id == R.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION and self.gimbal_manager is not None:
+            return self.gimbal_manager.device_information(self.time_boot_ms)
         builder = self._builders.get(msg_id)
         return builder() if builder is not None else None
 

@@ -149,18 +149,37 @@ class GimbalManager:
 
     # ------------------------------------------------------------------ messages
 
-    def information(self, time_boot_ms: int) -> dialect.MAVLink_gimbal_manager_information_message:
-        p = self.params
+    def _cap_flags(self) -> int:
+        # The low 16 bits of GIMBAL_MANAGER_CAP_FLAGS are GIMBAL_DEVICE_CAP_FLAGS.
         caps = dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS | dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_LOCK
         caps |= dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_RETRACT | dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_NEUTRAL
-        if p.has_yaw:
+        if self.params.has_yaw:
             caps |= (dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_AXIS | dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_FOLLOW
                      | dialect.GIMBAL_MANAGER_CAP_FLAGS_HAS_YAW_LOCK)
-        yaw_lim = (p.yaw_min_rad, p.yaw_max_rad) if p.has_yaw else (0.0, 0.0)
+        return caps
+
+    def _yaw_limits(self) -> tuple[float, float]:
+        return (self.params.yaw_min_rad, self.params.yaw_max_rad) if self.params.has_yaw else (0.0, 0.0)
+
+    def information(self, time_boot_ms: int) -> dialect.MAVLink_gimbal_manager_information_message:
+        p = self.params
+        yaw_lim = self._yaw_limits()
         return dialect.MAVLink_gimbal_manager_information_message(
-            time_boot_ms=time_boot_ms, cap_flags=caps, gimbal_device_id=GIMBAL_DEVICE_ID,
+            time_boot_ms=time_boot_ms, cap_flags=self._cap_flags(), gimbal_device_id=GIMBAL_DEVICE_ID,
             roll_min=0.0, roll_max=0.0, pitch_min=p.pitch_min_rad, pitch_max=p.pitch_max_rad,
             yaw_min=yaw_lim[0], yaw_max=yaw_lim[1])
+
+    def device_information(self, time_boot_ms: int) -> dialect.MAVLink_gimbal_device_information_message:
+        """GIMBAL_DEVICE_INFORMATION, which the manager answers for a gimbal it drives itself
+        (PX4 streams it for its non-MAVLink gimbals; MAVSDK's gimbal plugin asks for it)."""
+        p = self.params
+        yaw_lim = self._yaw_limits()
+        return dialect.MAVLink_gimbal_device_information_message(
+            time_boot_ms=time_boot_ms, vendor_name=b"kaot-follow", model_name=b"sim gimbal",
+            custom_name=b"", firmware_version=0, hardware_version=0, uid=0,
+            cap_flags=self._cap_flags() & 0xFFFF, custom_cap_flags=0, roll_min=0.0, roll_max=0.0,
+            pitch_min=p.pitch_min_rad, pitch_max=p.pitch_max_rad, yaw_min=yaw_lim[0],
+            yaw_max=yaw_lim[1], gimbal_device_id=GIMBAL_DEVICE_ID)
 
     def status(self, time_boot_ms: int) -> dialect.MAVLink_gimbal_manager_status_message:
         flags = _YAW_LOCK if self._yaw_earth is not None else 0
