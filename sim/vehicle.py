@@ -112,6 +112,10 @@ def _check_fields(obj: Any, positive: tuple[str, ...], non_negative: tuple[str, 
         if isinstance(value, float | int) and not isinstance(value, bool):
             if not math.isfinite(value):
                 raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be finite, got {value!r}")
+    for name in (*positive, *non_negative):
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, float | int):
+            raise VehicleModelError(f"{type(obj).__name__}.{name} must be a number, got {value!r}")
     for name in positive:
         if not getattr(obj, name) > 0.0:
             raise VehicleModelError(
@@ -122,6 +126,44 @@ def _check_fields(obj: Any, positive: tuple[str, ...], non_negative: tuple[str, 
             raise VehicleModelError(
                 f"{type(obj).__name__}.{name} must be >= 0, got {getattr(obj, name)!r}"
             )
+
+
+def _from_mapping(cls: Any, values: Any, nested: dict[str, Any] | None = None) -> Any:
+    """Build a params dataclass from a mapping (e.g. a TOML table).
+
+    Keys are the field names; a field in radians may instead be given in degrees with the
+    ``_deg``/``_degs`` suffix (``max_tilt_deg = 35``), as configuration files are written in
+    degrees. Unknown keys are an error that names them.
+    """
+    if not hasattr(values, "items"):
+        raise VehicleModelError(f"{cls.__name__} needs a table of values, got {values!r}")
+    names = {f.name for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    unknown = []
+    for key, value in values.items():
+        if key in names:
+            target, convert = key, None
+        elif key.endswith("_deg") and key[:-4] + "_rad" in names:
+            target, convert = key[:-4] + "_rad", math.radians
+        elif key.endswith("_degs") and key[:-5] + "_rads" in names:
+            target, convert = key[:-5] + "_rads", math.radians
+        else:
+            unknown.append(key)
+            continue
+        if target in kwargs:
+            raise VehicleModelError(f"{cls.__name__}: {target} given twice ({key})")
+        if nested and target in nested and value is not None:
+            value = nested[target].from_mapping(value)
+        elif convert is not None:
+            value = convert(float(value))
+        kwargs[target] = value
+    if unknown:
+        raise VehicleModelError(
+            f"unknown {cls.__name__} key(s): {', '.join(sorted(unknown))}; known: {', '.join(sorted(names))}")
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise VehicleModelError(f"{cls.__name__}: {exc}") from None
 
 
 # --------------------------------------------------------------------------- wind
@@ -154,6 +196,11 @@ class WindParams:
         if len(self.mean_ned_mps) != 3 or not all(math.isfinite(v) for v in self.mean_ned_mps):
             raise VehicleModelError(f"WindParams.mean_ned_mps must be 3 finite numbers, got {self.mean_ned_mps!r}")
         _check_fields(self, ("gust_period_s",), ("gust_std_mps", "gust_vertical_std_mps"))
+
+    @classmethod
+    def from_mapping(cls, values: Any) -> WindParams:
+        """From a configuration table; unknown keys raise :class:`VehicleModelError`."""
+        return _from_mapping(cls, values)
 
     @property
     def has_gusts(self) -> bool:
@@ -256,8 +303,14 @@ class MulticopterParams:
         if self.wind is not None and not isinstance(self.wind, WindParams):
             raise VehicleModelError(f"MulticopterParams.wind must be WindParams or None, got {self.wind!r}")
 
+    @classmethod
+    def from_mapping(cls, values: Any) -> MulticopterParams:
+        """From a configuration table (``wind`` as a nested table; ``*_deg`` accepted for
+        angles); unknown keys raise :class:`VehicleModelError` naming them."""
+        return _from_mapping(cls, values, nested={"wind": WindParams})
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields, not states
 class MulticopterState:
     """The vehicle at one instant. Arrays are float64 and must not be modified in place.
 
@@ -320,7 +373,7 @@ class MulticopterState:
         return -float(self.position_ned_m[2])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays
 class MulticopterCommand:
     """What the autopilot's controllers are asked to do during one step.
 
@@ -637,6 +690,11 @@ class GimbalParams:
             )
         if abs(self.fixed_pitch_rad) > math.pi / 2.0:
             raise VehicleModelError(f"GimbalParams.fixed_pitch_rad must be within ±pi/2, got {self.fixed_pitch_rad}")
+
+    @classmethod
+    def from_mapping(cls, values: Any) -> GimbalParams:
+        """From a configuration table (``*_deg`` accepted for angles); unknown keys raise."""
+        return _from_mapping(cls, values)
 
     @classmethod
     def fixed_mount(cls, pitch_rad: float) -> GimbalParams:

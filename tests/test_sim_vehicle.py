@@ -375,3 +375,21 @@ def test_euler_rotation_is_orthonormal_and_maps_body_forward_to_the_heading():
     assert np.linalg.det(r) == pytest.approx(1.0)
     flat = euler_to_rotation(0.0, 0.0, math.pi / 2)
     np.testing.assert_allclose(flat @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)  # faces east
+
+
+def test_params_load_from_a_config_table_in_degrees_and_unknown_keys_are_named():
+    params = MulticopterParams.from_mapping({"max_tilt_deg": 30, "max_yaw_rate_degs": 60,
+                                             "tau_xy_s": 0.4, "wind": {"gust_std_mps": 1.0, "seed": 3}})
+    assert params.max_tilt_rad == pytest.approx(math.radians(30))
+    assert params.max_yaw_rate_rads == pytest.approx(math.radians(60))
+    assert params.wind == WindParams(gust_std_mps=1.0, seed=3)
+    gimbal = GimbalParams.from_mapping({"pitch_min_deg": -80, "has_yaw": True})
+    assert gimbal.pitch_min_rad == pytest.approx(math.radians(-80)) and gimbal.has_yaw
+    with pytest.raises(VehicleModelError, match="unknown MulticopterParams key.*max_tilt_degrees"):
+        MulticopterParams.from_mapping({"max_tilt_degrees": 30})
+    with pytest.raises(VehicleModelError, match="unknown WindParams key.*gusts"):
+        MulticopterParams.from_mapping({"wind": {"gusts": 1.0}})
+    with pytest.raises(VehicleModelError, match="tau_xy_s must be a number"):
+        MulticopterParams.from_mapping({"tau_xy_s": "fast"})
+    with pytest.raises(VehicleModelError, match="given twice"):
+        GimbalParams.from_mapping({"pitch_min_deg": -80, "pitch_min_rad": -1.0})
