@@ -109,13 +109,16 @@ def _vec3(value: Any, name: str, *, allow_nan: bool) -> np.ndarray:
 def _check_fields(obj: Any, positive: tuple[str, ...], non_negative: tuple[str, ...]) -> None:
     for f in fields(obj):
         value = getattr(obj, f.name)
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        if kind in ("float", "int") and (isinstance(value, bool) or not isinstance(value, float | int)):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be a number, got {value!r}")
+        if kind == "int" and not isinstance(value, int):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be an integer, got {value!r}")
+        if kind == "bool" and not isinstance(value, bool):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be true or false, got {value!r}")
         if isinstance(value, float | int) and not isinstance(value, bool):
             if not math.isfinite(value):
                 raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be finite, got {value!r}")
-    for name in (*positive, *non_negative):
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, float | int):
-            raise VehicleModelError(f"{type(obj).__name__}.{name} must be a number, got {value!r}")
     for name in positive:
         if not getattr(obj, name) > 0.0:
             raise VehicleModelError(

@@ -391,5 +391,9 @@ def test_params_load_from_a_config_table_in_degrees_and_unknown_keys_are_named()
         MulticopterParams.from_mapping({"wind": {"gusts": 1.0}})
     with pytest.raises(VehicleModelError, match="tau_xy_s must be a number"):
         MulticopterParams.from_mapping({"tau_xy_s": "fast"})
+    with pytest.raises(VehicleModelError, match="pitch_min_rad must be a number"):
+        GimbalParams(pitch_min_rad="low")
+    with pytest.raises(VehicleModelError, match="has_yaw must be true or false"):
+        GimbalParams.from_mapping({"has_yaw": "yes"})
     with pytest.raises(VehicleModelError, match="given twice"):
         GimbalParams.from_mapping({"pitch_min_deg": -80, "pitch_min_rad": -1.0})
