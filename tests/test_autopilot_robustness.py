@@ -47,6 +47,7 @@ def test_any_input_never_crashes_and_every_command_for_us_is_answered_once(perso
         ap.step(t)
     ap.step(t + 1.0)
     assert ap.acks_sent == ap.commands_received
+    assert ap.internal_errors == 0
     s = ap.vehicle
     assert np.isfinite(s.position_ned_m).all() and np.isfinite(s.velocity_ned_mps).all()
     assert s.position_ned_m[2] <= 0.0

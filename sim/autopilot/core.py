@@ -197,6 +197,7 @@ class FakeAutopilot:
         self.commands_received = 0
         self.rejected_setpoints = 0
         self.ignored_messages = 0
+        self.internal_errors = 0
         self.statustexts: list[tuple[int, str]] = []
         self.mode_log: list[tuple[float, str, str]] = []
 
@@ -376,7 +377,13 @@ class FakeAutopilot:
         if handler is None:
             self.ignored_messages += 1
             return
-        handler(self, msg)
+        try:
+            handler(self, msg)
+        except Exception:  # noqa: BLE001 - one bad message must not take the autopilot down
+            # A bug, not bad input (bad input is refused by the handlers): counted and logged
+            # so that tests see it (the fuzz test asserts it stays 0).
+            self.internal_errors += 1
+            _log.exception("handling %s failed", msg.get_type())
 
     def _on_command_long(self, msg: Message) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
