@@ -109,6 +109,13 @@ def _vec3(value: Any, name: str, *, allow_nan: bool) -> np.ndarray:
 def _check_fields(obj: Any, positive: tuple[str, ...], non_negative: tuple[str, ...]) -> None:
     for f in fields(obj):
         value = getattr(obj, f.name)
+        kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+        if kind in ("float", "int") and (isinstance(value, bool) or not isinstance(value, float | int)):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be a number, got {value!r}")
+        if kind == "int" and not isinstance(value, int):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be an integer, got {value!r}")
+        if kind == "bool" and not isinstance(value, bool):
+            raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be true or false, got {value!r}")
         if isinstance(value, float | int) and not isinstance(value, bool):
             if not math.isfinite(value):
                 raise VehicleModelError(f"{type(obj).__name__}.{f.name} must be finite, got {value!r}")
@@ -122,6 +129,44 @@ def _check_fields(obj: Any, positive: tuple[str, ...], non_negative: tuple[str, 
             raise VehicleModelError(
                 f"{type(obj).__name__}.{name} must be >= 0, got {getattr(obj, name)!r}"
             )
+
+
+def _from_mapping(cls: Any, values: Any, nested: dict[str, Any] | None = None) -> Any:
+    """Build a params dataclass from a mapping (e.g. a TOML table).
+
+    Keys are the field names; a field in radians may instead be given in degrees with the
+    ``_deg``/``_degs`` suffix (``max_tilt_deg = 35``), as configuration files are written in
+    degrees. Unknown keys are an error that names them.
+    """
+    if not hasattr(values, "items"):
+        raise VehicleModelError(f"{cls.__name__} needs a table of values, got {values!r}")
+    names = {f.name for f in fields(cls)}
+    kwargs: dict[str, Any] = {}
+    unknown = []
+    for key, value in values.items():
+        if key in names:
+            target, convert = key, None
+        elif key.endswith("_deg") and key[:-4] + "_rad" in names:
+            target, convert = key[:-4] + "_rad", math.radians
+        elif key.endswith("_degs") and key[:-5] + "_rads" in names:
+            target, convert = key[:-5] + "_rads", math.radians
+        else:
+            unknown.append(key)
+            continue
+        if target in kwargs:
+            raise VehicleModelError(f"{cls.__name__}: {target} given twice ({key})")
+        if nested and target in nested and value is not None:
+            value = nested[target].from_mapping(value)
+        elif convert is not None:
+            value = convert(float(value))
+        kwargs[target] = value
+    if unknown:
+        raise VehicleModelError(
+            f"unknown {cls.__name__} key(s): {', '.join(sorted(unknown))}; known: {', '.join(sorted(names))}")
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise VehicleModelError(f"{cls.__name__}: {exc}") from None
 
 
 # --------------------------------------------------------------------------- wind
@@ -154,6 +199,11 @@ class WindParams:
         if len(self.mean_ned_mps) != 3 or not all(math.isfinite(v) for v in self.mean_ned_mps):
             raise VehicleModelError(f"WindParams.mean_ned_mps must be 3 finite numbers, got {self.mean_ned_mps!r}")
         _check_fields(self, ("gust_period_s",), ("gust_std_mps", "gust_vertical_std_mps"))
+
+    @classmethod
+    def from_mapping(cls, values: Any) -> WindParams:
+        """From a configuration table; unknown keys raise :class:`VehicleModelError`."""
+        return _from_mapping(cls, values)
 
     @property
     def has_gusts(self) -> bool:
@@ -256,8 +306,14 @@ class MulticopterParams:
         if self.wind is not None and not isinstance(self.wind, WindParams):
             raise VehicleModelError(f"MulticopterParams.wind must be WindParams or None, got {self.wind!r}")
 
+    @classmethod
+    def from_mapping(cls, values: Any) -> MulticopterParams:
+        """From a configuration table (``wind`` as a nested table; ``*_deg`` accepted for
+        angles); unknown keys raise :class:`VehicleModelError` naming them."""
+        return _from_mapping(cls, values, nested={"wind": WindParams})
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compare fields, not states
 class MulticopterState:
     """The vehicle at one instant. Arrays are float64 and must not be modified in place.
 
@@ -320,7 +376,7 @@ class MulticopterState:
         return -float(self.position_ned_m[2])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays
 class MulticopterCommand:
     """What the autopilot's controllers are asked to do during one step.
 
@@ -367,6 +423,23 @@ class MulticopterCommand:
         return cls(position_ned_m=position_ned_m, yaw_rad=yaw_rad,
                    speed_limit_xy_mps=speed_limit_xy_mps, speed_limit_up_mps=speed_limit_up_mps,
                    speed_limit_down_mps=speed_limit_down_mps)
+
+    @classmethod
+    def takeoff(cls, north_m: float, east_m: float, height_m: float, climb_mps: float,
+                yaw_rad: float = math.nan) -> MulticopterCommand:
+        """Climb vertically to ``height_m`` above ground at most at ``climb_mps``, then hold."""
+        if not (math.isfinite(height_m) and height_m > 0.0):
+            raise VehicleModelError(f"take-off height must be > 0 m, got {height_m!r}")
+        return cls.hold([north_m, east_m, -height_m], yaw_rad, speed_limit_up_mps=climb_mps)
+
+    @classmethod
+    def land(cls, north_m: float, east_m: float, descent_mps: float,
+             yaw_rad: float = math.nan) -> MulticopterCommand:
+        """Descend at ``descent_mps`` holding north/east until touch-down."""
+        if not (math.isfinite(descent_mps) and descent_mps > 0.0):
+            raise VehicleModelError(f"descent rate must be > 0 m/s, got {descent_mps!r}")
+        return cls(position_ned_m=[north_m, east_m, math.nan],
+                   velocity_ned_mps=[math.nan, math.nan, descent_mps], yaw_rad=yaw_rad)
 
     @classmethod
     def idle(cls) -> MulticopterCommand:
@@ -620,6 +693,11 @@ class GimbalParams:
             )
         if abs(self.fixed_pitch_rad) > math.pi / 2.0:
             raise VehicleModelError(f"GimbalParams.fixed_pitch_rad must be within ±pi/2, got {self.fixed_pitch_rad}")
+
+    @classmethod
+    def from_mapping(cls, values: Any) -> GimbalParams:
+        """From a configuration table (``*_deg`` accepted for angles); unknown keys raise."""
+        return _from_mapping(cls, values)
 
     @classmethod
     def fixed_mount(cls, pitch_rad: float) -> GimbalParams:

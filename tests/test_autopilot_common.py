@@ -356,6 +356,11 @@ def test_gimbal_manager_information_describes_the_gimbal(gcs):
     assert info.gimbal_device_id == GIMBAL_DEVICE_ID
     assert info.cap_flags & mav.GIMBAL_MANAGER_CAP_FLAGS_HAS_PITCH_AXIS
     assert info.pitch_min == pytest.approx(-math.pi / 2) and info.pitch_max == pytest.approx(math.radians(30))
+    since = gcs.t
+    assert gcs.result(mav.MAV_CMD_REQUEST_MESSAGE, 283) == mav.MAV_RESULT_ACCEPTED
+    device = gcs.of_type("GIMBAL_DEVICE_INFORMATION", since)[0]
+    assert device.gimbal_device_id == GIMBAL_DEVICE_ID
+    assert device.cap_flags == info.cap_flags & 0xFFFF
 
 
 def _pitch_from_q(q) -> float:
@@ -522,6 +527,15 @@ def test_the_same_inputs_give_the_same_bytes(gcs):
         return b"".join(out)
 
     assert session() == session()
+
+
+def test_a_vehicle_that_starts_in_the_air_is_armed_and_holds(gcs):
+    from sim.vehicle import MulticopterState
+
+    g = Gcs(gcs.ap.personality.name, initial_state=MulticopterState.hovering([5.0, 0.0, -20.0]))
+    assert g.ap.armed
+    g.run(5.0)
+    assert g.ap.vehicle.position_ned_m == pytest.approx([5.0, 0.0, -20.0], abs=1e-6)
 
 
 def test_time_is_only_what_the_caller_passes():

@@ -1,4 +1,4 @@
-"""MAVSDK, an independent MAVLink implementation, flies the fake autopilot (PX4 personality).
+"""MAVSDK, an independent MAVLink implementation, flies the fake autopilot (both personalities).
 
 MAVSDK-Python 4.x (PyPI ``mavsdk``) is a ctypes wrapper around the bundled C++ library
 (``mavsdk/lib/libcmavsdk.so``), no server process. It is an optional test dependency: the test is
@@ -24,8 +24,10 @@ mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio", reason="mavsdk without it
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.gimbal import GimbalAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+from mavsdk.plugins.gimbal import ControlMode, GimbalMode, SendMode  # noqa: E402
 from mavsdk.plugins.offboard import VelocityBodyYawspeed, VelocityNedYaw  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -53,24 +55,28 @@ async def _until(predicate, timeout_s: float, what: str, period_s: float = 0.1):
     raise AssertionError(f"timed out waiting for {what} (last: {last!r})")
 
 
-@pytest.fixture
-def px4_sitl():
+@pytest.fixture(params=["px4", "ardupilot"])
+def sitl(request):
     port = _free_udp_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim.autopilot", "--personality", "px4",
+        [sys.executable, "-m", "sim.autopilot", "--personality", request.param,
          "--udpout", f"127.0.0.1:{port}", "--duration-s", "120"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     yield port
     proc.terminate()
     try:
-        proc.wait(timeout=5)
+        _, stderr = proc.communicate(timeout=5)
     except subprocess.TimeoutExpired:
         proc.kill()
-        proc.wait()
+        _, stderr = proc.communicate()
+    assert b"Traceback" not in stderr, stderr.decode(errors="replace")
 
 
-def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(px4_sitl):
-    asyncio.run(_fly(px4_sitl))
+def test_mavsdk_reads_telemetry_arms_takes_off_and_flies_offboard_velocity(sitl):
+    # MAVSDK's own autopilot-specific paths: on PX4 it writes MIS_TAKEOFF_ALT and sends
+    # NAV_TAKEOFF with NaN, "Offboard" is OFFBOARD; on ArduPilot it switches to GUIDED and sends
+    # the relative height in param7, "Offboard" is GUIDED.
+    asyncio.run(_fly(sitl))
 
 
 async def _fly(port: int) -> None:
@@ -94,7 +100,7 @@ async def _fly(port: int) -> None:
         assert not await telemetry.armed()
         assert not await telemetry.in_air()
 
-        # Arm and take off: MAVSDK writes MIS_TAKEOFF_ALT (PARAM_SET), then NAV_TAKEOFF with NaN.
+        # Arm and take off.
         await action.set_takeoff_altitude(4.0)
         assert await action.get_takeoff_altitude() == pytest.approx(4.0)
         await action.arm()
@@ -136,6 +142,37 @@ async def _fly(port: int) -> None:
             return not await telemetry.armed() and not await telemetry.in_air()
 
         await _until(down_and_disarmed, 20.0, "landed and disarmed")
+
+
+def test_mavsdk_gimbal_plugin_finds_controls_and_reads_the_gimbal(sitl):
+    asyncio.run(_gimbal(sitl))
+
+
+async def _gimbal(port: int) -> None:
+    # MAVSDK's gimbal plugin (protocol v2): REQUEST_MESSAGE GIMBAL_MANAGER_INFORMATION and
+    # GIMBAL_DEVICE_INFORMATION, CONFIGURE to take control, DO_GIMBAL_MANAGER_PITCHYAW,
+    # GIMBAL_DEVICE_ATTITUDE_STATUS read back, CONFIGURE -3 to release.
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None
+        gimbal = GimbalAsync(system)
+
+        async def listed():
+            return (await gimbal.gimbal_list()).gimbals
+
+        gimbals = await _until(listed, 8.0, "a gimbal in MAVSDK's list")
+        gimbal_id = gimbals[0].gimbal_id
+        await gimbal.take_control(gimbal_id, ControlMode.PRIMARY)
+        await gimbal.set_angles(gimbal_id, 0.0, -40.0, 0.0, GimbalMode.YAW_FOLLOW, SendMode.ONCE)
+
+        async def pointed():
+            a = await gimbal.get_attitude(gimbal_id)
+            return abs(a.euler_angle_forward.pitch_deg + 40.0) < 0.5 and a
+
+        await _until(pointed, 4.0, "the gimbal at -40° pitch")
+        await gimbal.release_control(gimbal_id)
 
 
 async def _finite_position(telemetry):
