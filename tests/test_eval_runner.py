@@ -175,3 +175,13 @@ def test_progress_bar_draws_one_line_on_a_terminal():
     text = stream.getvalue()
     assert text.startswith("\r[###############...............]  50.0%  50/100 frames")
     assert "eta 00:01" in text
+
+
+def test_a_pair_does_not_depend_on_what_ran_before_in_the_same_process(seqs, tmp_path):
+    # MIL samples from OpenCV's process-wide RNG; a long-lived worker must not carry its
+    # state from one pair to the next.
+    mil = TrackerSpec.of("mil")
+    first = run_evaluation([mil], seqs[:1], tmp_path / "a", jobs=0)[0].record["boxes"]
+    run_evaluation([mil], seqs[1:], tmp_path / "b", jobs=0)
+    again = run_evaluation([mil], seqs[:1], tmp_path / "c", jobs=0)[0].record["boxes"]
+    np.testing.assert_array_equal(first, again)

@@ -9,6 +9,9 @@ Protocol (OTB one-pass evaluation, as UAV123 and DTB70 use it)
   counted in ``invalid_frames``.
 * An exception from the tracker ends that tracker/sequence pair with an error; the other
   pairs go on.
+* Every pair starts from the random-generator state of a fresh process (the C library's
+  ``rand()`` and OpenCV's ``theRNG()``, which MIL uses, are reseeded), so a score does not
+  depend on which pairs ran before it in the same worker.
 
 Processes
 ---------
@@ -272,6 +275,42 @@ def _write_run(paths: dict[str, pathlib.Path], run: TrackRun) -> None:
     _write_atomic(paths["frames"], "\n".join(rows) + "\n")
 
 
+def _reset_global_rngs() -> None:
+    """Put the process-wide random generators OpenCV's trackers use back to their start-up state.
+
+    MIL draws its Haar features from the C library's ``rand()`` and its samples from
+    ``cv::theRNG()``; in a long-lived worker both would otherwise carry on from the pairs
+    that ran before, and the scores would depend on the scheduling. ``srand(1)`` is the
+    C standard's initial state and ``setRNGSeed(0)`` OpenCV's (it maps 0 to its default
+    state), so every pair sees what a fresh process sees.
+    """
+    import cv2
+
+    cv2.setRNGSeed(0)
+    libc = _libc()
+    if libc is not None:
+        libc.srand(1)
+
+
+_LIBC: list = []
+
+
+def _libc():
+    """The C library of this process (for ``srand``), or None where ctypes cannot find it."""
+    if not _LIBC:
+        import ctypes
+        import ctypes.util
+
+        try:
+            handle = ctypes.CDLL(None) if sys.platform != "win32" else ctypes.CDLL(ctypes.util.find_library("c"))
+            handle.srand.argtypes = [ctypes.c_uint]
+            _LIBC.append(handle)
+        except (OSError, AttributeError, TypeError):
+            _log.debug("no C library handle; rand() is not reseeded between pairs")
+            _LIBC.append(None)
+    return _LIBC[0]
+
+
 def _peak_rss_mb() -> float:
     """Peak resident memory of this process, MiB (NaN where the OS does not say)."""
     try:
@@ -308,6 +347,7 @@ def run_pair(
         "versions": _versions(),
     }
     try:
+        _reset_global_rngs()
         t0 = clock()
         trk = make_tracker(spec)
         create_s = clock() - t0
