@@ -226,8 +226,10 @@ def _run(args: argparse.Namespace) -> int:
         startup = t["startup_pct_of_tracking"]
         print(f"{label}: overhead in % of tracking time: evaluation bookkeeping "
               f"{t['bookkeeping_pct_of_tracking']:.2f}, frame decoding {t['decode_pct_of_tracking']:.1f}"
-              + (f", process start-up {startup:.1f}" if math.isfinite(startup) else "")
-              + f"; worker peak RSS {t['peak_rss_mb']:.0f} MiB")
+              + (f", process start-up {startup:.1f}" if math.isfinite(startup) else ""))
+    rss = [t["peak_rss_mb"] for t in report["trackers"].values() if math.isfinite(t["peak_rss_mb"])]
+    if rss:
+        print(f"peak resident memory of a worker process: {max(rss):.0f} MiB")
     if args.plots:
         from tracker.eval.plots import plot_report
 

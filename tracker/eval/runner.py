@@ -806,6 +806,8 @@ def build_report(outcomes: SequenceABC[PairOutcome], command: str = "") -> dict:
         )
         s["startup_s"] = startup
         s["startup_pct_of_tracking"] = 100 * startup / fresh_track if fresh_track else math.nan
+        # A worker runs several pairs, so this is the peak of the processes that ran this
+        # tracker, not the tracker's own footprint.
         s["peak_rss_mb"] = max((x.get("peak_rss_mb", math.nan) for x in timings), default=math.nan)
     return {
         "protocol": "OTB one-pass (init on frame 1 with ground truth; frame 1 scored; invalid "
