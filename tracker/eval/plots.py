@@ -51,7 +51,10 @@ def _plot_curves(
         styles = ["-", "--", ":", "-."]
         for i, label in enumerate(order):
             curve, score = curves[label]
-            ax.plot(x, curve, styles[i % 2 + 2 * ((i // 10) % 2)], linewidth=2, label=f"{label} [{score:.3f}]")
+            style = styles[i % 2 + 2 * ((i // 10) % 2)]
+            # Broken lines on top, so that a tracker whose curve equals another's stays visible.
+            ax.plot(x, curve, style, linewidth=2, zorder=3 if style != "-" else 2,
+                    label=f"{label} [{score:.3f}]")
         ax.set_xlim(float(x[0]), float(x[-1]))
         ax.set_ylim(0.0, 1.0)
         ax.set_title(title)
@@ -74,7 +77,7 @@ def plot_precision(
     """Precision plot: ``{label: (curve over 0..50 px, precision@20)}`` → PNG."""
     return _plot_curves(
         curves, metrics.PRECISION_THRESHOLDS_PX, out_path, title,
-        "Location error threshold (px)", "Precision", "lower right",
+        "Location error threshold (px)", "Precision", "best",
     )
 
 
@@ -84,7 +87,7 @@ def plot_success(
     """Success plot: ``{label: (curve over IoU 0..1, AUC)}`` → PNG."""
     return _plot_curves(
         curves, metrics.SUCCESS_THRESHOLDS, out_path, title,
-        "Overlap threshold", "Success rate", "lower left",
+        "Overlap threshold", "Success rate", "best",
     )
 
 
