@@ -34,6 +34,10 @@ Writes into --out DIR:
   plots/precision.png, success.png (--plots; plus plots/sequences/ per sequence)
   videos/SEQ.mp4                  (--video SEQ) ground truth and every tracker's box
 
+Trackers: --list-trackers shows them. OpenCV's csrt and kcf need opencv-contrib-python-headless
+installed instead of opencv-python-headless (never both); their confidence is 1 or 0
+(OpenCV's success flag) and on failure they keep the previous box.
+
 Finished tracker/sequence pairs are reused when the command is run again (same tracker
 options, same sequence); --force reruns them. --jobs single-threaded worker processes
 run the pairs (one at a time each, a fresh tracker per pair; a worker that crashes fails
@@ -69,7 +73,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plots", action="store_true", help="write precision and success plots")
     parser.add_argument("--video", action="append", default=[], metavar="NAME",
                         help="write an annotated mp4 of these sequences (comma-separated or repeated; 'all')")
-    parser.add_argument("--video-fps", type=float, default=10.0, help="frame rate of --video files (default 10)")
+    parser.add_argument("--video-fps", type=float, default=10.0, metavar="FPS", help="frame rate of --video files (default 10)")
     parser.add_argument("--force", action="store_true", help="rerun pairs that are already finished")
     parser.add_argument("--no-progress", action="store_true", help="no progress output on stderr")
     parser.add_argument("--list-trackers", action="store_true", help="list the trackers and exit")
