@@ -23,24 +23,35 @@ from sim.scenarios import SCENARIOS, make_scenario  # noqa: E402
 from sim.sequence import iter_frames  # noqa: E402
 
 
+def _corners(img, box, scale, colour):
+    """Corner brackets of a box: they mark it without hiding the small figure inside."""
+    x0, y0 = box.x * scale - 2, box.y * scale - 2
+    x1, y1 = (box.x + box.w) * scale + 2, (box.y + box.h) * scale + 2
+    k = max(3, int(0.3 * min(x1 - x0, y1 - y0)))
+    for (px, py), (dx, dy) in (((x0, y0), (1, 1)), ((x1, y0), (-1, 1)), ((x0, y1), (1, -1)),
+                               ((x1, y1), (-1, -1))):
+        p = (int(round(px)), int(round(py)))
+        cv2.line(img, p, (p[0] + dx * k, p[1]), colour, 1)
+        cv2.line(img, p, (p[0], p[1] + dy * k), colour, 1)
+
+
 def _annotate(img, truth, scale):
     out = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     for d in truth.distractors:
         if d.box is not None:
-            b = [int(round(v * scale)) for v in d.box]
-            cv2.rectangle(out, (b[0], b[1]), (b[0] + b[2], b[1] + b[3]), (255, 0, 255), 1)
+            _corners(out, d.box, scale, (255, 0, 255))
     t = truth.target
     if t is not None and t.box is not None:
-        b = [int(round(v * scale)) for v in t.box]
-        cv2.rectangle(out, (b[0], b[1]), (b[0] + b[2], b[1] + b[3]), (0, 255, 255), 1)
+        _corners(out, t.box, scale, (0, 255, 255))
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=pathlib.Path, default=pathlib.Path("docs/sim_contact_sheet.png"))
-    ap.add_argument("--per-scenario", type=int, default=4)
-    ap.add_argument("--scale", type=float, default=0.4)
+    ap.add_argument("--per-scenario", type=int, default=3)
+    ap.add_argument("--scale", type=float, default=0.34)
+    ap.add_argument("--max-kb", type=float, default=480.0)
     ap.add_argument("--span-s", type=float, default=60.0)
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
@@ -79,14 +90,25 @@ def main(argv=None) -> int:
             tile = _annotate(fr.image, fr.truth, args.scale)
             vis = fr.truth.target.visible_fraction if fr.truth.target else 0.0
             label = f"{name} t={fr.truth.t_s:.1f}s vis={vis:.2f}"
-            cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3)
-            cv2.putText(tile, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+            cv2.rectangle(tile, (0, 0), (tile.shape[1], 13), (30, 30, 30), -1)
+            cv2.putText(tile, label, (3, 10), cv2.FONT_HERSHEY_SIMPLEX, 0.33, (255, 255, 255), 1,
+                        cv2.LINE_AA)
             tiles.append(tile)
         rows.append(np.hstack(tiles))
         print(f"{name}: frames {picks}")
     sheet = np.vstack(rows)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(args.out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    try:  # a palette PNG keeps the committed file small (Pillow comes with matplotlib)
+        from PIL import Image
+
+        rgb = Image.fromarray(np.ascontiguousarray(sheet[..., ::-1]))
+        for colours in (256, 192, 160, 128, 96, 64):  # the most colours under the size cap
+            rgb.quantize(colors=colours, dither=Image.Dither.NONE).save(args.out, optimize=True)
+            if args.out.stat().st_size <= args.max_kb * 1024:
+                break
+        print(f"palette of {colours} colours")
+    except ImportError:
+        cv2.imwrite(str(args.out), sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     print(f"{args.out}: {sheet.shape[1]}x{sheet.shape[0]}, {args.out.stat().st_size / 1024:.0f} KB")
     return 0
 

@@ -361,7 +361,7 @@ PART_NAMES = (
     "upper_arm_l", "upper_arm_r", "forearm_l", "forearm_r",
 )
 # colour slot of each limb: 0 shirt, 1 trousers, 2 skin, 3 hair, 4 shoes
-_LIMB_COLOUR = (4, 4, 1, 1, 1, 1, 0, 0, 0, 0)
+_LIMB_COLOUR = (4, 4, 1, 1, 1, 1, 0, 0, 2, 2)  # short sleeves: forearms show skin
 _LIMB_WIDTH = (0.09, 0.09, 0.12, 0.12, 0.16, 0.16, 0.10, 0.10, 0.085, 0.085)
 
 

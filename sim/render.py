@@ -281,6 +281,8 @@ class Renderer:
             self._tree_radii[i] = radii[:5]
             self._tree_colours.append([_shade(t.crown_bgr, 0.8 + 0.1 * ((j * 7 + t.seed) % 4))
                                        for j in range(5)])
+        self._tree_light = [[_shade(c, 1.18) for c in cs] for cs in self._tree_colours]
+        self._sun_img_dir = (0.25, 0.97)  # highlights sit towards the top of each lump
         tops = np.array([t.trunk_height_m + 2 * t.crown_radius_m for t in self._trees])
         self._tree_mid = self._tree_pts[:, 0] - np.outer(tops / 2, [0, 0, 1.0]) if n_t else None
         self._tree_bound = (tops / 2 + np.array([t.crown_radius_m for t in self._trees])
@@ -570,8 +572,14 @@ class Renderer:
                         r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
                         if zz < z_near + r:
                             continue
-                        prims.append(_Prim(d[2 + m], 2, np.array(q[2 + m]), f * r / zz,
+                        r_px = f * r / zz
+                        prims.append(_Prim(d[2 + m], 2, np.array(q[2 + m]), r_px,
                                            self._tree_colours[ti][m], _OCCLUDER_ID))
+                        if r_px > 8:  # sunlit top of the lump: a lighter, smaller disc
+                            hi = np.array(q[2 + m]) - (0.3 * r_px * self._sun_img_dir[0],
+                                                       0.3 * r_px * self._sun_img_dir[1])
+                            prims.append(_Prim(d[2 + m] - 1e-3, 2, hi, 0.6 * r_px,
+                                               self._tree_light[ti][m], _OCCLUDER_ID))
                     shadows.append(self._tree_shadows[ti])
         # posts -----------------------------------------------------------------------------
         if self._posts:

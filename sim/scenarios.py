@@ -133,13 +133,16 @@ def _start_behind(path: WalkPath, distance_m=8.0, height_m=6.0, aim_height_m=1.0
 
 
 def _trees_around(rng: np.random.Generator, n: int, radius_m: float, keep_clear) -> list[Tree]:
-    """Trees scattered in a disc, none within 3 m of the points in ``keep_clear``."""
+    """Trees scattered in a disc around the middle of ``keep_clear`` (the target's path), none
+    within 3 m of its points."""
     trees = []
     clear = np.asarray(keep_clear, dtype=np.float64).reshape(-1, 2)
+    centre = 0.5 * (clear.min(axis=0) + clear.max(axis=0)) if len(clear) else np.zeros(2)
     while len(trees) < n:
-        p = rng.uniform(-radius_m, radius_m, 2)
-        if np.hypot(*p) > radius_m:
+        d = rng.uniform(-radius_m, radius_m, 2)
+        if np.hypot(*d) > radius_m:
             continue
+        p = centre + d
         if len(clear) and np.min(np.hypot(*(clear - p).T)) < 3.0:
             continue
         trees.append(_tree(rng, p))
@@ -169,8 +172,12 @@ def _time_at_north(path: WalkPath, north_m: float) -> float:
 
 
 def _world(seed, ground_params, people, occluders=(), lighting=None) -> World:
-    return World(make_ground(seed, ground_params), tuple(people), 1, tuple(occluders),
-                 lighting or Lighting())
+    """The world, its ground texture centred on the middle of the target's path."""
+    target = next(p for p in people if p.person_id == 1)
+    pts = _polyline_points(target.path)
+    centre = (0.5 * (pts.min(axis=0) + pts.max(axis=0))).tolist() if len(pts) else [0.0, 0.0]
+    ground = make_ground(seed, ground_params, (float(centre[0]), float(centre[1])))
+    return World(ground, tuple(people), 1, tuple(occluders), lighting or Lighting())
 
 
 def _finish(name, seed, world, duration_s) -> Scenario:
@@ -311,7 +318,7 @@ def _lighting(seed: int, gp: GroundParams) -> Scenario:
     d = sc.duration_s
     light = Lighting(
         exposure_keys=((0.0, 1.0), (0.2 * d, 1.0), (0.3 * d, 0.45), (0.45 * d, 0.45),
-                       (0.55 * d, 1.7), (0.7 * d, 1.7), (0.8 * d, 1.0)),
+                       (0.55 * d, 1.5), (0.7 * d, 1.5), (0.8 * d, 1.0)),
         clouds=CloudShadows(seed=seed, cover=0.45, darkness=0.5, scale_m=30.0,
                             wind_ne_mps=(3.0, 1.5)),
         sun_azimuth_rad=math.radians(200.0), sun_elevation_rad=math.radians(35.0),
@@ -327,8 +334,8 @@ def _long(seed: int, gp: GroundParams) -> Scenario:
                        speeds_mps=(WALK_MPS, WALK_MPS, WALK_MPS, JOG_MPS, RUN_MPS),
                        stop_probability=0.2)
     others = [Person(2 + i, (_OTHERS + (_LOOKALIKE,))[i % 5],
-                     random_walk(seed * 10 + 20 + i, start_ne_m=tuple(rng.uniform(-40, 40, 2)),
-                                 duration_s=duration, area_radius_m=40.0))
+                     random_walk(seed * 10 + 20 + i, start_ne_m=tuple(rng.uniform(-25, 25, 2)),
+                                 duration_s=duration, area_radius_m=35.0))
               for i in range(5)]
     occ = _trees_around(rng, 40, 70.0, np.zeros((0, 2)))
     occ.append(Wall((-20.0, -30.0), (-20.0, -5.0), height_m=2.2))
@@ -351,7 +358,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {
                               "posts", _occlusion),
     "crossing": ScenarioSpec("people dressed like the target cross between camera and target, "
                              "and one walks beside it", _crossing),
-    "lighting": ScenarioSpec("the walk scenario with exposure ramps (0.45×–1.7×) and drifting "
+    "lighting": ScenarioSpec("the walk scenario with exposure ramps (0.45×–1.5×) and drifting "
                              "cloud shadows", _lighting),
     "long": ScenarioSpec("five minutes of seeded random walking with stops, jogging and runs, "
                          "five other people, trees, a wall, posts, clouds", _long),

@@ -134,8 +134,16 @@ def _octave_noise(rng: np.random.Generator, shape: tuple[int, int], cells: list[
     return out / total
 
 
-def make_ground(seed: int, params: GroundParams = GroundParams()) -> GroundTexture:  # noqa: B008
-    """Generate the ground texture for ``seed`` (deterministic; ≈ 0.5 s at the default size)."""
+def make_ground(
+    seed: int,
+    params: GroundParams = GroundParams(),  # noqa: B008 (frozen)
+    centre_ne_m: tuple[float, float] = (0.0, 0.0),
+) -> GroundTexture:
+    """Generate the ground texture for ``seed`` (deterministic; ≈ 1–2 s at the default size).
+
+    The textured square of side ``params.size_m`` is centred on ``centre_ne_m`` (north, east
+    metres), so a scenario can centre it on where its people walk.
+    """
     rng = np.random.default_rng([seed, 0x6E0D])
     n = int(round(params.size_m / params.m_per_px))
     mpp = params.m_per_px
@@ -217,7 +225,7 @@ def make_ground(seed: int, params: GroundParams = GroundParams()) -> GroundTextu
     border = tuple(int(v) for v in level0.reshape(-1, 3).mean(axis=0))
     half = params.size_m / 2.0
     # texel (0, 0) is the north-west corner's centre
-    origin = (half - 0.5 * mpp, -half + 0.5 * mpp)
+    origin = (centre_ne_m[0] + half - 0.5 * mpp, centre_ne_m[1] - half + 0.5 * mpp)
     return GroundTexture(tuple(levels), mpp, origin, border)
 
 

@@ -42,28 +42,30 @@ def test_frames_are_uint8_bgr_of_the_camera_size():
     assert fr.image.dtype == np.uint8 and fr.image.shape == (240, 320, 3)
 
 
-def _mask_box_iou(with_p, empty, thr):
+def _changed_box(with_p, empty, thr):
     diff = np.abs(with_p.image.astype(int) - empty.image.astype(int)).max(axis=2) > thr
     ys, xs = np.nonzero(diff)
-    m = (xs.min(), ys.min(), xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min())
-    b = with_p.truth.target.box
-    ix = max(0, min(b.x + b.w, m[0] + m[2]) - max(b.x, m[0]))
-    iy = max(0, min(b.y + b.h, m[1] + m[3]) - max(b.y, m[1]))
-    return ix * iy / (b.w * b.h + m[2] * m[3] - ix * iy)
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
 
 
-@pytest.mark.parametrize("antialias, min_iou", [(False, 0.97), (True, 0.85)])
 @pytest.mark.parametrize("back_m, up_m", [(8.0, 6.0), (4.0, 2.5)])
-def test_box_matches_the_rendered_figure(antialias, min_iou, back_m, up_m):
+@pytest.mark.parametrize("antialias", [False, True])
+def test_box_matches_the_rendered_figure(antialias, back_m, up_m):
     pose = _behind_pose(back_m=back_m, up_m=up_m)
     params = RenderParams(noise_std_dn=0.0, shadows=False, antialias=antialias)
     for heading in (0.0, 1.0, 2.5):
         person = _standing(1, (0, 0), heading, Appearance(shirt_bgr=(255, 0, 255)))
         with_p = Renderer(CAM, _world([person]), params).render(pose, 1.0)
         empty = Renderer(CAM, World(GROUND), params).render(pose, 1.0)
-        # anti-aliased fringes are partial coverage: count a pixel when it changed by > 25 %
-        iou = _mask_box_iou(with_p, empty, 60 if antialias else 1)
-        assert iou > min_iou, (heading, with_p.truth.target.box)
+        b = with_p.truth.target.box
+        truth = np.array([b.x, b.y, b.x + b.w, b.y + b.h])
+        if antialias:
+            # anti-aliased edges add partial-coverage fringes: edges agree within 1.5 px
+            mask = _changed_box(with_p, empty, 40)
+            assert np.abs(mask - truth).max() <= 1.5, (heading, truth, mask)
+        else:
+            mask = _changed_box(with_p, empty, 0)
+            np.testing.assert_array_equal(mask, truth)
         assert with_p.truth.target.visible_fraction == pytest.approx(1.0)
 
 
