@@ -10,6 +10,7 @@ resolution. Budget (issue 4): ≥ 200 fps at 640×480 and ≥ 60 fps at 1280×72
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
 import resource
 import sys
@@ -54,16 +55,20 @@ def main(argv=None) -> int:
         r = Renderer(cam, sc.world, RenderParams(jpeg_quality=args.jpeg))
         for k in range(5):  # warm-up
             r.render(poses[k][0], k / args.fps, rates[k], poses[k][1])
-        times = []
+        times, cpu = [], []
         for k, (pose, vel) in enumerate(poses):
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.thread_time()
             r.render(pose, k / args.fps, rates[k], vel)
             times.append(time.perf_counter() - t)
+            cpu.append(time.thread_time() - c)
         ms = np.array(times) * 1e3
+        cms = np.array(cpu) * 1e3
         med, p99 = float(np.median(ms)), float(np.percentile(ms, 99))
-        print(f"{w}x{h}: median {med:.2f} ms  p99 {p99:.2f} ms  → {1000 / med:.0f} fps median, "
-              f"{1000 / ms.mean():.0f} fps mean  (frames {len(ms)}, jpeg {args.jpeg})  "
-              f"peak RSS {_peak_rss_mb():.0f} MB")
+        print(f"{w}x{h}: wall median {med:.2f} ms  p99 {p99:.2f} ms  → {1000 / med:.0f} fps; "
+              f"CPU median {np.median(cms):.2f} ms → {1000 / np.median(cms):.0f} fps  "
+              f"(frames {len(ms)}, jpeg {args.jpeg})  peak RSS {_peak_rss_mb():.0f} MB")
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs: on a shared machine "
+          "the CPU time shows what one free core would do")
     return 0
 
 

@@ -47,6 +47,7 @@ __all__ = [
 ]
 
 _OCCLUDER_ID = 255
+_COSMETIC_ID = 0  # drawn in the image only (details inside another part)
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
 _ONE = 1 << _SHIFT
 
@@ -200,8 +201,10 @@ class _Prim:
         self.kind = kind
         self.bgr = bgr
         self.oid = oid
+        if kind != 1 and isinstance(pts, np.ndarray):
+            pts = pts.tolist()
         if kind == 0:
-            (ua, va), (ub, vb) = pts.tolist()
+            (ua, va), (ub, vb) = pts
             t = max(int(round(size)), 1)
             r = t / 2.0
             self.ipts = ((int(round(ua * _ONE)), int(round(va * _ONE))),
@@ -214,7 +217,7 @@ class _Prim:
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             self.ext = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
         else:
-            u, v = pts.reshape(2).tolist()
+            (u, v) = pts[0] if isinstance(pts[0], (list, tuple)) else pts
             r = max(float(size), 1.0 / _ONE)
             self.ipts = (int(round(u * _ONE)), int(round(v * _ONE)))
             self.isize = max(int(round(r * _ONE)), 1)
@@ -573,13 +576,15 @@ class Renderer:
                         if zz < z_near + r:
                             continue
                         r_px = f * r / zz
-                        prims.append(_Prim(d[2 + m], 2, np.array(q[2 + m]), r_px,
-                                           self._tree_colours[ti][m], _OCCLUDER_ID))
+                        qc = q[2 + m]
+                        prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
+                                           _OCCLUDER_ID))
                         if r_px > 8:  # sunlit top of the lump: a lighter, smaller disc
-                            hi = np.array(q[2 + m]) - (0.3 * r_px * self._sun_img_dir[0],
-                                                       0.3 * r_px * self._sun_img_dir[1])
+                            hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
+                                  qc[1] - 0.3 * r_px * self._sun_img_dir[1])
+                            # inside its lump: cosmetic only, not drawn into the id buffer
                             prims.append(_Prim(d[2 + m] - 1e-3, 2, hi, 0.6 * r_px,
-                                               self._tree_light[ti][m], _OCCLUDER_ID))
+                                               self._tree_light[ti][m], _COSMETIC_ID))
                     shadows.append(self._tree_shadows[ti])
         # posts -----------------------------------------------------------------------------
         if self._posts:
@@ -681,6 +686,8 @@ class Renderer:
         prims.sort(key=lambda p: -p.depth)
         for p in prims:
             _draw(img, p, p.bgr, aa)
+            if p.oid == _COSMETIC_ID:
+                continue
             if p.oid != _OCCLUDER_ID:
                 _draw(idb, p, p.oid, cv2.LINE_8)
             elif live:

@@ -350,8 +350,8 @@ def _long(seed: int, gp: GroundParams) -> Scenario:
 SCENARIOS: dict[str, ScenarioSpec] = {
     "walk": ScenarioSpec("the target walks (1.4 m/s) a gently curving path across a park; two "
                          "other people stroll far off", _walk),
-    "run": ScenarioSpec("the target jogs (3 m/s) and runs (5 m/s) along long legs with gentle "
-                        "turns", _run),
+    "run": ScenarioSpec("the target jogs (3 m/s) and runs (5 m/s) a loop of long legs",
+                        _run),
     "zigzag": ScenarioSpec("sharp 70–120° turns every 5–9 m, walking and jogging", _zigzag),
     "stop-and-go": ScenarioSpec("walk, jog or run a leg, stand still 2–5 s, repeat", _stop_and_go),
     "occlusion": ScenarioSpec("the target walks under an avenue of trees, then behind a wall and "
@@ -397,3 +397,8 @@ def make_scenario(name: str, seed: int | None = None,
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"scenario seed must be a non-negative integer, got {seed!r}")
     return spec.build(int(seed), ground or GroundParams())
+
+
+if __name__ == "__main__":  # python -m sim.scenarios: list the scenarios
+    for _name, _spec in SCENARIOS.items():
+        print(f"{_name:12s} {_spec.description}")

@@ -153,26 +153,45 @@ def make_ground(
     stripe_w_px = max(6.0 / mpp, 4.0)
     stripe_angle = rng.uniform(0, math.pi)
     ax = np.arange(n, dtype=np.float32) * np.float32(math.pi / stripe_w_px)
-    stripe = np.sign(np.sin(np.add.outer(ax * np.float32(math.sin(stripe_angle)),
-                                         ax * np.float32(math.cos(stripe_angle)))))
+    # luminance built in place: full-size float temporaries dominate the generator's memory
+    lum = np.add.outer(ax * np.float32(math.sin(stripe_angle)),
+                       ax * np.float32(math.cos(stripe_angle)))
+    np.sin(lum, out=lum)
+    np.sign(lum, out=lum)
+    stripe = None
+    lum *= 0.06
+    lum += 1.0
+    lum += 0.22 * big
+    lum += 0.10 * fine
     grain = rng.standard_normal((n, n)).astype(np.float32)
-    grain = cv2.GaussianBlur(grain, (0, 0), 0.8) * 1.6
+    grain = cv2.GaussianBlur(grain, (0, 0), 0.8)
+    grain *= 1.6
+    lum += 0.07 * grain
     base = np.array([48.0, 118.0, 82.0], np.float32)  # BGR grass
     tex = np.empty((n, n, 3), np.float32)
-    lum = 1.0 + 0.22 * big + 0.06 * stripe + 0.10 * fine + 0.07 * grain
-    tex[..., 0] = base[0] * lum + 8.0 * big
-    tex[..., 1] = base[1] * lum - 10.0 * fine
-    tex[..., 2] = base[2] * lum + 14.0 * big
-    del lum, stripe
+    for ch, (extra, field_) in enumerate(((8.0, big), (-10.0, fine), (14.0, big))):
+        np.multiply(lum, base[ch], out=tex[..., ch])
+        tex[..., ch] += extra * field_
+    del lum, stripe, big, fine
 
-    def blend(mask: np.ndarray, colour, grain_amp: float) -> None:
-        # only inside the mask's bounding rectangle: patches are small against the texture
-        x, y, w, h = cv2.boundingRect((mask > 1e-3).astype(np.uint8))
+    def blend(mask_u8: np.ndarray, sigma_px: float, colour, grain_amp: float) -> None:
+        """Blend ``colour`` where ``mask_u8`` > 0, edges softened by a Gaussian of sigma_px.
+
+        Works inside the mask's bounding rectangle (plus the blur's reach) only: patches are
+        small against the texture, and full-size float temporaries would dominate memory.
+        """
+        x, y, w, h = cv2.boundingRect(mask_u8)
         if w == 0 or h == 0:
             return
-        m = mask[y : y + h, x : x + w, None]
-        col = np.asarray(colour, np.float32) * (1.0 + grain_amp * grain[y : y + h, x : x + w, None])
-        roi = tex[y : y + h, x : x + w]
+        m_px = int(math.ceil(3 * sigma_px)) + 1
+        x0, y0 = max(x - m_px, 0), max(y - m_px, 0)
+        x1, y1 = min(x + w + m_px, n), min(y + h + m_px, n)
+        m = mask_u8[y0:y1, x0:x1].astype(np.float32) / 255.0
+        if sigma_px > 0:
+            m = cv2.GaussianBlur(m, (0, 0), sigma_px)
+        m = m[..., None]
+        col = np.asarray(colour, np.float32) * (1.0 + grain_amp * grain[y0:y1, x0:x1, None])
+        roi = tex[y0:y1, x0:x1]
         roi[:] = roi * (1.0 - m) + col * m
 
     px = 1.0 / mpp
@@ -184,9 +203,8 @@ def make_ground(
         ang = rng.uniform(0, 180)
         box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(size[0]), float(size[1])), ang))
         cv2.fillPoly(mask, [np.round(box).astype(np.int32)], 255)
-        soft = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), 0.15 * px)
         grey = rng.uniform(70, 100)
-        blend(soft, (grey, grey, grey + 4), 0.18)
+        blend(mask, 0.15 * px, (grey, grey, grey + 4), 0.18)
         lines = np.zeros((n, n), np.uint8)
         u = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
         vdir = np.array([-u[1], u[0]])
@@ -195,7 +213,8 @@ def make_ground(
             p1 = c + u * k + vdir * size[1] * 0.0
             cv2.line(lines, tuple(int(v) for v in p0), tuple(int(v) for v in p1), 255,
                      max(int(0.1 * px), 1))
-        blend((lines.astype(np.float32) / 255.0) * soft, (200, 205, 210), 0.05)
+        blend(cv2.bitwise_and(lines, mask), 0.3, (200, 205, 210), 0.05)
+        del mask, lines
     # footpaths: smooth random curves of packed dirt / gravel
     for _ in range(params.n_paths):
         mask = np.zeros((n, n), np.uint8)
@@ -208,8 +227,8 @@ def make_ground(
             p = p + 2 * px * np.array([math.cos(heading), math.sin(heading)])
         width = max(int(rng.uniform(1.5, 3.0) * px), 2)
         cv2.polylines(mask, [np.round(np.array(pts)).astype(np.int32)], False, 255, width)
-        soft = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), 0.2 * px)
-        blend(soft, (95, 140, 165), 0.25)
+        blend(mask, 0.2 * px, (95, 140, 165), 0.25)
+        del mask
     # scattered stones / flowers / dark clumps (small, high contrast features)
     n_spots = int((params.size_m**2) * 0.25)
     spots = rng.uniform(0, n, (n_spots, 2)).astype(np.int32)
