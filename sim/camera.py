@@ -32,6 +32,7 @@ __all__ = [
     "PinholeCamera",
     "R_GIMBAL_OPTICAL",
     "camera_pose",
+    "pose_from_states",
     "euler_zyx_to_matrix",
 ]
 
@@ -183,6 +184,27 @@ def camera_pose(
     R = R_base @ _rz(gimbal_yaw_rad) @ _ry(mount.pitch_rad + gimbal_pitch_rad) @ R_GIMBAL_OPTICAL
     t = pos + R_world_body @ np.asarray(mount.offset_body_m, dtype=np.float64)
     return CameraPose(R_world_cam=R, position_ned_m=t)
+
+
+def pose_from_states(vehicle, gimbal=None, mount: CameraMount | None = None) -> CameraPose:
+    """:func:`camera_pose` from state objects (duck-typed, so ``sim.vehicle`` need not be imported).
+
+    ``vehicle`` needs ``position_ned_m``, ``roll_rad``, ``pitch_rad``, ``yaw_rad``; ``gimbal``
+    (optional: None for a fixed mount) needs ``pitch_rad`` (negative down) and ``yaw_rad``
+    (relative to the body). The default mount is a stabilised gimbal with a gimbal, and a
+    level hard mount without one.
+    """
+    for name in ("position_ned_m", "roll_rad", "pitch_rad", "yaw_rad"):
+        if not hasattr(vehicle, name):
+            raise CameraConfigError(f"vehicle state has no {name!r} attribute")
+    if gimbal is not None and not (hasattr(gimbal, "pitch_rad") and hasattr(gimbal, "yaw_rad")):
+        raise CameraConfigError("gimbal state needs pitch_rad and yaw_rad attributes")
+    if mount is None:
+        mount = CameraMount.gimbal() if gimbal is not None else CameraMount.fixed(0.0)
+    g_pitch = float(gimbal.pitch_rad) if gimbal is not None else 0.0
+    g_yaw = float(gimbal.yaw_rad) if gimbal is not None else 0.0
+    return camera_pose(vehicle.position_ned_m, float(vehicle.roll_rad), float(vehicle.pitch_rad),
+                       float(vehicle.yaw_rad), g_pitch, g_yaw, mount)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from sim.people import figure_parts
 from sim.world import Post, Tree, Wall, World
 
 __all__ = [
+    "RenderError",
     "PixelBox",
     "PersonTruth",
     "FrameTruth",
@@ -50,6 +51,10 @@ _OCCLUDER_ID = 255
 _COSMETIC_ID = 0  # drawn in the image only (details inside another part)
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
 _ONE = 1 << _SHIFT
+
+
+class RenderError(ValueError):
+    """A render parameter or input (time, angular rate) is unusable; the message names it."""
 
 
 class PixelBox(NamedTuple):
@@ -163,15 +168,15 @@ class RenderParams:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.noise_std_dn <= 30.0:
-            raise ValueError(f"noise_std_dn {self.noise_std_dn} is outside 0..30")
+            raise RenderError(f"noise_std_dn {self.noise_std_dn} is outside 0..30")
         if not 0.0 <= self.exposure_time_s <= 0.05:
-            raise ValueError(f"exposure_time_s {self.exposure_time_s} is outside 0..0.05 s")
+            raise RenderError(f"exposure_time_s {self.exposure_time_s} is outside 0..0.05 s")
         if not 1 <= self.max_blur_px <= 101:
-            raise ValueError(f"max_blur_px {self.max_blur_px} is outside 1..101")
+            raise RenderError(f"max_blur_px {self.max_blur_px} is outside 1..101")
         if self.jpeg_quality is not None and not 10 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
+            raise RenderError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
         if not 0.01 <= self.z_near_m <= 5.0:
-            raise ValueError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
+            raise RenderError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
 
 
 def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) -> np.ndarray:
@@ -180,7 +185,7 @@ def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) ->
     ``ω = log(R_aᵀ R_b) / dt`` (rotation vector of the relative rotation, camera axes).
     """
     if not dt_s > 0:
-        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        raise RenderError(f"dt_s must be > 0, got {dt_s!r}")
     R_rel = pose_a.R_world_cam.T @ pose_b.R_world_cam
     rvec, _ = cv2.Rodrigues(R_rel)
     return rvec.reshape(3) / dt_s
@@ -350,10 +355,10 @@ class Renderer:
             Camera velocity for the relative-velocity truth (None = at rest).
         """
         if not math.isfinite(t_s):
-            raise ValueError(f"t_s must be finite, got {t_s!r}")
+            raise RenderError(f"t_s must be finite, got {t_s!r}")
         omega = np.asarray(angular_rate_cam_rads, dtype=np.float64).reshape(-1)
         if omega.shape != (3,) or not np.all(np.isfinite(omega)):
-            raise ValueError(f"angular_rate_cam_rads must be 3 finite rad/s, got {angular_rate_cam_rads!r}")
+            raise RenderError(f"angular_rate_cam_rads must be 3 finite rad/s, got {angular_rate_cam_rads!r}")
         cam = self.camera
         W, H = cam.size
         img = np.empty((H, W, 3), np.uint8)

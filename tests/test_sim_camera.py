@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.camera import CameraConfigError, CameraMount, PinholeCamera, camera_pose
+from sim.camera import (
+    CameraConfigError,
+    CameraMount,
+    PinholeCamera,
+    camera_pose,
+    pose_from_states,
+)
 
 CAM = PinholeCamera(640, 480, math.radians(90.0))  # f = 320 px exactly
 
@@ -131,3 +138,17 @@ def test_bad_pose_inputs_raise_camera_config_errors():
         camera_pose([0, 0, 0], float("nan"), 0, 0, 0)
     with pytest.raises(CameraConfigError, match="mount pitch"):
         CameraMount(pitch_rad=3.0)
+
+
+def test_pose_from_vehicle_and_gimbal_states_matches_camera_pose():
+    vehicle = SimpleNamespace(position_ned_m=np.array([1.0, 2.0, -6.0]), roll_rad=0.05,
+                              pitch_rad=-0.1, yaw_rad=0.7)
+    gimbal = SimpleNamespace(pitch_rad=-0.5, yaw_rad=0.2)
+    a = pose_from_states(vehicle, gimbal)
+    b = camera_pose([1, 2, -6], 0.05, -0.1, 0.7, -0.5, 0.2, CameraMount.gimbal())
+    np.testing.assert_allclose(a.R_world_cam, b.R_world_cam)
+    fixed = pose_from_states(vehicle, None, CameraMount.fixed(-0.4))
+    np.testing.assert_allclose(fixed.R_world_cam, camera_pose(
+        [1, 2, -6], 0.05, -0.1, 0.7, 0.0, 0.0, CameraMount.fixed(-0.4)).R_world_cam)
+    with pytest.raises(CameraConfigError, match="yaw_rad"):
+        pose_from_states(SimpleNamespace(position_ned_m=[0, 0, 0], roll_rad=0, pitch_rad=0))

@@ -10,7 +10,7 @@ import pytest
 
 from sim.camera import PinholeCamera, camera_pose
 from sim.people import Appearance, Leg, Person, Stop, WalkPath
-from sim.render import Renderer, RenderParams, angular_rate_between
+from sim.render import Renderer, RenderError, RenderParams, angular_rate_between
 from sim.world import GroundParams, Lighting, Post, Tree, Wall, World, make_ground
 
 CAM = PinholeCamera.from_fov_deg(320, 240, 80.0)
@@ -219,11 +219,11 @@ def test_truth_gives_target_position_and_velocity_relative_to_the_camera():
 
 def test_bad_render_inputs_raise_clear_errors():
     r = Renderer(CAM, World(GROUND), QUIET)
-    with pytest.raises(ValueError, match="t_s"):
+    with pytest.raises(RenderError, match="t_s"):
         r.render(_behind_pose(), float("nan"))
-    with pytest.raises(ValueError, match="angular_rate"):
+    with pytest.raises(RenderError, match="angular_rate"):
         r.render(_behind_pose(), 0.0, (1.0, 2.0))
     with pytest.raises(TypeError, match="PinholeCamera"):
         Renderer((320, 240), World(GROUND))
-    with pytest.raises(ValueError, match="jpeg_quality"):
+    with pytest.raises(RenderError, match="jpeg_quality"):
         RenderParams(jpeg_quality=5)
