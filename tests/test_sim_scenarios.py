@@ -67,6 +67,12 @@ def test_every_scenario_is_valid_for_its_whole_length(name):
     heading = np.array([math.cos(st.heading_rad), math.sin(st.heading_rad)])
     assert back @ heading == pytest.approx(8.0)
     assert sc.start.gimbal_pitch_rad < 0
+    # the chase camera renders the whole length (one frame every 2 s) and sees the target
+    frames = list(iter_frames(sc, CAM, fps=0.5, duration_s=sc.duration_s))
+    assert len(frames) == int(math.floor(sc.duration_s * 0.5 + 1e-9))
+    assert all(fr.image.shape == (120, 160, 3) for fr in frames)
+    in_view = np.mean([fr.truth.target.box is not None for fr in frames])
+    assert in_view > 0.9
 
 
 def test_scenario_speeds_are_the_ones_named():
