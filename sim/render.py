@@ -638,7 +638,10 @@ class Renderer:
         return pts
 
     def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
-        """Darken the ground under each shadow polygon by 40 % (soft, anti-aliased edge)."""
+        """Darken the ground under the shadow polygons by 40 % (soft, anti-aliased edges).
+
+        All polygons go into one mask first, so overlapping shadows do not darken twice.
+        """
         if not shadows:
             return
         W, H = self.camera.size
@@ -646,24 +649,23 @@ class Renderer:
         g = np.vstack(shadows)
         g[:, 2] = 1.0
         # shadows lie on the ground: the ground homography projects them exactly (z = 0)
-        q = g @ Hg.T
-        for k in range(len(shadows)):
-            qk = q[k * n : (k + 1) * n]
-            if np.any(qk[:, 2] <= self.params.z_near_m):  # q_z is the depth
-                continue
-            uv = qk[:, :2] / qk[:, 2:3]
-            lo = np.floor(uv.min(axis=0))
-            hi = np.ceil(uv.max(axis=0)) + 1
-            x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-            x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            roi = img[y0:y1, x0:x1]
-            mask = np.zeros(roi.shape[:2], np.uint8)
-            pts_i = np.round((uv - (x0, y0)) * _ONE).astype(np.int32)
-            cv2.fillPoly(mask, [pts_i], 255, cv2.LINE_AA, _SHIFT)
-            loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
-            cv2.subtract(roi, loss, dst=roi)
+        q = (g @ Hg.T).reshape(len(shadows), n, 3)
+        ok = np.all(q[:, :, 2] > self.params.z_near_m, axis=1)  # q_z is the depth
+        if not np.any(ok):
+            return
+        uv = q[ok, :, :2] / q[ok, :, 2:3]
+        lo = np.floor(uv.reshape(-1, 2).min(axis=0))
+        hi = np.ceil(uv.reshape(-1, 2).max(axis=0)) + 1
+        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+        if x1 <= x0 or y1 <= y0:
+            return
+        roi = img[y0:y1, x0:x1]
+        mask = np.zeros(roi.shape[:2], np.uint8)
+        pts = [np.round((p - (x0, y0)) * _ONE).astype(np.int32) for p in uv]
+        cv2.fillPoly(mask, pts, 255, cv2.LINE_AA, _SHIFT)
+        loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+        cv2.subtract(roi, loss, dst=roi)
 
     def _draw_solids(self, img, prims, person_prims, states, pose):
         cam = self.camera
