@@ -303,6 +303,10 @@ class Renderer:
         self._wall_pieces = [w.pieces() for w in self._walls]
         lights = world.lighting
         self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
+        s_c = 8
+        ws, hs = (W + s_c - 1) // s_c, (H + s_c - 1) // s_c
+        gy, gx = np.mgrid[0:hs, 0:ws].astype(np.float64)
+        self._cloud_grid = np.column_stack((gx.ravel(), gy.ravel(), np.ones(gx.size)))
         el = float(np.clip(lights.sun_elevation_rad, 0.15, math.pi / 2))
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
@@ -368,7 +372,7 @@ class Renderer:
         if self.params.shadows:
             self._draw_shadows(img, shadows, Hg)
         truths = self._draw_solids(img, prims, person_prims, states, pose)
-        self._light_and_sensor(img, Hg, t_s, omega, sky_poly)
+        self._light_and_sensor(img, Hg, pose.position_ned_m[:2], t_s, omega, sky_poly)
         if self.params.jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(self.params.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
@@ -573,8 +577,8 @@ class Renderer:
                                            f * 2 * tree.trunk_radius_m / (0.5 * (z[0] + z[1])),
                                            (40, 60, 85), _OCCLUDER_ID))
                     radii = self._tree_radii[ti]
-                    # far trees (crown < 6 px) get one disc instead of five lumps
-                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 6) else range(1)
+                    # level of detail: far trees (main lump < 10 px) get one disc, not five
+                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 10) else range(1)
                     for m in lumps:
                         zz = z[2 + m]
                         r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
@@ -584,7 +588,7 @@ class Renderer:
                         qc = q[2 + m]
                         prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
                                            _OCCLUDER_ID))
-                        if r_px > 8:  # sunlit top of the lump: a lighter, smaller disc
+                        if r_px > 12:  # sunlit top of the lump: a lighter, smaller disc
                             hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
                                   qc[1] - 0.3 * r_px * self._sun_img_dir[1])
                             # inside its lump: cosmetic only, not drawn into the id buffer
@@ -739,7 +743,7 @@ class Renderer:
         return truths
 
     # -- light and sensor -----------------------------------------------------------------------
-    def _light_and_sensor(self, img, Hg, t_s, omega, sky_poly) -> None:
+    def _light_and_sensor(self, img, Hg, cam_ne, t_s, omega, sky_poly) -> None:
         cam = self.camera
         W, H = cam.size
         lights = self.world.lighting
@@ -758,6 +762,14 @@ class Renderer:
             small = cv2.warpPerspective(self._cloud_map, M, (w_s, h_s),
                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_WRAP)
+            # fade the shadows out with distance: far away the map is minified into streaks
+            # (and a hazy distance washes contrast out anyway)
+            g = self._cloud_grid @ (np.linalg.inv(Hg) @ S).T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                gn, ge = g[:, 0] / g[:, 2], g[:, 1] / g[:, 2]
+                d = np.hypot(gn - cam_ne[0], ge - cam_ne[1])
+            w = np.where(g[:, 2] > 0, np.clip((120.0 - d) / 60.0, 0.0, 1.0), 0.0)
+            small = 1.0 - (1.0 - small) * w.reshape(h_s, w_s).astype(np.float32)
             small = np.clip(small * (128.0 * gain), 0, 255).astype(np.uint8)
             if sky_poly is not None and len(sky_poly) >= 3:
                 pts = np.round((sky_poly / s) * _ONE).astype(np.int32)
