@@ -19,8 +19,9 @@ One frame, in order:
    angular rate (box kernel of the blur's horizontal and vertical extents), sensor noise from a
    precomputed pool shifted per frame, optional JPEG round trip.
 
-The renderer holds only precomputed, read-only data (texture, noise pool, occluder geometry);
-a frame is a pure function of (pose, time, angular rate): the same inputs give the same pixels.
+The renderer holds precomputed, read-only data (texture, noise pool, occluder geometry) and
+one scratch id buffer (so one renderer serves one thread); a frame is a pure function of
+(pose, time, angular rate): the same inputs give the same pixels, in any order.
 """
 
 from __future__ import annotations

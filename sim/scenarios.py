@@ -158,9 +158,10 @@ def _tree(rng, p) -> Tree:
                 seed=int(rng.integers(0, 2**31)))
 
 
-def _polyline_points(path: WalkPath, step_m=2.0) -> np.ndarray:
-    pts = [path.state_at(t).position_ned_m[:2] for t in np.arange(0, path.duration_s, 1.0)]
-    return np.array(pts)
+def _polyline_points(path: WalkPath, step_s: float = 1.0) -> np.ndarray:
+    """Where the path's person is every ``step_s`` seconds, (k, 2) north/east metres."""
+    pts = [path.state_at(t).position_ned_m[:2] for t in np.arange(0, path.duration_s, step_s)]
+    return np.array(pts).reshape(-1, 2)
 
 
 def _time_at_north(path: WalkPath, north_m: float) -> float:

@@ -408,6 +408,12 @@ class World:
     lighting: Lighting = Lighting()
 
     def __post_init__(self) -> None:
+        for o in self.occluders:
+            if not isinstance(o, (Tree, Post, Wall)):
+                raise WorldError(f"occluders must be Tree, Post or Wall, got {type(o).__name__}")
+        for p in self.people:
+            if not (hasattr(p, "person_id") and hasattr(p, "state_at")):
+                raise WorldError(f"people must be sim.people.Person, got {type(p).__name__}")
         ids = [p.person_id for p in self.people]
         if len(set(ids)) != len(ids) or any(not 1 <= i <= 250 for i in ids):
             raise WorldError(f"person ids must be unique and in 1..250, got {ids}")

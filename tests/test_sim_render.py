@@ -158,6 +158,10 @@ def test_same_inputs_give_identical_frames_and_another_noise_seed_differs():
         hashes.append([_digest(r.render(_behind_pose((t, 0)), t).image) for t in (0.0, 1.0, 2.5)])
     assert hashes[0] == hashes[1]
     assert len(set(hashes[0])) == 3
+    # order does not matter: a frame depends on its own inputs only
+    r = Renderer(CAM, world, RenderParams(noise_seed=7))
+    backwards = [_digest(r.render(_behind_pose((t, 0)), t).image) for t in (2.5, 1.0, 0.0)]
+    assert backwards[::-1] == hashes[0]
     other = Renderer(CAM, world, RenderParams(noise_seed=8)).render(_behind_pose(), 0.0).image
     assert _digest(other) != hashes[0][0]
 
@@ -227,3 +231,14 @@ def test_bad_render_inputs_raise_clear_errors():
         Renderer((320, 240), World(GROUND))
     with pytest.raises(RenderError, match="jpeg_quality"):
         RenderParams(jpeg_quality=5)
+
+
+def test_bad_world_contents_raise_world_errors():
+    from sim.world import WorldError
+
+    with pytest.raises(WorldError, match="Tree, Post or Wall"):
+        World(GROUND, occluders=("a tree",))
+    with pytest.raises(WorldError, match="target id 3"):
+        World(GROUND, (_standing(1, (0, 0)),), target_id=3)
+    with pytest.raises(WorldError, match="unique"):
+        World(GROUND, (_standing(1, (0, 0)), _standing(1, (1, 0))))
