@@ -589,7 +589,7 @@ class Renderer:
                         qc = q[2 + m]
                         prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
                                            _OCCLUDER_ID))
-                        if r_px > 12:  # sunlit top of the lump: a lighter, smaller disc
+                        if r_px > 18:  # sunlit top of the lump: a lighter, smaller disc
                             hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
                                   qc[1] - 0.3 * r_px * self._sun_img_dir[1])
                             # inside its lump: cosmetic only, not drawn into the id buffer
