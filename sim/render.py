@@ -19,8 +19,9 @@ One frame, in order:
    angular rate (box kernel of the blur's horizontal and vertical extents), sensor noise from a
    precomputed pool shifted per frame, optional JPEG round trip.
 
-The renderer holds only precomputed, read-only data (texture, noise pool, occluder geometry);
-a frame is a pure function of (pose, time, angular rate): the same inputs give the same pixels.
+The renderer holds precomputed, read-only data (texture, noise pool, occluder geometry) and
+one scratch id buffer (so one renderer serves one thread); a frame is a pure function of
+(pose, time, angular rate): the same inputs give the same pixels, in any order.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from sim.people import figure_parts
 from sim.world import Post, Tree, Wall, World
 
 __all__ = [
+    "RenderError",
     "PixelBox",
     "PersonTruth",
     "FrameTruth",
@@ -47,8 +49,13 @@ __all__ = [
 ]
 
 _OCCLUDER_ID = 255
+_COSMETIC_ID = 0  # drawn in the image only (details inside another part)
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
 _ONE = 1 << _SHIFT
+
+
+class RenderError(ValueError):
+    """A render parameter or input (time, angular rate) is unusable; the message names it."""
 
 
 class PixelBox(NamedTuple):
@@ -162,15 +169,15 @@ class RenderParams:
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.noise_std_dn <= 30.0:
-            raise ValueError(f"noise_std_dn {self.noise_std_dn} is outside 0..30")
+            raise RenderError(f"noise_std_dn {self.noise_std_dn} is outside 0..30")
         if not 0.0 <= self.exposure_time_s <= 0.05:
-            raise ValueError(f"exposure_time_s {self.exposure_time_s} is outside 0..0.05 s")
+            raise RenderError(f"exposure_time_s {self.exposure_time_s} is outside 0..0.05 s")
         if not 1 <= self.max_blur_px <= 101:
-            raise ValueError(f"max_blur_px {self.max_blur_px} is outside 1..101")
+            raise RenderError(f"max_blur_px {self.max_blur_px} is outside 1..101")
         if self.jpeg_quality is not None and not 10 <= self.jpeg_quality <= 100:
-            raise ValueError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
+            raise RenderError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
         if not 0.01 <= self.z_near_m <= 5.0:
-            raise ValueError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
+            raise RenderError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
 
 
 def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) -> np.ndarray:
@@ -179,7 +186,7 @@ def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) ->
     ``ω = log(R_aᵀ R_b) / dt`` (rotation vector of the relative rotation, camera axes).
     """
     if not dt_s > 0:
-        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+        raise RenderError(f"dt_s must be > 0, got {dt_s!r}")
     R_rel = pose_a.R_world_cam.T @ pose_b.R_world_cam
     rvec, _ = cv2.Rodrigues(R_rel)
     return rvec.reshape(3) / dt_s
@@ -200,8 +207,10 @@ class _Prim:
         self.kind = kind
         self.bgr = bgr
         self.oid = oid
+        if kind != 1 and isinstance(pts, np.ndarray):
+            pts = pts.tolist()
         if kind == 0:
-            (ua, va), (ub, vb) = pts.tolist()
+            (ua, va), (ub, vb) = pts
             t = max(int(round(size)), 1)
             r = t / 2.0
             self.ipts = ((int(round(ua * _ONE)), int(round(va * _ONE))),
@@ -214,7 +223,7 @@ class _Prim:
             lo, hi = pts.min(axis=0), pts.max(axis=0)
             self.ext = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
         else:
-            u, v = pts.reshape(2).tolist()
+            (u, v) = pts[0] if isinstance(pts[0], (list, tuple)) else pts
             r = max(float(size), 1.0 / _ONE)
             self.ipts = (int(round(u * _ONE)), int(round(v * _ONE)))
             self.isize = max(int(round(r * _ONE)), 1)
@@ -281,6 +290,8 @@ class Renderer:
             self._tree_radii[i] = radii[:5]
             self._tree_colours.append([_shade(t.crown_bgr, 0.8 + 0.1 * ((j * 7 + t.seed) % 4))
                                        for j in range(5)])
+        self._tree_light = [[_shade(c, 1.18) for c in cs] for cs in self._tree_colours]
+        self._sun_img_dir = (0.25, 0.97)  # highlights sit towards the top of each lump
         tops = np.array([t.trunk_height_m + 2 * t.crown_radius_m for t in self._trees])
         self._tree_mid = self._tree_pts[:, 0] - np.outer(tops / 2, [0, 0, 1.0]) if n_t else None
         self._tree_bound = (tops / 2 + np.array([t.crown_radius_m for t in self._trees])
@@ -293,6 +304,10 @@ class Renderer:
         self._wall_pieces = [w.pieces() for w in self._walls]
         lights = world.lighting
         self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
+        s_c = 8
+        ws, hs = (W + s_c - 1) // s_c, (H + s_c - 1) // s_c
+        gy, gx = np.mgrid[0:hs, 0:ws].astype(np.float64)
+        self._cloud_grid = np.column_stack((gx.ravel(), gy.ravel(), np.ones(gx.size)))
         el = float(np.clip(lights.sun_elevation_rad, 0.15, math.pi / 2))
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
@@ -345,10 +360,10 @@ class Renderer:
             Camera velocity for the relative-velocity truth (None = at rest).
         """
         if not math.isfinite(t_s):
-            raise ValueError(f"t_s must be finite, got {t_s!r}")
+            raise RenderError(f"t_s must be finite, got {t_s!r}")
         omega = np.asarray(angular_rate_cam_rads, dtype=np.float64).reshape(-1)
         if omega.shape != (3,) or not np.all(np.isfinite(omega)):
-            raise ValueError(f"angular_rate_cam_rads must be 3 finite rad/s, got {angular_rate_cam_rads!r}")
+            raise RenderError(f"angular_rate_cam_rads must be 3 finite rad/s, got {angular_rate_cam_rads!r}")
         cam = self.camera
         W, H = cam.size
         img = np.empty((H, W, 3), np.uint8)
@@ -358,7 +373,7 @@ class Renderer:
         if self.params.shadows:
             self._draw_shadows(img, shadows, Hg)
         truths = self._draw_solids(img, prims, person_prims, states, pose)
-        self._light_and_sensor(img, Hg, t_s, omega, sky_poly)
+        self._light_and_sensor(img, Hg, pose.position_ned_m[:2], t_s, omega, sky_poly)
         if self.params.jpeg_quality is not None:
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(self.params.jpeg_quality)])
             img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
@@ -563,15 +578,23 @@ class Renderer:
                                            f * 2 * tree.trunk_radius_m / (0.5 * (z[0] + z[1])),
                                            (40, 60, 85), _OCCLUDER_ID))
                     radii = self._tree_radii[ti]
-                    # far trees (crown < 6 px) get one disc instead of five lumps
-                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 6) else range(1)
+                    # level of detail: far trees (main lump < 10 px) get one disc, not five
+                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 10) else range(1)
                     for m in lumps:
                         zz = z[2 + m]
                         r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
                         if zz < z_near + r:
                             continue
-                        prims.append(_Prim(d[2 + m], 2, np.array(q[2 + m]), f * r / zz,
-                                           self._tree_colours[ti][m], _OCCLUDER_ID))
+                        r_px = f * r / zz
+                        qc = q[2 + m]
+                        prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
+                                           _OCCLUDER_ID))
+                        if r_px > 18:  # sunlit top of the lump: a lighter, smaller disc
+                            hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
+                                  qc[1] - 0.3 * r_px * self._sun_img_dir[1])
+                            # inside its lump: cosmetic only, not drawn into the id buffer
+                            prims.append(_Prim(d[2 + m] - 1e-3, 2, hi, 0.6 * r_px,
+                                               self._tree_light[ti][m], _COSMETIC_ID))
                     shadows.append(self._tree_shadows[ti])
         # posts -----------------------------------------------------------------------------
         if self._posts:
@@ -620,7 +643,10 @@ class Renderer:
         return pts
 
     def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
-        """Darken the ground under each shadow polygon by 40 % (soft, anti-aliased edge)."""
+        """Darken the ground under the shadow polygons by 40 % (soft, anti-aliased edges).
+
+        All polygons go into one mask first, so overlapping shadows do not darken twice.
+        """
         if not shadows:
             return
         W, H = self.camera.size
@@ -628,24 +654,23 @@ class Renderer:
         g = np.vstack(shadows)
         g[:, 2] = 1.0
         # shadows lie on the ground: the ground homography projects them exactly (z = 0)
-        q = g @ Hg.T
-        for k in range(len(shadows)):
-            qk = q[k * n : (k + 1) * n]
-            if np.any(qk[:, 2] <= self.params.z_near_m):  # q_z is the depth
-                continue
-            uv = qk[:, :2] / qk[:, 2:3]
-            lo = np.floor(uv.min(axis=0))
-            hi = np.ceil(uv.max(axis=0)) + 1
-            x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-            x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            roi = img[y0:y1, x0:x1]
-            mask = np.zeros(roi.shape[:2], np.uint8)
-            pts_i = np.round((uv - (x0, y0)) * _ONE).astype(np.int32)
-            cv2.fillPoly(mask, [pts_i], 255, cv2.LINE_AA, _SHIFT)
-            loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
-            cv2.subtract(roi, loss, dst=roi)
+        q = (g @ Hg.T).reshape(len(shadows), n, 3)
+        ok = np.all(q[:, :, 2] > self.params.z_near_m, axis=1)  # q_z is the depth
+        if not np.any(ok):
+            return
+        uv = q[ok, :, :2] / q[ok, :, 2:3]
+        lo = np.floor(uv.reshape(-1, 2).min(axis=0))
+        hi = np.ceil(uv.reshape(-1, 2).max(axis=0)) + 1
+        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
+        if x1 <= x0 or y1 <= y0:
+            return
+        roi = img[y0:y1, x0:x1]
+        mask = np.zeros(roi.shape[:2], np.uint8)
+        pts = [np.round((p - (x0, y0)) * _ONE).astype(np.int32) for p in uv]
+        cv2.fillPoly(mask, pts, 255, cv2.LINE_AA, _SHIFT)
+        loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+        cv2.subtract(roi, loss, dst=roi)
 
     def _draw_solids(self, img, prims, person_prims, states, pose):
         cam = self.camera
@@ -673,6 +698,8 @@ class Renderer:
         prims.sort(key=lambda p: -p.depth)
         for p in prims:
             _draw(img, p, p.bgr, aa)
+            if p.oid == _COSMETIC_ID:
+                continue
             if p.oid != _OCCLUDER_ID:
                 _draw(idb, p, p.oid, cv2.LINE_8)
             elif live:
@@ -717,7 +744,7 @@ class Renderer:
         return truths
 
     # -- light and sensor -----------------------------------------------------------------------
-    def _light_and_sensor(self, img, Hg, t_s, omega, sky_poly) -> None:
+    def _light_and_sensor(self, img, Hg, cam_ne, t_s, omega, sky_poly) -> None:
         cam = self.camera
         W, H = cam.size
         lights = self.world.lighting
@@ -736,6 +763,14 @@ class Renderer:
             small = cv2.warpPerspective(self._cloud_map, M, (w_s, h_s),
                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_WRAP)
+            # fade the shadows out with distance: far away the map is minified into streaks
+            # (and a hazy distance washes contrast out anyway)
+            g = self._cloud_grid @ (np.linalg.inv(Hg) @ S).T
+            with np.errstate(divide="ignore", invalid="ignore"):
+                gn, ge = g[:, 0] / g[:, 2], g[:, 1] / g[:, 2]
+                d = np.hypot(gn - cam_ne[0], ge - cam_ne[1])
+            w = np.where(g[:, 2] > 0, np.clip((120.0 - d) / 60.0, 0.0, 1.0), 0.0)
+            small = 1.0 - (1.0 - small) * w.reshape(h_s, w_s).astype(np.float32)
             small = np.clip(small * (128.0 * gain), 0, 255).astype(np.uint8)
             if sky_poly is not None and len(sky_poly) >= 3:
                 pts = np.round((sky_poly / s) * _ONE).astype(np.int32)

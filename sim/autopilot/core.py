@@ -104,24 +104,33 @@ class AutopilotConfig:
 
 
 class SimulatedPilot:
-    """A pilot with an RC transmitter who can flip the mode switch at any moment.
+    """A pilot with an RC transmitter who can take over at any moment.
 
-    ``switch_mode("POSCTL")`` flips it at the autopilot's next step; ``at_s=`` schedules it.
-    The switch goes through the same mode rules as a MAVLink request (an RC switch cannot enter
-    OFFBOARD without a setpoint stream either). :attr:`log` records (time, mode, MAV_RESULT).
+    ``switch_mode("POSCTL")`` flips the mode switch at the autopilot's next step; ``at_s=``
+    schedules it. The switch goes through the same mode rules as a MAVLink request (an RC switch
+    cannot enter OFFBOARD without a setpoint stream either). ``move_sticks()`` deflects the
+    sticks: PX4 then leaves auto modes / OFFBOARD for Position mode where ``COM_RC_OVERRIDE``
+    allows it (bit 0 auto modes, default on; bit 1 offboard, default off); ArduPilot changes no
+    mode for sticks. :attr:`log` records (time, mode or "sticks", MAV_RESULT or None).
     """
 
     def __init__(self) -> None:
-        self._pending: list[tuple[float, str]] = []
-        self.log: list[tuple[float, str, int]] = []
+        self._pending: list[tuple[float, str, str]] = []
+        self.log: list[tuple[float, str, int | None]] = []
 
     def switch_mode(self, name: str, at_s: float = -math.inf) -> None:
-        self._pending.append((float(at_s), name))
+        self._schedule(at_s, "mode", name)
+
+    def move_sticks(self, at_s: float = -math.inf) -> None:
+        self._schedule(at_s, "sticks", "")
+
+    def _schedule(self, at_s: float, kind: str, arg: str) -> None:
+        self._pending.append((float(at_s), kind, arg))
         self._pending.sort(key=lambda p: p[0])
 
-    def due(self, now_s: float) -> list[str]:
-        out = [name for t, name in self._pending if t <= now_s]
-        self._pending = [(t, n) for t, n in self._pending if t > now_s]
+    def due(self, now_s: float) -> list[tuple[str, str]]:
+        out = [(kind, arg) for t, kind, arg in self._pending if t <= now_s]
+        self._pending = [p for p in self._pending if p[0] > now_s]
         return out
 
 
@@ -146,7 +155,8 @@ class FakeAutopilot:
     config : AutopilotConfig, optional
         Identity, home, rates, vehicle and gimbal.
     initial_state : MulticopterState, optional
-        Default: on the ground at home, facing north.
+        Default: on the ground at home, facing north. A state in the air starts armed and
+        holding position in the personality's initial mode (for tests that begin in flight).
 
     Attributes worth reading in tests: ``mode``, ``armed``, ``vehicle`` (MulticopterState),
     ``gimbal_state``, ``params``, ``pilot``, ``acks_sent``, ``commands_received``,
@@ -187,6 +197,7 @@ class FakeAutopilot:
         self.commands_received = 0
         self.rejected_setpoints = 0
         self.ignored_messages = 0
+        self.internal_errors = 0
         self.statustexts: list[tuple[int, str]] = []
         self.mode_log: list[tuple[float, str, str]] = []
 
@@ -198,6 +209,8 @@ class FakeAutopilot:
             for msg_id, hz in defaults.items() if msg_id in self._builders
         }
         self.task = self.personality.task_for_mode(self, self.mode)
+        if not self.vehicle.landed:
+            self.armed = self.has_flown = True
 
     # ================================================================== driving
 
@@ -310,8 +323,12 @@ class FakeAutopilot:
 
     def _physics_step(self, t_new: float, dt: float) -> None:
         assert self.now_s is not None
-        for name in self.pilot.due(t_new):
-            self._pilot_switch(name, t_new)
+        for kind, arg in self.pilot.due(t_new):
+            if kind == "mode":
+                self._pilot_switch(arg, t_new)
+            else:
+                self.personality.on_pilot_sticks(self)
+                self.pilot.log.append((t_new, "sticks", None))
         self.personality.on_step(self, t_new)
         command = self.task.command(self.vehicle, t_new) if self.armed else Idle().command(self.vehicle, t_new)
         self.vehicle = step(self.vehicle, command, self.vehicle_params, dt)
@@ -327,7 +344,7 @@ class FakeAutopilot:
             self.has_flown = True
             self._landed_since_s = None
             return
-        if isinstance(self.task, Takeoff) and not self.task.finished and self.has_flown is False \
+        if isinstance(self.task, Takeoff) and not self.task.finished \
                 and self.task.height_m > self.vehicle.height_m + 0.05:
             self._landed_since_s = None            # about to climb
             return
@@ -345,9 +362,7 @@ class FakeAutopilot:
             _log.warning("simulated pilot: %s", exc)
             self.pilot.log.append((now_s, name, R.MAV_RESULT_DENIED))
             return
-        result = self.personality.request_mode(self, mode)
-        if result == R.MAV_RESULT_ACCEPTED and self.mode_log and self.mode_log[-1][1] == mode.name:
-            self.mode_log[-1] = (self.mode_log[-1][0], mode.name, "pilot")
+        result = self.personality.request_mode(self, mode, source="pilot")
         self.pilot.log.append((now_s, mode.name, result))
 
     # ================================================================== dispatch
@@ -362,7 +377,13 @@ class FakeAutopilot:
         if handler is None:
             self.ignored_messages += 1
             return
-        handler(self, msg)
+        try:
+            handler(self, msg)
+        except Exception:  # noqa: BLE001 - one bad message must not take the autopilot down
+            # A bug, not bad input (bad input is refused by the handlers): counted and logged
+            # so that tests see it (the fuzz test asserts it stays 0).
+            self.internal_errors += 1
+            _log.exception("handling %s failed", msg.get_type())
 
     def _on_command_long(self, msg: Message) -> None:
         if not self._for_us(msg.target_system, msg.target_component):
@@ -624,6 +645,8 @@ class FakeAutopilot:
             return self._autopilot_version()
         if msg_id == R.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION and self.gimbal_manager is not None:
             return self.gimbal_manager.information(self.time_boot_ms)
+        if msg_id == R.MAVLINK_MSG_ID_GIMBAL_DEVICE_INFORMATION and self.gimbal_manager is not None:
+            return self.gimbal_manager.device_information(self.time_boot_ms)
         builder = self._builders.get(msg_id)
         return builder() if builder is not None else None
 

@@ -133,8 +133,9 @@ class Personality:
     def takeoff(self, ap: FakeAutopilot, param7: float) -> int:
         raise NotImplementedError
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
-        """A mode change asked for over MAVLink (DO_SET_MODE or SET_MODE)."""
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
+        """A mode change asked for over MAVLink (DO_SET_MODE, SET_MODE, LAND/RTL commands) or,
+        with ``source="pilot"``, by the RC mode switch; returns a MAV_RESULT."""
         raise NotImplementedError
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
@@ -146,6 +147,9 @@ class Personality:
 
     def on_step(self, ap: FakeAutopilot, now_s: float) -> None:
         """Timeouts and task completions, once per physics step."""
+
+    def on_pilot_sticks(self, ap: FakeAutopilot) -> None:
+        """The pilot moved the sticks (default: no mode change)."""
 
     def land_disarm_delay_s(self, ap: FakeAutopilot) -> float:
         raise NotImplementedError
@@ -201,6 +205,7 @@ class Px4Personality(Personality):
             ParamSpec("COM_OF_LOSS_T", 1.0, f, "offboard-loss timeout (s)"),
             ParamSpec("COM_OBL_RC_ACT", 0, i, "offboard-loss action: 0 Position 1 Altitude "
                       "2 Stabilized 3 Return 4 Land 5 Hold 6 Terminate 7 Disarm"),
+            ParamSpec("COM_RC_OVERRIDE", 1, i, "stick override: bit 0 auto modes, bit 1 offboard"),
             ParamSpec("COM_DISARM_LAND", 2.0, f, "auto-disarm after landing (s)"),
             ParamSpec("COM_DISARM_PRFLT", 10.0, f, "auto-disarm if no take-off (s)"),
             ParamSpec("RTL_RETURN_ALT", 60.0, f, "return height (m)"),
@@ -262,7 +267,7 @@ class Px4Personality(Personality):
         ap.enter_mode(self.mode("AUTO.TAKEOFF"), "takeoff")
         return R.MAV_RESULT_ACCEPTED
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
         if mode.name not in self._FLYABLE:
             return self.refusal
         if mode.name == "OFFBOARD" and not self._offboard_available(ap, ap.now_s):
@@ -271,7 +276,7 @@ class Px4Personality(Personality):
         if mode.name == "AUTO.TAKEOFF":
             ap.takeoff_height_m = ap.params.get("MIS_TAKEOFF_ALT")
         if mode.name != ap.mode.name:
-            ap.enter_mode(mode, "mavlink")
+            ap.enter_mode(mode, source)
         return R.MAV_RESULT_ACCEPTED
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
@@ -311,6 +316,14 @@ class Px4Personality(Personality):
                 self._offboard_lost(ap)
         if ap.mode.name == "AUTO.TAKEOFF" and ap.task.finished:
             ap.enter_mode(self.mode("AUTO.LOITER"), "takeoff complete")
+
+    def on_pilot_sticks(self, ap: FakeAutopilot) -> None:
+        # COM_RC_OVERRIDE: bit 0 auto modes, bit 1 offboard → Position mode (§1.9).
+        bits = int(ap.params.get("COM_RC_OVERRIDE"))
+        name = ap.mode.name
+        if (name.startswith("AUTO.") and bits & 1) or (name == "OFFBOARD" and bits & 2):
+            ap.statustext(R.MAV_SEVERITY_WARNING, "Pilot took over using sticks")
+            ap.enter_mode(self.mode("POSCTL"), "pilot sticks")
 
     def _offboard_lost(self, ap: FakeAutopilot) -> None:
         action = int(ap.params.get("COM_OBL_RC_ACT"))
@@ -471,13 +484,13 @@ class ArduPilotPersonality(Personality):
                           ap.params.get("WPNAV_SPEED_UP") / 100.0, state.yaw_rad)
         return R.MAV_RESULT_ACCEPTED
 
-    def request_mode(self, ap: FakeAutopilot, mode: Mode) -> int:
+    def request_mode(self, ap: FakeAutopilot, mode: Mode, source: str = "mavlink") -> int:
         if mode.name not in self._FLYABLE:
             return self.refusal
         if mode.name in ("RTL", "SMART_RTL") and ap.vehicle.landed:
             return self.refusal                    # RTL cannot be entered on the ground
         if mode.name != ap.mode.name:
-            ap.enter_mode(mode, "mavlink")
+            ap.enter_mode(mode, source)
         return R.MAV_RESULT_ACCEPTED
 
     def task_for_mode(self, ap: FakeAutopilot, mode: Mode) -> FlightTask:
@@ -548,8 +561,12 @@ def decode_ardupilot_setpoint(msg: dialect.MAVLink_set_position_target_local_ned
     use_pos = not mask & _POS_BITS
     use_vel = not mask & _VEL_BITS
     use_acc = not mask & _ACC_BITS
-    values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.afx, msg.afy, msg.afz, msg.yaw, msg.yaw_rate)
-    if not all(math.isfinite(v) for v in values):
+    use_yaw = not mask & TypeMask.YAW_IGNORE
+    use_rate = not mask & TypeMask.YAW_RATE_IGNORE
+    # Only the fields in use must be sane (ArduPilot's sane_vector checks per group).
+    used = ((use_pos, (msg.x, msg.y, msg.z)), (use_vel, (msg.vx, msg.vy, msg.vz)),
+            (use_acc, (msg.afx, msg.afy, msg.afz)), (use_yaw, (msg.yaw,)), (use_rate, (msg.yaw_rate,)))
+    if not all(math.isfinite(v) for flag, group in used if flag for v in group):
         return None
     body = frame in (dialect.MAV_FRAME_BODY_NED, dialect.MAV_FRAME_BODY_OFFSET_NED)
     offset = frame != dialect.MAV_FRAME_LOCAL_NED
@@ -565,8 +582,6 @@ def decode_ardupilot_setpoint(msg: dialect.MAVLink_set_position_target_local_ned
         return None
     if use_acc and not use_vel and not use_pos:
         vel = _accel_to_velocity(acc, state, params)
-    use_yaw = not mask & TypeMask.YAW_IGNORE
-    use_rate = not mask & TypeMask.YAW_RATE_IGNORE
     yaw = float(msg.yaw) + (state.yaw_rad if body else 0.0) if use_yaw else math.nan
     yaw_rate = float(msg.yaw_rate) if use_rate else math.nan
     if use_yaw and use_rate:
