@@ -1,0 +1,480 @@
+"""The application loop: one :meth:`FollowApp.step` per camera frame.
+
+Each tick wires the pieces in this order (ARCHITECTURE.md)::
+
+    frame ─► tracker.update ─► box, confidence
+    telemetry history at the frame's time (attitude, gimbal, position, height)
+          ─► follow.geometry.locate_target ─► target fix (NED) and image errors
+          ─► follow.estimator (gate / update / coast) ─► estimate at now + command latency
+          ─► follow.state.transition ─► what to do, and why
+          ─► follow.control (follow / coast / hover laws, limits last)
+          ─► Vehicle.command_velocity / command_gimbal / request_follow_mode / release
+
+and returns one :class:`~follow.status.StatusRecord` with everything it saw and decided.
+
+The app never polls the vehicle, sleeps or reads a clock: the runner (lock-step simulation or
+real time) calls :meth:`link.vehicle.Vehicle.poll` on its own schedule — at least twice the
+setpoint rate — and :meth:`FollowApp.step` when a frame is ready, passing the frame's capture
+time and the current time on the same clock as the link.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from follow.config import FollowConfig
+from follow.control import FollowCommand, FollowController, VehicleState, coast_speed_scale
+from follow.estimator import TargetEstimator, measurement_covariance
+from follow.geometry import (
+    Attitude,
+    CameraIntrinsics,
+    GeometryError,
+    TargetFix,
+    box_from_normalised_point,
+    box_from_normalised_rect,
+    camera_to_ned,
+    mount_from_params,
+    wrap_angle,
+)
+from follow.state import (
+    Actions,
+    Inputs,
+    MachineState,
+    Mode,
+    Output,
+    UserCommand,
+    tracking_status,
+    transition,
+)
+from follow.status import StatusRecord
+
+__all__ = ["AppError", "FollowApp", "VehicleSnapshot", "vehicle_snapshot"]
+
+log = logging.getLogger(__name__)
+
+
+class AppError(ValueError):
+    """Input the application cannot use (bad frame, bad start box)."""
+
+
+@dataclass(frozen=True)
+class VehicleSnapshot:
+    """The vehicle as the telemetry shows it at one time (NaN where unknown).
+
+    Attributes
+    ----------
+    pos_ned_m : tuple of 3 float
+        Local NED position (m).
+    roll_rad, pitch_rad, yaw_rad : float
+        Attitude (rad).
+    height_agl_m : float
+        Height above the ground (m): the autopilot's height above ground when it reports one,
+        otherwise the height above home (flat ground assumed).
+    gimbal_pitch_rad, gimbal_yaw_rad : float
+        Gimbal pitch (relative to the horizon) and yaw relative to the vehicle heading (rad).
+    """
+
+    pos_ned_m: tuple[float, float, float]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    height_agl_m: float
+    gimbal_pitch_rad: float
+    gimbal_yaw_rad: float
+
+    @property
+    def attitude(self) -> Attitude:
+        return Attitude(self.roll_rad, self.pitch_rad, self.yaw_rad)
+
+    @property
+    def complete(self) -> bool:
+        return all(math.isfinite(v) for v in (*self.pos_ned_m, self.roll_rad, self.pitch_rad,
+                                              self.yaw_rad, self.height_agl_m))
+
+
+def _lerp_sample(history, t_s: float, max_gap_s: float):
+    """(before, after, a) around ``t_s`` in a link ``History``; a in 0..1, or the nearest
+    sample alone (a = 0) outside the covered span; None if nothing is within ``max_gap_s``."""
+    before, after = history.bracket(t_s)
+    if before is not None and after is not None and after.t_s > before.t_s:
+        if after.t_s - before.t_s <= 2.0 * max_gap_s:
+            return before, after, (t_s - before.t_s) / (after.t_s - before.t_s)
+    near = history.nearest(t_s, max_gap_s)
+    return (near, near, 0.0) if near is not None else None
+
+
+def vehicle_snapshot(telemetry, t_s: float, max_gap_s: float = 0.25) -> VehicleSnapshot:
+    """The vehicle's pose at ``t_s`` (link clock) from the telemetry history.
+
+    Attitude is interpolated by :meth:`link.telemetry.Telemetry.attitude_at`; position and
+    gimbal angles linearly between the two samples around ``t_s`` (angles along the short arc).
+    """
+    nan = math.nan
+    att = telemetry.attitude_at(t_s, max_gap_s)
+    roll, pitch, yaw = (att.roll_rad, att.pitch_rad, att.yaw_rad) if att is not None else (nan,) * 3
+    pos = (nan, nan, nan)
+    s = _lerp_sample(telemetry.local_positions, t_s, max_gap_s)
+    if s is not None:
+        b, a_, w = s
+        pos = tuple(float(getattr(b, k) + w * (getattr(a_, k) - getattr(b, k)))
+                    for k in ("north_m", "east_m", "down_m"))
+    height = nan
+    hs = _lerp_sample(telemetry.heights, t_s, max_gap_s)
+    if hs is not None:
+        b, a_, w = hs
+        height = float(b.height_m + w * (a_.height_m - b.height_m))
+    elif math.isfinite(pos[2]):
+        home_down = telemetry.home.down_m if telemetry.home is not None else 0.0
+        height = float(home_down - pos[2])
+    g_pitch = g_yaw = nan
+    gs = _lerp_sample(telemetry.gimbal_attitudes, t_s, max_gap_s)
+    if gs is not None:
+        b, a_, w = gs
+        g_pitch = float(b.pitch_rad + w * (a_.pitch_rad - b.pitch_rad))
+        g_yaw = float(b.yaw_rad + w * float(wrap_angle(a_.yaw_rad - b.yaw_rad)))
+        if b.yaw_in_earth_frame:
+            g_yaw = float(wrap_angle(g_yaw - yaw)) if math.isfinite(yaw) else nan
+    return VehicleSnapshot(pos, roll, pitch, yaw, height, g_pitch, g_yaw)
+
+
+def _tuple(v) -> tuple[float, ...] | None:
+    if v is None:
+        return None
+    return tuple(float(x) for x in np.asarray(v, dtype=np.float64).reshape(-1))
+
+
+def _finite_or_none(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+class FollowApp:
+    """The follow-me application: tracker, geometry, estimator, state machine, control, link.
+
+    Parameters
+    ----------
+    vehicle : link.vehicle.Vehicle
+        The link to the autopilot (or anything with its interface: ``telemetry``,
+        ``follow_state``, ``command_velocity``, ``command_gimbal``, ``request_follow_mode``,
+        ``release``, ``hold``/``rtl``/``land``). The app never calls ``poll``.
+    tracker : tracker.Tracker
+        A fresh tracker (``tracker.create(name)``); it is (re)initialised on each selection.
+    config : FollowConfig
+    image_size : (width_px, height_px)
+        Size of the frames that :meth:`step` will get.
+    perf_clock : callable, optional
+        Wall-clock for the stage timings in the status record only (default
+        ``time.perf_counter``); it never influences a decision.
+    """
+
+    def __init__(self, vehicle, tracker, config: FollowConfig | None = None,
+                 image_size: tuple[int, int] = (640, 480),
+                 perf_clock: Callable[[], float] = time.perf_counter) -> None:
+        self.vehicle = vehicle
+        self.tracker = tracker
+        self.config = config or FollowConfig()
+        w, h = (int(image_size[0]), int(image_size[1]))
+        self.image_size = (w, h)
+        self.intrinsics = CameraIntrinsics.from_params(self.config.camera, w, h)
+        self.estimator = TargetEstimator(self.config.estimator)
+        self.controller = FollowController(self.config.control, self.config.limits, self.config.camera)
+        self.machine = MachineState()
+        self.frame_index = -1
+        self._perf = perf_clock
+        self._tracking = False
+        self._pending: tuple[UserCommand, object | None] | None = None
+        self._last_step_s = math.nan
+        self._last_box = None
+        self.home_ne_m: tuple[float, float] | None = None
+
+    # -- operator input ----------------------------------------------------------------------
+    def select(self, box) -> None:
+        """Track (and, once confirmed, follow) the person in ``box`` on the next frame."""
+        x, y, bw, bh = (float(box.x), float(box.y), float(box.w), float(box.h))
+        if not all(math.isfinite(v) for v in (x, y, bw, bh)) or bw < 2 or bh < 2:
+            raise AppError(f"start box must be finite and at least 2×2 px, got {(x, y, bw, bh)}")
+        w, h = self.image_size
+        if x + bw <= 0 or y + bh <= 0 or x >= w or y >= h:
+            raise AppError(f"start box {(x, y, bw, bh)} lies outside the {w}×{h} image")
+        self._pending = (UserCommand.SELECT, box)
+
+    def engage(self) -> None:
+        """Resume following the tracked target (after a pilot override, link loss or hand-over)."""
+        self._pending = (UserCommand.ENGAGE, None)
+
+    def stop(self) -> None:
+        """Stop tracking and following."""
+        self._pending = (UserCommand.STOP, None)
+
+    @property
+    def mode(self) -> Mode:
+        return self.machine.mode
+
+    def _take_command(self) -> tuple[UserCommand, object | None]:
+        cam = getattr(self.vehicle, "camera", None)
+        if cam is not None:
+            from link.camera import StopTracking, TrackPoint, TrackRectangle
+
+            w, h = self.image_size
+            for req in cam.take_requests():
+                try:
+                    if isinstance(req, TrackRectangle):
+                        self.select(box_from_normalised_rect(req.top_left_x, req.top_left_y,
+                                                             req.bottom_right_x, req.bottom_right_y, w, h))
+                    elif isinstance(req, TrackPoint):
+                        self.select(box_from_normalised_point(req.x, req.y, req.radius, w, h))
+                    elif isinstance(req, StopTracking):
+                        self.stop()
+                except (GeometryError, AppError) as exc:
+                    log.warning("ground-station selection ignored: %s", exc)
+        pending, self._pending = self._pending, None
+        return pending if pending is not None else (UserCommand.NONE, None)
+
+    # -- one tick -----------------------------------------------------------------------------
+    def step(self, frame: np.ndarray, frame_time_s: float, now_s: float) -> StatusRecord:
+        """Process one frame captured at ``frame_time_s``; ``now_s`` is the time now (s, the
+        link's clock, ≥ ``frame_time_s``). Returns the tick's status record."""
+        t_start = self._perf()
+        timings: dict[str, float] = {}
+        w, h = self.image_size
+        if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.shape[:2] != (h, w):
+            shape = getattr(frame, "shape", None)
+            raise AppError(f"frame must be uint8 {h}×{w}(×3), got {type(frame).__name__} {shape}")
+        if not (math.isfinite(frame_time_s) and math.isfinite(now_s)):
+            raise AppError(f"times must be finite, got frame {frame_time_s!r}, now {now_s!r}")
+        self.frame_index += 1
+        cfg = self.config
+        tel = self.vehicle.telemetry
+        command, box_sel = self._take_command()
+
+        # 1. tracker
+        result = None
+        if self._tracking and command is not UserCommand.SELECT:
+            t0 = self._perf()
+            result = self.tracker.update(frame)
+            timings["track"] = 1000.0 * (self._perf() - t0)
+        conf = float(result.confidence) if result is not None else math.nan
+        if not math.isfinite(conf):
+            conf = math.nan
+
+        # 2. geometry at the frame's time
+        t0 = self._perf()
+        snap = vehicle_snapshot(tel, frame_time_s)
+        now_snap = vehicle_snapshot(tel, now_s)
+        fix: TargetFix | None = None
+        fix_error = ""
+        if result is not None and math.isfinite(conf) and snap.complete:
+            try:
+                mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
+                                          snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
+                r_ned_cam = camera_to_ned(snap.attitude, mount)
+                fix = self._locate(result.box, r_ned_cam, snap)
+            except GeometryError as exc:
+                fix_error = str(exc)
+        timings["geometry"] = 1000.0 * (self._perf() - t0)
+
+        # 3. estimator consistency (the state machine needs it before the update)
+        t0 = self._perf()
+        healthy = math.isfinite(conf) and conf >= cfg.state.confidence_threshold
+        r_meas = None
+        near = True
+        if fix is not None and fix.valid:
+            r_meas = measurement_covariance(fix.cov_ne_m2, fix.range_m, conf, cfg.estimator)
+            near = self.estimator.is_consistent(fix.pos_ne_m, r_meas, frame_time_s,
+                                                radius_m=cfg.state.reacquire_radius_m)
+        elif healthy:
+            near = False  # seen, but cannot be placed on the ground: not a usable measurement
+        est_now = self.estimator.predicted(now_s)
+        timings["estimate"] = 1000.0 * (self._perf() - t0)
+
+        # 4. state machine
+        att = tel.attitude
+        tel_age = now_s - att.t_s if att is not None else math.inf
+        follow_active = (getattr(self.vehicle, "follow_state", None) is not None
+                         and self.vehicle.follow_state.value == "following"
+                         and tel.mode is not None and self._in_follow_mode(tel.mode))
+        airborne = self._airborne(tel, now_snap)
+        inputs = Inputs(now_s=now_s, command=command, track_confidence=conf, near_prediction=near,
+                        telemetry_age_s=tel_age, follow_mode_active=follow_active, airborne=airborne,
+                        estimate_valid=est_now.valid or not self.estimator.initialised)
+        prev_mode = self.machine.mode
+        prev_since = self.machine.since_s
+        self.machine, act = transition(self.machine, inputs, cfg.state)
+
+        # 5. side effects of the transition
+        if act.stop_tracker:
+            self._tracking = False
+        if act.reset_estimator:
+            self.estimator.clear()
+        if act.reset_controller:
+            self.controller.reset()
+        if act.start_tracker and box_sel is not None:
+            t0 = self._perf()
+            self.tracker.init(frame, box_sel)
+            timings["track_init"] = 1000.0 * (self._perf() - t0)
+            self._tracking = True
+            self._last_box = box_sel
+        est_update = "none"
+        nis = None
+        t0 = self._perf()
+        if fix is not None and fix.valid and healthy and r_meas is not None:
+            upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
+            est_update = upd.outcome
+            nis = _finite_or_none(upd.nis)
+        elif self.estimator.initialised:
+            self.estimator.predict_to(frame_time_s)
+            est_update = "coast"
+        timings["estimate"] += 1000.0 * (self._perf() - t0)
+        self._apply_link_actions(act)
+
+        # 6. control
+        t0 = self._perf()
+        dt = now_s - self._last_step_s if math.isfinite(self._last_step_s) else math.nan
+        self._last_step_s = now_s
+        if self.home_ne_m is None and tel.home is not None:
+            self.home_ne_m = (tel.home.north_m, tel.home.east_m)
+        vstate = VehicleState(now_snap.pos_ned_m, now_snap.yaw_rad, now_snap.height_agl_m,
+                              self.home_ne_m or (0.0, 0.0), now_snap.gimbal_pitch_rad)
+        cmd: FollowCommand | None = None
+        est_cmd = self.estimator.predicted(now_s + cfg.estimator.command_latency_s)
+        if act.output in (Output.FOLLOW, Output.COAST) and self.estimator.initialised and est_cmd.valid:
+            seen = act.output is Output.FOLLOW and fix is not None and fix.valid
+            scale = 1.0
+            if act.output is Output.COAST:
+                since = self.machine.since_s if self.machine.mode is Mode.COAST else now_s
+                scale = coast_speed_scale(now_s - since, cfg.control.coast_decay_s)
+            cmd = self.controller.step(
+                vstate, est_cmd.pos_ne_m, est_cmd.vel_ne_mps, dt,
+                bearing_ned_rad=fix.bearing_ned_rad if seen else math.nan,
+                elevation_ned_rad=fix.elevation_ned_rad if seen else math.nan,
+                speed_scale=scale)
+        elif act.output is not Output.NONE:
+            cmd = self.controller.hold(vstate, dt)
+        if cmd is not None:
+            self._send(cmd, now_s)
+        timings["control"] = 1000.0 * (self._perf() - t0)
+        self._report_tracking(result)
+        timings["total"] = 1000.0 * (self._perf() - t_start)
+
+        reason = act.reason
+        if fix_error:
+            reason = f"{reason}; geometry: {fix_error}"
+        elif fix is not None and not fix.valid:
+            reason = f"{reason}; no ground fix ({fix.ground.why or fix.size.why})"
+        if self.machine.mode is not prev_mode:
+            log.info("%s -> %s after %.1f s: %s", prev_mode.value, self.machine.mode.value,
+                     now_s - prev_since, act.reason)
+        if act.statustext:
+            log.info("%s", act.statustext)
+        return StatusRecord(
+            t_s=float(now_s),
+            frame_index=self.frame_index,
+            frame_time_s=float(frame_time_s),
+            box=_tuple((result.box.x, result.box.y, result.box.w, result.box.h)) if result is not None
+            else (_tuple((box_sel.x, box_sel.y, box_sel.w, box_sel.h)) if act.start_tracker and box_sel else None),
+            confidence=_finite_or_none(conf),
+            score=_finite_or_none(float(result.score)) if result is not None else None,
+            fix_valid=bool(fix is not None and fix.valid),
+            fix_method=fix.method if fix is not None else "none",
+            fix_pos_ne_m=_tuple(fix.pos_ne_m) if fix is not None and fix.valid else None,
+            fix_range_m=_finite_or_none(fix.range_m) if fix is not None and fix.valid else None,
+            bearing_err_rad=_finite_or_none(fix.bearing_err_rad) if fix is not None else None,
+            elevation_err_rad=_finite_or_none(fix.elevation_err_rad) if fix is not None else None,
+            est_valid=bool(est_cmd.valid),
+            est_pos_ne_m=_tuple(est_cmd.pos_ne_m) if est_cmd.valid else None,
+            est_vel_ne_mps=_tuple(est_cmd.vel_ne_mps) if est_cmd.valid else None,
+            est_pos_std_m=est_cmd.pos_std_m if est_cmd.valid else None,
+            est_update=est_update,
+            est_nis=nis,
+            est_rejected_total=self.estimator.rejected_total,
+            vehicle_pos_ned_m=_tuple(now_snap.pos_ned_m) if all(map(math.isfinite, now_snap.pos_ned_m)) else None,
+            vehicle_yaw_rad=_finite_or_none(now_snap.yaw_rad),
+            height_agl_m=_finite_or_none(now_snap.height_agl_m),
+            gimbal_pitch_rad=_finite_or_none(now_snap.gimbal_pitch_rad),
+            vehicle_mode=tel.mode.name if tel.mode is not None else "",
+            follow_mode_active=follow_active,
+            airborne=airborne,
+            telemetry_age_s=_finite_or_none(tel_age),
+            state=self.machine.mode.value,
+            reason=reason,
+            output=act.output.value,
+            request_follow_mode=act.request_follow_mode,
+            release=act.release,
+            request_mode=act.request_mode,
+            statustext=act.statustext,
+            cmd_vel_ned_mps=(cmd.vn_mps, cmd.ve_mps, cmd.vd_mps) if cmd is not None else None,
+            cmd_yaw_rate_rads=cmd.yaw_rate_rads if cmd is not None else None,
+            cmd_gimbal_pitch_rad=_finite_or_none(cmd.gimbal_pitch_rad) if cmd is not None else None,
+            limited=tuple(cmd.limited) if cmd is not None else (),
+            pid={k: {"p": t.p, "i": t.i, "d": t.d, "out": t.output} for k, t in cmd.terms.items()}
+            if cmd is not None and act.output in (Output.FOLLOW, Output.COAST) else {},
+            timings_ms={k: round(v, 3) for k, v in timings.items()},
+        )
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
+        from follow.geometry import locate_target
+
+        return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
+                             snap.height_agl_m, self.config.camera)
+
+    def _in_follow_mode(self, mode) -> bool:
+        try:
+            return mode == self.vehicle.follow_mode
+        except Exception:  # noqa: BLE001 - the link raises NotConnectedError before a heartbeat
+            return False
+
+    @staticmethod
+    def _airborne(tel, snap: VehicleSnapshot) -> bool:
+        if not tel.armed:
+            return False
+        landed = tel.landed_state
+        if landed is not None:
+            return landed.name == "IN_AIR"
+        return math.isfinite(snap.height_agl_m) and snap.height_agl_m > 0.5
+
+    def _apply_link_actions(self, act: Actions) -> None:
+        v = self.vehicle
+        if act.release:
+            v.release()
+        if act.request_mode is not None:
+            ask = {"loiter": "hold", "rtl": "rtl", "land": "land"}[act.request_mode]
+            try:
+                getattr(v, ask)()
+            except Exception as exc:  # noqa: BLE001 - a refused or impossible request is logged, not fatal
+                log.warning("could not request %s: %s", act.request_mode, exc)
+        if act.request_follow_mode:
+            v.request_follow_mode()
+
+    def _send(self, cmd: FollowCommand, now_s: float) -> None:
+        from link.vehicle import VelocityNed
+
+        self.vehicle.command_velocity(VelocityNed(cmd.vn_mps, cmd.ve_mps, cmd.vd_mps),
+                                      cmd.yaw_rate_rads, now_s)
+        if math.isfinite(cmd.gimbal_pitch_rad):
+            self.vehicle.command_gimbal(cmd.gimbal_pitch_rad, cmd.gimbal_yaw_rad, now_s)
+
+    def _report_tracking(self, result) -> None:
+        cam = getattr(self.vehicle, "camera", None)
+        if cam is None:
+            return
+        from link.camera import TrackingMode, TrackingStatus, TrackingStatusFlag
+
+        status = tracking_status(self.machine.mode)
+        flag = {"idle": TrackingStatusFlag.IDLE, "active": TrackingStatusFlag.ACTIVE,
+                "coasting": TrackingStatusFlag.COASTING, "error": TrackingStatusFlag.ERROR}[status]
+        if result is None or flag is TrackingStatusFlag.IDLE:
+            cam.set_status(TrackingStatus(flags=flag))
+            return
+        w, h = self.image_size
+        b = result.box
+        cam.set_status(TrackingStatus(
+            flags=flag, mode=TrackingMode.RECTANGLE,
+            rec_top_x=min(max((b.x + 0.5) / w, 0.0), 1.0), rec_top_y=min(max((b.y + 0.5) / h, 0.0), 1.0),
+            rec_bottom_x=min(max((b.x + b.w + 0.5) / w, 0.0), 1.0),
+            rec_bottom_y=min(max((b.y + b.h + 0.5) / h, 0.0), 1.0)))

@@ -1,0 +1,436 @@
+"""The lock-step runner: the follow application against the built-in simulator.
+
+One clock (simulated seconds) drives everything, in a fixed order, so a run is deterministic
+and as fast as the computer allows::
+
+    for each frame k (t_k = t0 + k / fps):
+        for each of `polls_per_frame` sub-steps up to t_k:
+            FakeAutopilot.poll(t)      # physics, telemetry out, setpoints in (in-memory link)
+            Vehicle.poll(t)            # the app's MAVLink link: telemetry in, setpoints out
+        render the camera from the simulated vehicle + gimbal pose at t_k
+        FollowApp.step(frame, t_k, t_k)
+        Vehicle.poll(t_k)              # the tick's command leaves at once
+
+Before the first frame the runner plays the part of the operator on the field — and only
+here, in the simulator, does anything arm a vehicle: it arms and takes off its own simulated
+vehicle through the link (PX4: arm + takeoff; ArduPilot: GUIDED + arm + takeoff) to the
+configured follow height at the scenario's start point, and points the gimbal at the target.
+The people stand still until the vehicle is up; scenario time starts at the first frame.
+
+Target selection is automatic: the simulator's ground-truth box of the target on the first
+frame where it is well visible.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from follow.app import FollowApp
+from follow.config import FollowConfig
+from follow.status import StatusRecord
+
+__all__ = [
+    "SimError",
+    "SimOptions",
+    "FrameTruth",
+    "SimRun",
+    "LockstepSim",
+    "PILOT_OVERRIDE_MODE",
+]
+
+log = logging.getLogger(__name__)
+
+#: The mode a simulated pilot flips to for an override test (position-hold stick mode).
+PILOT_OVERRIDE_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
+
+
+class SimError(RuntimeError):
+    """The simulation could not be set up (take-off refused, target never visible, …)."""
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """What to simulate.
+
+    Attributes
+    ----------
+    scenario : str
+        A name from ``sim.scenarios.scenario_names()``.
+    seed : int or None
+        Scenario seed (None: the scenario's own).
+    autopilot : str
+        "px4" or "ardupilot" (the fake autopilot's personality).
+    tracker : str
+        Registry name for ``tracker.create``.
+    duration_s : float or None
+        Simulated seconds of following (None: the scenario's whole duration).
+    width_px, height_px : int
+        Camera resolution.
+    fps : float
+        Camera frame rate (frames per simulated second).
+    polls_per_frame : int
+        Link/autopilot polls per frame (3 at 30 fps = 90 Hz ≥ 2 × the 20 Hz setpoint rate).
+    ground_size_m, ground_m_per_px : float or None
+        Ground texture size and resolution (None: the simulator's defaults; smaller is faster to
+        build, for tests).
+    noise_std_dn : float or None
+        Camera noise (None: the renderer's default).
+    pilot_override_at_s : float or None
+        Scenario time at which the simulated pilot flips the mode switch (None: never).
+    preflight_timeout_s : float
+        Simulated seconds allowed for arming, take-off and pointing the gimbal.
+    """
+
+    scenario: str = "walk"
+    seed: int | None = None
+    autopilot: str = "px4"
+    tracker: str = "kaot"
+    duration_s: float | None = 30.0
+    width_px: int = 640
+    height_px: int = 480
+    fps: float = 30.0
+    polls_per_frame: int = 3
+    ground_size_m: float | None = None
+    ground_m_per_px: float | None = None
+    noise_std_dn: float | None = None
+    pilot_override_at_s: float | None = None
+    preflight_timeout_s: float = 40.0
+    tracker_params: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in PILOT_OVERRIDE_MODE:
+            raise SimError(f"autopilot must be 'px4' or 'ardupilot', got {self.autopilot!r}")
+        if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise SimError(f"duration must be a positive number of seconds, got {self.duration_s!r}")
+        if not (math.isfinite(self.fps) and 1.0 <= self.fps <= 120.0):
+            raise SimError(f"fps must be in 1..120, got {self.fps!r}")
+        if not 16 <= self.width_px <= 4096 or not 16 <= self.height_px <= 4096:
+            raise SimError(f"resolution {self.width_px}×{self.height_px} is outside 16..4096 px")
+        if self.polls_per_frame < 1:
+            raise SimError("polls_per_frame must be >= 1")
+
+
+@dataclass(frozen=True)
+class FrameTruth:
+    """The simulator's truth at one frame (what the metrics are computed from).
+
+    Attributes
+    ----------
+    t_s, world_t_s : float
+        Link-clock time of the frame and scenario time.
+    target_ne_m : (2,)
+        Target's feet, north/east (m).
+    vehicle_ned_m : (3,)
+        The simulated vehicle's position (m).
+    distance_m : float
+        Horizontal distance vehicle → target (m).
+    box : (x, y, w, h) or None
+        Target's visible-silhouette box (px), None when not in the image.
+    visible_fraction : float
+        0..1 (occlusion and leaving the image both lower it).
+    in_image : bool
+        The target's body centre projects inside the image (in front of the camera).
+    centre_px : (u, v) or None
+        Projection of the body centre.
+    """
+
+    t_s: float
+    world_t_s: float
+    target_ne_m: tuple[float, float]
+    vehicle_ned_m: tuple[float, float, float]
+    distance_m: float
+    box: tuple[float, float, float, float] | None
+    visible_fraction: float
+    in_image: bool
+    centre_px: tuple[float, float] | None
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class SimRun:
+    """What a run produced (in memory; :mod:`follow.recording` writes it to a folder)."""
+
+    options: SimOptions
+    config: FollowConfig
+    records: list[StatusRecord]
+    truth: list[FrameTruth]
+    sim_time_s: float
+    wall_time_s: float
+    setup_wall_s: float
+    override_at_s: float | None = None  # link-clock time of the pilot's switch
+    setpoints_after_override: int = 0
+    gimbal_msgs_after_override: int = 0
+    setpoint_samples: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    autopilot_mode_log: list = field(default_factory=list)
+    t0_s: float = 0.0
+
+    @property
+    def speed_factor(self) -> float:
+        """Simulated seconds per wall-clock second of the frame loop."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
+
+
+class _CountingTransport:
+    """Wraps the app's transport: counts setpoint and gimbal packets sent after a time."""
+
+    def __init__(self, inner, clock: Callable[[], float]) -> None:
+        self.inner = inner
+        self.datagram = getattr(inner, "datagram", True)
+        self._clock = clock
+        self.after_s = math.inf
+        self.setpoints_after = 0
+        self.gimbal_after = 0
+
+    def receive(self):
+        return self.inner.receive()
+
+    def send(self, data: bytes) -> None:
+        if self._clock() >= self.after_s and len(data) > 9 and data[0] == 0xFD:
+            msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+            if msg_id == 84:  # SET_POSITION_TARGET_LOCAL_NED
+                self.setpoints_after += 1
+            elif msg_id in (287, 282, 76):  # GIMBAL_MANAGER_SET_PITCHYAW / _SET_ATTITUDE / COMMAND_LONG
+                self.gimbal_after += 1
+        self.inner.send(data)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class LockstepSim:
+    """Set up a scenario, a fake autopilot, the renderer and the app; :meth:`run` it.
+
+    Parameters
+    ----------
+    options : SimOptions
+    config : FollowConfig, optional
+    tlog_path : path, optional
+        Write the app's MAVLink traffic there.
+    frame_sink : callable, optional
+        ``frame_sink(image, record, truth)`` after every tick (the recorder's video writers).
+    progress : callable, optional
+        ``progress(done_s, total_s, record)`` after every frame.
+    perf_clock : callable
+        Wall clock for speed measurement only (never for a decision).
+    """
+
+    def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
+                 tlog_path=None, frame_sink=None, progress=None,
+                 perf_clock: Callable[[], float] = time.perf_counter) -> None:
+        import tracker as tracker_pkg
+        from link.camera import CameraConfig
+        from link.tlog import TlogWriter
+        from link.transport import memory_pair as link_pair
+        from link.vehicle import LinkConfig, Vehicle
+        from sim.autopilot import AutopilotConfig, FakeAutopilot
+        from sim.camera import PinholeCamera
+        from sim.render import Renderer, RenderParams
+        from sim.scenarios import make_scenario
+        from sim.vehicle import MulticopterState
+        from sim.world import GroundParams
+
+        self.options = options
+        self.config = config or FollowConfig()
+        self._perf = perf_clock
+        t_setup = perf_clock()
+        gp = GroundParams()
+        if options.ground_size_m is not None:
+            gp = replace(gp, size_m=float(options.ground_size_m))
+        if options.ground_m_per_px is not None:
+            gp = replace(gp, m_per_px=float(options.ground_m_per_px))
+        self.scenario = make_scenario(options.scenario, options.seed, gp)
+        self.duration_s = float(options.duration_s if options.duration_s is not None
+                                else self.scenario.duration_s)
+        cam = self.config.camera
+        self.camera = PinholeCamera(options.width_px, options.height_px, cam.hfov_rad)
+        rp = RenderParams(noise_seed=self.scenario.seed)
+        if options.noise_std_dn is not None:
+            rp = replace(rp, noise_std_dn=float(options.noise_std_dn))
+        self.renderer = Renderer(self.camera, self.scenario.world, rp)
+
+        self.now_s = 0.0
+        app_end, ap_end = link_pair()
+        self._counting = _CountingTransport(app_end, lambda: self.now_s)
+        start = self.scenario.start
+        initial = MulticopterState.on_ground(start.position_ned_m[0], start.position_ned_m[1],
+                                             start.yaw_rad)
+        # home where the vehicle starts, so the radius limit is centred on the take-off point
+        self.autopilot = FakeAutopilot(options.autopilot, transport=ap_end, config=AutopilotConfig(),
+                                       initial_state=initial)
+        tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self.vehicle = Vehicle(self._counting, LinkConfig(
+            camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
+        try:
+            trk = tracker_pkg.create(options.tracker, **options.tracker_params)
+        except Exception:
+            if tlog is not None:
+                tlog.close()
+            raise
+        self.app = FollowApp(self.vehicle, trk, self.config, (options.width_px, options.height_px),
+                             perf_clock=perf_clock)
+        self.frame_sink = frame_sink
+        self.progress = progress
+        self.setup_wall_s = perf_clock() - t_setup
+        self._prev_pose = None
+        self._poll_dt = 1.0 / (options.fps * options.polls_per_frame)
+        self._setpoints: list[tuple[float, float, float, float, float]] = []
+
+    # -- clock ---------------------------------------------------------------------------------
+    def _poll(self, t: float) -> None:
+        self.now_s = t
+        self.autopilot.poll(t)
+        self.vehicle.poll(t)
+        sp = self.vehicle.last_setpoint
+        if self.vehicle.commanding and sp is not None:
+            self._setpoints.append((t, *sp))
+
+    def _advance(self, seconds: float) -> None:
+        n = max(1, int(round(seconds / self._poll_dt)))
+        base = self.now_s
+        for i in range(1, n + 1):
+            self._poll(base + i * self._poll_dt)
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+        end = self.now_s + timeout_s
+        while not done():
+            if self.now_s >= end:
+                raise SimError(f"simulator set-up: {what} did not happen within {timeout_s:g} s "
+                               f"(autopilot mode {self.autopilot.mode.name}, "
+                               f"status: {self.autopilot.statustexts[-3:]})")
+            self._advance(0.05)
+
+    # -- set-up: the simulated operator arms and takes off ------------------------------------
+    def preflight(self) -> None:
+        """Arm, take off to the follow height and point the gimbal at the target (simulated
+        vehicle only)."""
+        v = self.vehicle
+        self._advance(0.5)
+        self._wait(lambda: v.autopilot is not None and v.telemetry.home is not None
+                   and v.telemetry.local_position is not None, 10.0, "telemetry from the autopilot")
+        height = self.config.control.follow_height_m
+        if self.options.autopilot == "ardupilot":
+            pc = v.set_mode("GUIDED")
+            self._wait(lambda: pc.done, 5.0, "GUIDED")
+            if not pc.ok:
+                raise SimError(f"the fake ArduPilot refused GUIDED: {pc.error}")
+        pc = v.arm()
+        self._wait(lambda: pc.done, 5.0, "arming")
+        if not pc.ok:
+            raise SimError(f"the fake autopilot refused to arm: {pc.error}")
+        pc = v.takeoff(height)
+        self._wait(lambda: pc.done, 5.0, "take-off acknowledgement")
+        if not pc.ok:
+            raise SimError(f"the fake autopilot refused the take-off: {pc.error}")
+        start = self.scenario.start
+        pitch = -math.atan2(height - 1.0, self.scenario.follow_distance_m)
+        pitch = max(pitch, start.gimbal_pitch_rad - 0.5)
+
+        def up() -> bool:
+            v.command_gimbal(pitch, 0.0, self.now_s)
+            g = self.autopilot.gimbal_state
+            return (abs(self.autopilot.vehicle.height_m - height) < 0.3
+                    and abs(self.autopilot.vehicle.velocity_ned_mps[2]) < 0.2
+                    and (g is None or abs(g.pitch_rad - pitch) < 0.02))
+
+        self._wait(up, self.options.preflight_timeout_s, f"take-off to {height:g} m")
+        self._advance(0.5)
+
+    # -- the frame loop ------------------------------------------------------------------------
+    def _render(self, t: float, world_t: float):
+        from sim.camera import CameraMount, camera_pose
+        from sim.render import angular_rate_between
+
+        vs = self.autopilot.vehicle
+        gs = self.autopilot.gimbal_state
+        gp, gy = (gs.pitch_rad, gs.yaw_rad) if gs is not None else (0.0, 0.0)
+        pose = camera_pose(vs.position_ned_m, vs.roll_rad, vs.pitch_rad, vs.yaw_rad,
+                           max(gp, -math.pi / 2), gy, CameraMount.gimbal())
+        dt = 1.0 / self.options.fps
+        omega = (np.zeros(3) if self._prev_pose is None
+                 else angular_rate_between(self._prev_pose, pose, dt))
+        self._prev_pose = pose
+        return self.renderer.render(pose, world_t, omega, vs.velocity_ned_mps), vs
+
+    def _truth(self, frame, vs, t: float, world_t: float) -> FrameTruth:
+        tgt = frame.truth.target
+        person = self.scenario.world.target.state_at(world_t)
+        tne = (float(person.position_ned_m[0]), float(person.position_ned_m[1]))
+        vpos = tuple(float(x) for x in vs.position_ned_m)
+        dist = math.hypot(tne[0] - vpos[0], tne[1] - vpos[1])
+        box, vis, inside, centre = None, 0.0, False, None
+        if tgt is not None:
+            vis = float(tgt.visible_fraction)
+            if tgt.box is not None:
+                box = tuple(float(c) for c in tgt.box)
+            pc = np.asarray(tgt.position_cam_m, dtype=np.float64)
+            if pc[2] > 0.1:
+                uv = self.camera.project(pc[None, :])[0]
+                centre = (float(uv[0]), float(uv[1]))
+                inside = bool(-0.5 <= uv[0] <= self.camera.width_px - 0.5
+                              and -0.5 <= uv[1] <= self.camera.height_px - 0.5)
+        return FrameTruth(t, world_t, tne, vpos, dist, box, vis, inside, centre)
+
+    def run(self) -> SimRun:
+        """Pre-flight, then the frame loop for ``duration_s`` simulated seconds."""
+        from tracker.base import Box
+
+        opts = self.options
+        self.preflight()
+        t0 = self.now_s
+        if opts.pilot_override_at_s is not None:
+            self.autopilot.pilot.switch_mode(PILOT_OVERRIDE_MODE[opts.autopilot],
+                                             at_s=t0 + float(opts.pilot_override_at_s))
+        n_frames = int(math.floor(self.duration_s * opts.fps + 1e-9))
+        records: list[StatusRecord] = []
+        truths: list[FrameTruth] = []
+        selected = False
+        override_at = None
+        wall0 = self._perf()
+        for k in range(n_frames):
+            t = t0 + k / opts.fps
+            if k > 0:
+                base = t0 + (k - 1) / opts.fps
+                for j in range(1, opts.polls_per_frame + 1):
+                    self._poll(base + j * self._poll_dt)
+                self.now_s = t
+            world_t = k / opts.fps
+            frame, vs = self._render(t, world_t)
+            truth = self._truth(frame, vs, t, world_t)
+            if not selected and truth.box is not None and truth.visible_fraction >= 0.6:
+                self.app.select(Box(*truth.box))
+                selected = True
+            rec = self.app.step(frame.image, t, t)
+            self.vehicle.poll(t)
+            if override_at is None and self._pilot_switched():
+                override_at = self._pilot_switched()
+                self._counting.after_s = override_at
+            records.append(rec)
+            truths.append(truth)
+            if self.frame_sink is not None:
+                self.frame_sink(frame.image, rec, truth)
+            if self.progress is not None:
+                self.progress((k + 1) / opts.fps, n_frames / opts.fps, rec)
+        wall = self._perf() - wall0
+        if not selected:
+            log.warning("the target was never visible enough to be selected")
+        return SimRun(opts, self.config, records, truths, n_frames / opts.fps, wall,
+                      self.setup_wall_s, override_at, self._counting.setpoints_after,
+                      self._counting.gimbal_after, self._setpoints,
+                      list(self.autopilot.mode_log), t0)
+
+    def _pilot_switched(self) -> float | None:
+        for t, _mode, reason in self.autopilot.mode_log:
+            if reason == "pilot":
+                return float(t)
+        return None
+
+    def close(self) -> None:
+        self.vehicle.close()
