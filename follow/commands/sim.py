@@ -3,15 +3,207 @@
 from __future__ import annotations
 
 import argparse
+import datetime
+import math
+import pathlib
+import sys
+import time
 
-from follow.commands._unavailable import not_built_yet
+DESCRIPTION = """\
+Run the whole follow loop — renderer, tracker, geometry, Kalman estimate, PID control,
+state machine, MAVLink — against the built-in simulator and its fake PX4/ArduPilot autopilot,
+in lock-step (deterministic, as fast as the computer allows).
 
-DESCRIPTION = "the whole follow loop against the built-in simulator (not available yet: issue 6)."
+The simulated vehicle is armed and taken off by the simulator (never a real one), the target is
+selected automatically from the simulator's ground truth, and the run is written to a new
+folder under runs/ (see README "Running the follow loop"):
+
+  status.jsonl  truth.jsonl  flight.tlog  raw.mp4  annotated.mp4
+  summary.json  config.toml  topdown.png  timeseries.png
+
+examples:
+  follow sim                                  # walk, PX4, kaot, 20 s
+  follow sim --scenario occlusion --autopilot ardupilot --duration 60
+  follow sim --list                           # scenarios
+  follow sim --print-config > my.toml         # every parameter, documented
+  follow sim --config my.toml --pilot-override 12
+
+exit status: 0 ok, 1 the run failed, 2 bad input.
+"""
+
+DEFAULT_DURATION_S = 20.0
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    parser.add_argument("--scenario", default="walk", help="scenario name (default walk; --list)")
+    parser.add_argument("--seed", type=int, default=None, help="scenario seed (default: its own)")
+    parser.add_argument("--autopilot", default="px4", choices=("px4", "ardupilot"),
+                        help="personality of the fake autopilot (default px4)")
+    parser.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                        help=f"simulated seconds of following (default {DEFAULT_DURATION_S:g}; "
+                             "0 = the scenario's whole length)")
+    parser.add_argument("--tracker", default="kaot", help="tracker registry name (default kaot)")
+    parser.add_argument("--config", default=None, metavar="FILE", help="TOML configuration")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="run folder to create (default: a new folder under runs/)")
+    parser.add_argument("--size", default="640x480", metavar="WxH", help="camera resolution")
+    parser.add_argument("--fps", type=float, default=30.0, help="camera frame rate (default 30)")
+    parser.add_argument("--pilot-override", type=float, default=None, metavar="S",
+                        help="the simulated pilot flips the mode switch at this scenario time")
+    parser.add_argument("--no-video", action="store_true", help="do not write raw/annotated video")
+    parser.add_argument("--realtime", action="store_true",
+                        help="real-time mode over UDP 127.0.0.1 (not built yet: exits 2)")
+    parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the (default or --config) configuration as TOML and exit")
+    parser.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+
+
+def _err(msg: str) -> int:
+    print(f"follow sim: {msg}", file=sys.stderr)
+    return 2
+
+
+def _parse_size(text: str) -> tuple[int, int] | None:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        return None
+    return (w, h) if 16 <= w <= 4096 and 16 <= h <= 4096 else None
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built_yet("sim", 6, "the simulator and the follow loop")
+    from follow.config import ConfigError, default_config_toml, load_config
+
+    if args.list:
+        from sim.scenarios import SCENARIOS, make_scenario  # noqa: F401
+
+        for name, spec in SCENARIOS.items():
+            print(f"{name:12s} {spec.description}")
+        return 0
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        return _err(str(exc))
+    if args.print_config:
+        sys.stdout.write(default_config_toml(config))
+        return 0
+    if args.realtime:
+        return _err("--realtime is not built yet (issue 6: real-time runner over UDP 127.0.0.1); "
+                    "nothing was run. Run without it for the lock-step simulation.")
+
+    import tracker as tracker_pkg
+    from sim.scenarios import SCENARIOS
+
+    if args.scenario not in SCENARIOS:
+        return _err(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
+    if args.tracker not in tracker_pkg.available():
+        return _err(f"unknown or unavailable tracker {args.tracker!r}; available: "
+                    f"{', '.join(tracker_pkg.available())}")
+    if not (math.isfinite(args.duration) and args.duration >= 0):
+        return _err(f"--duration must be >= 0 s, got {args.duration}")
+    size = _parse_size(args.size)
+    if size is None:
+        return _err(f"--size must be WxH with 16..4096 px each, got {args.size!r}")
+    if not (math.isfinite(args.fps) and 1 <= args.fps <= 120):
+        return _err(f"--fps must be in 1..120, got {args.fps}")
+
+    from follow.lockstep import LockstepSim, SimError, SimOptions
+    from follow.recording import (
+        RecordingError,
+        RunRecorder,
+        new_run_dir,
+        scenario_metrics,
+        write_plots,
+        write_summary,
+    )
+
+    try:
+        opts = SimOptions(scenario=args.scenario, seed=args.seed, autopilot=args.autopilot,
+                          tracker=args.tracker, duration_s=args.duration or None,
+                          width_px=size[0], height_px=size[1], fps=args.fps,
+                          pilot_override_at_s=args.pilot_override)
+    except SimError as exc:
+        return _err(str(exc))
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    try:
+        if args.out is not None:
+            folder = pathlib.Path(args.out)
+            if folder.exists() and any(folder.iterdir()):
+                return _err(f"--out {folder} exists and is not empty; pick a new folder")
+            folder.mkdir(parents=True, exist_ok=True)
+        else:
+            folder = new_run_dir("runs", f"{stamp}-{args.scenario}-{args.autopilot}-{args.tracker}")
+    except (OSError, RecordingError) as exc:
+        return _err(f"cannot create the run folder: {exc}")
+
+    show = not args.no_progress
+    state = {"last": 0.0}
+
+    def progress(done_s: float, total_s: float, rec) -> None:
+        now = time.monotonic()
+        if not show or (now - state["last"] < 0.25 and done_s < total_s):
+            return
+        state["last"] = now
+        conf = "-" if rec.confidence is None else f"{rec.confidence:.2f}"
+        print(f"\r  {done_s:6.1f}/{total_s:.0f} s  {rec.state:14s} conf {conf:4s}  "
+              f"{'cmd' if rec.cmd_vel_ned_mps else '   '}", end="", file=sys.stderr, flush=True)
+
+    print(f"follow sim: scenario {args.scenario}, {args.autopilot}, tracker {args.tracker}, "
+          f"{size[0]}x{size[1]} @ {args.fps:g} fps -> {folder}", file=sys.stderr)
+    recorder = RunRecorder(folder, args.fps, video=not args.no_video,
+                           threshold=config.state.confidence_threshold)
+    sim = None
+    try:
+        sim = LockstepSim(opts, config, tlog_path=recorder.tlog_path, frame_sink=recorder,
+                          progress=progress)
+        result = sim.run()
+    except (SimError, RecordingError) as exc:
+        print(file=sys.stderr)
+        print(f"follow sim: the run failed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+        if sim is not None:
+            sim.close()
+    if show:
+        print(file=sys.stderr)
+    metrics = scenario_metrics(
+        result.records, result.truth, config, size[0], size[1], setpoints=result.setpoint_samples,
+        override_at_s=result.override_at_s, setpoints_after_override=result.setpoints_after_override,
+        gimbal_after_override=result.gimbal_msgs_after_override)
+    write_summary(folder, result, metrics)
+    write_plots(folder, result.records, result.truth, config,
+                title=f"{args.scenario} / {args.autopilot} / {args.tracker}")
+    print(format_summary(metrics, result, folder))
+    return 0
+
+
+def _f(v, fmt: str = "{:.1f}") -> str:
+    return "n/a" if v is None else fmt.format(v)
+
+
+def format_summary(m: dict, run, folder) -> str:
+    """The end-of-run summary as the user reads it."""
+    lv = m["limit_violations"]
+    lines = [
+        f"run folder       {folder}",
+        f"simulated        {m['sim_time_s']:.1f} s in {run.wall_time_s:.1f} s wall "
+        f"({run.speed_factor:.2f}x real time; set-up {run.setup_wall_s:.1f} s)",
+        f"following from   {_f(m['first_follow_s'])} s; final state {m['final_state']}",
+        f"target in image  {_f(m['in_image_pct'])} % of non-occluded time "
+        f"(occluded {_f(m['occluded_pct'])} %)",
+        f"distance ±2 m    {_f(m['distance_ok_pct'])} % of the time after 5 s "
+        f"(median error {_f(m['distance_err_median_m'], '{:.2f}')} m)",
+        f"centre error     {_f(m['centre_err_median_pct'])} % of the image width (median)",
+        f"limit violations {lv['total']}",
+        f"re-acquisitions  {m['reacquisitions']} (coast recoveries {m['coast_recoveries']})",
+        f"tick             {_f(m['tick_ms_median'])} ms median, {_f(m['tick_ms_p99'])} ms p99 "
+        f"(tracker {_f(m['track_ms_median'])} ms)",
+    ]
+    if m["override_at_s"] is not None:
+        c = m["commands_after_override"]
+        lines.append(f"pilot override   at {m['override_at_s']:.1f} s; afterwards "
+                     f"{c['setpoints_sent']} setpoints, {c['gimbal_or_command_packets']} gimbal/"
+                     f"command packets, {c['ticks_with_command']} commanding ticks")
+    return "\n".join(lines)
