@@ -95,7 +95,8 @@ def annotate(image: np.ndarray, rec: StatusRecord, truth=None, threshold: float 
         cv2.putText(img, conf, (int(x), max(int(y) - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     colour, 1, cv2.LINE_AA)
     cv2.drawMarker(img, (w // 2, h // 2), _WHITE, cv2.MARKER_CROSS, 12, 1)
-    lines = [f"t {rec.t_s:7.2f} s  {rec.state.upper()}  {rec.vehicle_mode}"]
+    t_show = truth.world_t_s if truth is not None else rec.t_s
+    lines = [f"t {t_show:6.2f} s  {rec.state.upper()}  {rec.vehicle_mode}"]
     if rec.cmd_vel_ned_mps is not None:
         vn, ve, vd = rec.cmd_vel_ned_mps
         lines.append(f"v N{vn:+.1f} E{ve:+.1f} D{vd:+.1f} m/s  yaw {math.degrees(rec.cmd_yaw_rate_rads or 0):+.0f} deg/s")

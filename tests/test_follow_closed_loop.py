@@ -1,0 +1,242 @@
+"""Closed-loop tests: the whole follow application (renderer, KAOT, geometry, estimator,
+control, state machine, MAVLink link) against the simulator's fake autopilot, lock-step and
+seeded, short and at low resolution. The full-length figures per scenario are the job of
+``benchmarks/bench_closed_loop.py``."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from follow.app import AppError, FollowApp
+from follow.config import FollowConfig, loads_config
+from follow.lockstep import LockstepSim, SimError, SimOptions
+from follow.recording import limit_violations, scenario_metrics
+from follow.status import read_status
+from link.tlog import TlogReader
+
+SMALL = dict(width_px=320, height_px=240, ground_size_m=80.0, ground_m_per_px=0.1)
+
+
+def _run(autopilot: str, duration_s: float, tlog_path=None, **kw):
+    opts = SimOptions(scenario="walk", autopilot=autopilot, duration_s=duration_s, **SMALL, **kw)
+    sim = LockstepSim(opts, FollowConfig(), tlog_path=tlog_path)
+    try:
+        result = sim.run()
+    finally:
+        sim.close()
+    metrics = scenario_metrics(result.records, result.truth, result.config, opts.width_px,
+                               opts.height_px, setpoints=result.setpoint_samples,
+                               override_at_s=result.override_at_s,
+                               setpoints_after_override=result.setpoints_after_override,
+                               gimbal_after_override=result.gimbal_msgs_after_override)
+    return sim, result, metrics
+
+
+@pytest.fixture(scope="module", params=["px4", "ardupilot"])
+def walk_run(request):
+    return _run(request.param, 8.0)
+
+
+@pytest.mark.slow
+def test_the_walking_target_stays_in_view_and_is_followed_at_the_set_distance(walk_run):
+    sim, result, m = walk_run
+    states = [r.state for r in result.records]
+    assert states[0] == "confirm" and "engage" in states
+    assert states[-1] == "follow"
+    assert sim.autopilot.mode.name in ("OFFBOARD", "GUIDED")
+    assert m["in_image_pct"] >= 99.0
+    # following starts within ~3 s; by the last 2 s the distance has settled near 8 m
+    assert m["first_follow_s"] < 3.5
+    last = [tr.distance_m for tr in result.truth[-60:]]
+    assert np.all(np.abs(np.array(last) - 8.0) <= 2.0), last[::10]
+    assert m["centre_err_median_pct"] <= 10.0
+
+
+@pytest.mark.slow
+def test_no_command_or_setpoint_exceeds_a_limit(walk_run):
+    _, result, m = walk_run
+    assert m["limit_violations"]["total"] == 0, m["limit_violations"]
+    sent = [r for r in result.records if r.cmd_vel_ned_mps is not None]
+    assert len(sent) > 100
+    assert len(result.setpoint_samples) > 100  # the link streamed; all checked above
+    # tighter limits are honoured too: the check is not vacuous
+    tight = loads_config("[limits]\nmax_horizontal_speed_mps = 0.5\n")
+    assert limit_violations(result.records, tight)["speed"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_after_a_pilot_override_nothing_is_commanded(autopilot, tmp_path):
+    tlog = tmp_path / "flight.tlog"
+    sim, result, m = _run(autopilot, 6.0, tlog_path=tlog, pilot_override_at_s=4.0)
+    assert result.override_at_s is not None
+    assert m["override_at_s"] == pytest.approx(4.0, abs=0.05)
+    states = [r.state for r in result.records]
+    assert "follow" in states and states[-1] == "pilot_override"
+    c = m["commands_after_override"]
+    assert c == {"setpoints_sent": 0, "gimbal_or_command_packets": 0, "ticks_with_command": 0}
+    # the autopilot stays in the pilot's mode: control is never taken back
+    assert sim.autopilot.mode.name == {"px4": "POSCTL", "ardupilot": "LOITER"}[autopilot]
+    # independently, from the tlog: nothing but heartbeats (and status) went out after it
+    after = [rec.message.get_type() for rec in TlogReader(tlog)
+             if rec.direction == 3 and rec.message is not None
+             and rec.unix_time_s > result.override_at_s + 0.02]
+    assert after, "the tlog has records after the override"
+    commanding = {"SET_POSITION_TARGET_LOCAL_NED", "GIMBAL_MANAGER_SET_PITCHYAW",
+                  "GIMBAL_MANAGER_SET_ATTITUDE", "COMMAND_LONG", "COMMAND_INT", "SET_MODE"}
+    assert not commanding & set(after), sorted(set(after))
+    # and before it, setpoints did go out (the check above is not vacuous)
+    before = [rec.message.get_type() for rec in TlogReader(tlog)
+              if rec.direction == 3 and rec.message is not None
+              and rec.unix_time_s < result.override_at_s]
+    assert "SET_POSITION_TARGET_LOCAL_NED" in before
+
+
+@pytest.mark.slow
+def test_the_lockstep_run_is_deterministic():
+    _, a, _ = _run("px4", 2.0)
+    _, b, _ = _run("px4", 2.0)
+
+    def strip(r):
+        d = r.to_dict()
+        d.pop("timings_ms")
+        return d
+
+    assert [strip(r) for r in a.records] == [strip(r) for r in b.records]
+    assert [t.to_dict() for t in a.truth] == [t.to_dict() for t in b.truth]
+
+
+@pytest.mark.slow
+def test_follow_sim_writes_a_run_folder_whose_files_parse(tmp_path, capsys):
+    from follow.cli import main
+
+    out = tmp_path / "run"
+    rc = main(["sim", "--duration", "3", "--size", "320x240", "--out", str(out), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "target in image" in text and "limit violations" in text
+    for name in ("status.jsonl", "truth.jsonl", "flight.tlog", "raw.mp4", "annotated.mp4",
+                 "summary.json", "config.toml", "topdown.png", "timeseries.png"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    m = summary["metrics"]
+    assert m["frames"] == 90
+    assert summary["speed"]["speed_factor"] > 0
+    log = read_status(out / "status.jsonl")
+    assert len(log.records) == 90 and not log.torn_tail
+    assert len((out / "truth.jsonl").read_text().splitlines()) == 90
+    types = {rec.message.get_type() for rec in TlogReader(out / "flight.tlog") if rec.message}
+    assert {"HEARTBEAT", "ATTITUDE", "SET_POSITION_TARGET_LOCAL_NED"} <= types
+    for video in ("raw.mp4", "annotated.mp4"):
+        cap = cv2.VideoCapture(str(out / video))
+        ok, frame = cap.read()
+        assert ok and frame.shape == (240, 320, 3)
+        assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 90
+        cap.release()
+    for png in ("topdown.png", "timeseries.png"):
+        assert cv2.imread(str(out / png)) is not None
+    # the saved configuration loads back to the one used
+    assert loads_config((out / "config.toml").read_text()) == FollowConfig()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["sim", "--scenario", "nope"], "unknown scenario 'nope'"),
+    (["sim", "--tracker", "nope"], "unknown or unavailable tracker 'nope'"),
+    (["sim", "--size", "12x9"], "--size must be WxH"),
+    (["sim", "--duration", "-1"], "--duration must be >= 0"),
+    (["sim", "--realtime"], "--realtime is not built yet"),
+])
+def test_follow_sim_bad_input_exits_2_with_a_clear_message(argv, message, capsys, tmp_path):
+    from follow.cli import main
+
+    assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_follow_sim_rejects_a_configuration_with_an_unknown_key(tmp_path, capsys):
+    from follow.cli import main
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[control]\nfollow_distanse_m = 5\n")
+    assert main(["sim", "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "follow_distanse_m" in err and "unknown key" in err
+
+
+def test_follow_sim_lists_scenarios_and_prints_a_loadable_configuration(capsys):
+    from follow.cli import main
+
+    assert main(["sim", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert "walk" in out and "occlusion" in out
+    assert main(["sim", "--print-config"]) == 0
+    assert loads_config(capsys.readouterr().out) == FollowConfig()
+
+
+class _NoVehicle:
+    """The smallest vehicle stand-in: no telemetry yet, nothing commanded."""
+
+    def __init__(self):
+        from link.telemetry import Telemetry
+
+        self.telemetry = Telemetry()
+        self.follow_state = None
+        self.calls = []
+
+    def command_velocity(self, *a):
+        self.calls.append(("velocity", a))
+
+    def command_gimbal(self, *a):
+        self.calls.append(("gimbal", a))
+
+    def release(self):
+        self.calls.append(("release",))
+
+    def request_follow_mode(self):
+        self.calls.append(("follow",))
+
+
+def test_app_refuses_bad_frames_and_boxes_with_typed_errors():
+    import tracker
+
+    app = FollowApp(_NoVehicle(), tracker.create("kaot"), FollowConfig(), (64, 48))
+    with pytest.raises(AppError, match="frame must be uint8 48×64"):
+        app.step(np.zeros((48, 64, 3), np.float32), 0.0, 0.0)
+    with pytest.raises(AppError, match="frame must be uint8"):
+        app.step(np.zeros((40, 64, 3), np.uint8), 0.0, 0.0)
+    with pytest.raises(AppError, match="times must be finite"):
+        app.step(np.zeros((48, 64, 3), np.uint8), math.nan, 0.0)
+    with pytest.raises(AppError, match="outside the 64×48 image"):
+        app.select(tracker.Box(100, 10, 10, 20))
+    with pytest.raises(AppError, match="at least 2×2"):
+        app.select(tracker.Box(10, 10, 1, 20))
+
+
+def test_app_without_telemetry_tracks_but_commands_nothing():
+    import tracker
+
+    vehicle = _NoVehicle()
+    app = FollowApp(vehicle, tracker.create("kaot"), FollowConfig(), (160, 120))
+    rng = np.random.default_rng(3)
+    frame = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    frame[40:80, 70:86] = (40, 40, 190)
+    app.select(tracker.Box(70, 40, 16, 40))
+    states = [app.step(frame, k / 30, k / 30).state for k in range(15)]
+    assert states[0] == "confirm"
+    # confirmed, but no telemetry: never airborne, never engaged, nothing sent
+    assert set(states) == {"confirm"}
+    assert vehicle.calls == []
+
+
+def test_sim_options_refuse_bad_values_by_name():
+    with pytest.raises(SimError, match="autopilot must be"):
+        SimOptions(autopilot="inav")
+    with pytest.raises(SimError, match="duration"):
+        SimOptions(duration_s=0.0)
+    with pytest.raises(SimError, match="fps"):
+        SimOptions(fps=500)
