@@ -146,7 +146,7 @@ def test_follow_sim_writes_a_run_folder_whose_files_parse(tmp_path, capsys):
 
 @pytest.mark.parametrize(("argv", "message"), [
     (["sim", "--scenario", "nope"], "unknown scenario 'nope'"),
-    (["sim", "--tracker", "nope"], "unknown or unavailable tracker 'nope'"),
+    (["sim", "--tracker", "nope"], "tracker 'nope' cannot be used"),
     (["sim", "--size", "12x9"], "--size must be WxH"),
     (["sim", "--duration", "-1"], "--duration must be >= 0"),
     (["sim", "--realtime"], "--realtime is not built yet"),

@@ -97,9 +97,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.scenario not in SCENARIOS:
         return _err(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
-    if args.tracker not in tracker_pkg.available():
-        return _err(f"unknown or unavailable tracker {args.tracker!r}; available: "
-                    f"{', '.join(tracker_pkg.available())}")
+    try:
+        tracker_pkg.create(args.tracker)  # fails fast, with the registry's message
+    except tracker_pkg.TrackerError as exc:
+        return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
     if not (math.isfinite(args.duration) and args.duration >= 0):
         return _err(f"--duration must be >= 0 s, got {args.duration}")
     size = _parse_size(args.size)
