@@ -54,7 +54,7 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["AppError", "FollowApp", "VehicleSnapshot", "vehicle_snapshot"]
+__all__ = ["AppError", "FollowApp", "TrackStage", "VehicleSnapshot", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +96,30 @@ class VehicleSnapshot:
     def complete(self) -> bool:
         return all(math.isfinite(v) for v in (*self.pos_ned_m, self.roll_rad, self.pitch_rad,
                                               self.yaw_rad, self.height_agl_m))
+
+
+@dataclass(frozen=True)
+class TrackStage:
+    """The tracker's half of a tick (:meth:`FollowApp.track`), handed to :meth:`FollowApp.decide`.
+
+    Attributes
+    ----------
+    frame : ndarray
+    command : UserCommand
+        The operator command taken for this frame.
+    box_sel : Box or None
+        The selected box when ``command`` is SELECT (the tracker was initialised on it).
+    result : TrackResult or None
+        The tracker's result (None: not tracking, or initialised on this frame).
+    timings : dict
+        ``track`` / ``track_init`` (ms).
+    """
+
+    frame: np.ndarray
+    command: UserCommand
+    box_sel: object | None
+    result: object | None
+    timings: dict
 
 
 def _lerp_sample(history, t_s: float, max_gap_s: float):
@@ -215,49 +239,69 @@ class FollowApp:
     def mode(self) -> Mode:
         return self.machine.mode
 
-    def _take_command(self) -> tuple[UserCommand, object | None]:
+    def _collect_requests(self) -> None:
+        """Ground-station selections (MAVLink camera protocol) become pending commands; they
+        take effect on the next frame."""
         cam = getattr(self.vehicle, "camera", None)
-        if cam is not None:
-            from link.camera import StopTracking, TrackPoint, TrackRectangle
+        if cam is None:
+            return
+        from link.camera import StopTracking, TrackPoint, TrackRectangle
 
-            w, h = self.image_size
-            for req in cam.take_requests():
-                try:
-                    if isinstance(req, TrackRectangle):
-                        self.select(box_from_normalised_rect(req.top_left_x, req.top_left_y,
-                                                             req.bottom_right_x, req.bottom_right_y, w, h))
-                    elif isinstance(req, TrackPoint):
-                        self.select(box_from_normalised_point(req.x, req.y, req.radius, w, h))
-                    elif isinstance(req, StopTracking):
-                        self.stop()
-                except (GeometryError, AppError) as exc:
-                    log.warning("ground-station selection ignored: %s", exc)
-        pending, self._pending = self._pending, None
-        return pending if pending is not None else (UserCommand.NONE, None)
+        w, h = self.image_size
+        for req in cam.take_requests():
+            try:
+                if isinstance(req, TrackRectangle):
+                    self.select(box_from_normalised_rect(req.top_left_x, req.top_left_y,
+                                                         req.bottom_right_x, req.bottom_right_y, w, h))
+                elif isinstance(req, TrackPoint):
+                    self.select(box_from_normalised_point(req.x, req.y, req.radius, w, h))
+                elif isinstance(req, StopTracking):
+                    self.stop()
+            except (GeometryError, AppError) as exc:
+                log.warning("ground-station selection ignored: %s", exc)
 
     # -- one tick -----------------------------------------------------------------------------
     def step(self, frame: np.ndarray, frame_time_s: float, now_s: float) -> StatusRecord:
         """Process one frame captured at ``frame_time_s``; ``now_s`` is the time now (s, the
-        link's clock, ≥ ``frame_time_s``). Returns the tick's status record."""
-        t_start = self._perf()
-        timings: dict[str, float] = {}
+        link's clock, ≥ ``frame_time_s``). Returns the tick's status record.
+
+        Equal to ``decide(track(frame), frame_time_s, now_s)``; a real-time runner calls the two
+        halves itself so that the slow one (the tracker) runs without holding the link.
+        """
+        return self.decide(self.track(frame), frame_time_s, now_s)
+
+    def track(self, frame: np.ndarray) -> TrackStage:
+        """The tracker's half of a tick: (re)initialise on a pending selection, else update.
+        Touches nothing but the tracker (no vehicle, no clock but the timing one)."""
         w, h = self.image_size
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.shape[:2] != (h, w):
             shape = getattr(frame, "shape", None)
             raise AppError(f"frame must be uint8 {h}×{w}(×3), got {type(frame).__name__} {shape}")
+        pending, self._pending = self._pending, None
+        command, box_sel = pending if pending is not None else (UserCommand.NONE, None)
+        timings: dict[str, float] = {}
+        result = None
+        t0 = self._perf()
+        if command is UserCommand.SELECT:
+            self.tracker.init(frame, box_sel)
+            timings["track_init"] = 1000.0 * (self._perf() - t0)
+            self._tracking = True
+        elif self._tracking and command is not UserCommand.STOP:
+            result = self.tracker.update(frame)
+            timings["track"] = 1000.0 * (self._perf() - t0)
+        return TrackStage(frame, command, box_sel, result, timings)
+
+    def decide(self, stage: TrackStage, frame_time_s: float, now_s: float) -> StatusRecord:
+        """The rest of a tick: geometry, estimator, state machine, control, link commands."""
+        t_start = self._perf()
         if not (math.isfinite(frame_time_s) and math.isfinite(now_s)):
             raise AppError(f"times must be finite, got frame {frame_time_s!r}, now {now_s!r}")
+        timings = dict(stage.timings)
+        frame, command, box_sel, result = stage.frame, stage.command, stage.box_sel, stage.result
         self.frame_index += 1
         cfg = self.config
         tel = self.vehicle.telemetry
-        command, box_sel = self._take_command()
-
-        # 1. tracker
-        result = None
-        if self._tracking and command is not UserCommand.SELECT:
-            t0 = self._perf()
-            result = self.tracker.update(frame)
-            timings["track"] = 1000.0 * (self._perf() - t0)
+        self._collect_requests()
         conf = float(result.confidence) if result is not None else math.nan
         if not math.isfinite(conf):
             conf = math.nan
@@ -313,11 +357,10 @@ class FollowApp:
             self.estimator.clear()
         if act.reset_controller:
             self.controller.reset()
-        if act.start_tracker and box_sel is not None:
-            t0 = self._perf()
-            self.tracker.init(frame, box_sel)
-            timings["track_init"] = 1000.0 * (self._perf() - t0)
+        if act.start_tracker and command is not UserCommand.SELECT and self._last_box is not None:
+            self.tracker.init(frame, self._last_box)  # not reached today: SELECT is the only start
             self._tracking = True
+        if command is UserCommand.SELECT:
             self._last_box = box_sel
         est_update = "none"
         nis = None
@@ -359,7 +402,7 @@ class FollowApp:
             self._send(cmd, now_s)
         timings["control"] = 1000.0 * (self._perf() - t0)
         self._report_tracking(result)
-        timings["total"] = 1000.0 * (self._perf() - t_start)
+        timings["total"] = 1000.0 * (self._perf() - t_start) + sum(stage.timings.values())
 
         reason = act.reason
         if fix_error:
