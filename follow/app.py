@@ -410,8 +410,8 @@ class FollowApp:
         elif fix is not None and not fix.valid:
             reason = f"{reason}; no ground fix ({fix.ground.why or fix.size.why})"
         if self.machine.mode is not prev_mode:
-            log.info("%s -> %s after %.1f s: %s", prev_mode.value, self.machine.mode.value,
-                     now_s - prev_since, act.reason)
+            after = f" after {now_s - prev_since:.1f} s" if self.frame_index > 0 else ""
+            log.info("%s -> %s%s: %s", prev_mode.value, self.machine.mode.value, after, act.reason)
         if act.statustext:
             log.info("%s", act.statustext)
         return StatusRecord(

@@ -149,7 +149,7 @@ def test_follow_sim_writes_a_run_folder_whose_files_parse(tmp_path, capsys):
     (["sim", "--tracker", "nope"], "tracker 'nope' cannot be used"),
     (["sim", "--size", "12x9"], "--size must be WxH"),
     (["sim", "--duration", "-1"], "--duration must be >= 0"),
-    (["sim", "--realtime"], "--realtime is not built yet"),
+    (["sim", "--realtime", "--mavlink-port", "70000"], "ports must be in 0..65535"),
 ])
 def test_follow_sim_bad_input_exits_2_with_a_clear_message(argv, message, capsys, tmp_path):
     from follow.cli import main

@@ -1,17 +1,180 @@
-"""`follow run` — follow a person with a real vehicle."""
+"""`follow run` — follow a person with a real vehicle (or SITL, or `follow sim --realtime`)."""
 
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
+import math
+import pathlib
+import signal
+import sys
+import time
 
-from follow.commands._unavailable import not_built_yet
+DESCRIPTION = """\
+Follow a person with a vehicle: a video source and a MAVLink connection.
 
-DESCRIPTION = "follow a person with a real vehicle (not available yet: issue 6)."
+  follow run --video 0 --mavlink udpin:0.0.0.0:14540 --box 600,320,40,80
+  follow run --video rtsp://192.168.1.10:8554/cam --mavlink /dev/ttyACM0,921600
+  follow run --video http://127.0.0.1:8090/video.mjpg --mavlink udpout:127.0.0.1:14600 \\
+             --box 310,210,24,70                    # against `follow sim --realtime`
+
+--video: a device number, a file (played at its frame rate), or an RTSP/HTTP URL.
+--mavlink: a connection string as pymavlink/MAVProxy spell them (udpin:, udpout:, tcp:, serial).
+--box x,y,w,h (pixels, 0-based) selects the person on the first frame; without it the app waits
+for a selection from the ground station (MAVLink camera protocol: track point/rectangle).
+
+follow run never arms or takes off: fly the vehicle up yourself; it engages (PX4 OFFBOARD /
+ArduPilot GUIDED) only once the target is confirmed and the vehicle is airborne, and it stops
+commanding at once when the pilot changes the mode. Ctrl-C releases the vehicle.
+
+It writes status.jsonl, flight.tlog, annotated.mp4 and summary.json (with the frame-to-setpoint
+latency) to a new folder under runs/ (or --out).
+
+exit status: 0 ok, 1 the run failed, 2 bad input.
+"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("args", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    parser.add_argument("--video", required=False, metavar="SOURCE", help="device, file or URL")
+    parser.add_argument("--mavlink", required=False, metavar="URL", help="MAVLink connection string")
+    parser.add_argument("--box", default=None, metavar="x,y,w,h", help="start box in pixels")
+    parser.add_argument("--config", default=None, metavar="FILE", help="TOML configuration")
+    parser.add_argument("--tracker", default="kaot", help="tracker registry name (default kaot)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="stop after S seconds (default: until the video ends or Ctrl-C)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="run folder to create")
+    parser.add_argument("--no-video", action="store_true", help="do not record annotated video")
+
+
+def _err(msg: str) -> int:
+    print(f"follow run: {msg}", file=sys.stderr)
+    return 2
+
+
+def parse_box(text: str):
+    from tracker.base import Box
+
+    try:
+        x, y, w, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--box must be x,y,w,h (4 numbers), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (x, y, w, h)) or w < 2 or h < 2:
+        raise ValueError(f"--box must be finite with w, h >= 2 px, got {text!r}")
+    return Box(x, y, w, h)
 
 
 def run(args: argparse.Namespace) -> int:
-    return not_built_yet("run", 6, "the follow application")
+    from follow.config import ConfigError, load_config
+
+    if not args.video or not args.mavlink:
+        return _err("--video SOURCE and --mavlink URL are both required (see follow run --help)")
+    try:
+        config = load_config(args.config)
+    except ConfigError as exc:
+        return _err(str(exc))
+    box = None
+    if args.box is not None:
+        try:
+            box = parse_box(args.box)
+        except ValueError as exc:
+            return _err(str(exc))
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        return _err(f"--duration must be > 0 s, got {args.duration}")
+
+    import tracker as tracker_pkg
+    from follow.app import AppError, FollowApp
+    from follow.realtime import FrameSourceError, LatestFrame, RealtimeRunner, open_video
+    from follow.recording import RecordingError, annotate, new_run_dir
+    from follow.status import StatusWriter
+    from link.camera import CameraConfig
+    from link.errors import LinkError
+    from link.vehicle import LinkConfig, Vehicle
+
+    try:
+        trk = tracker_pkg.create(args.tracker)
+    except tracker_pkg.TrackerError as exc:
+        return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
+    try:
+        cap, first, fps = open_video(args.video)
+    except FrameSourceError as exc:
+        return _err(str(exc))
+    h, w = first.shape[:2]
+    if box is not None and (box.x + box.w <= 0 or box.y + box.h <= 0 or box.x >= w or box.y >= h):
+        cap.release()
+        return _err(f"--box {args.box} lies outside the {w}x{h} video")
+    try:
+        folder = (pathlib.Path(args.out) if args.out else
+                  new_run_dir("runs", datetime.datetime.now().strftime("%Y%m%d-%H%M%S") + "-run"))
+        folder.mkdir(parents=True, exist_ok=True)
+    except (OSError, RecordingError) as exc:
+        cap.release()
+        return _err(f"cannot create the run folder: {exc}")
+    link_cfg = LinkConfig(camera=CameraConfig(resolution_px=(w, h)))
+    try:
+        vehicle = Vehicle.connect(args.mavlink, link_cfg, tlog_path=folder / "flight.tlog",
+                                  unix_offset_s=time.time() - time.monotonic())
+    except (LinkError, OSError, ValueError) as exc:
+        cap.release()
+        return _err(f"cannot open MAVLink connection {args.mavlink!r}: {exc}")
+    app = FollowApp(vehicle, trk, config, (w, h))
+    status = StatusWriter(folder / "status.jsonl")
+    writer = None
+    if not args.no_video:
+        import cv2
+
+        writer = cv2.VideoWriter(str(folder / "annotated.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                 fps or 30.0, (w, h))
+
+    def sink(frame, rec) -> None:
+        status.write(rec)
+        if writer is not None:
+            writer.write(annotate(frame, rec, None, config.state.confidence_threshold))
+
+    def first_frame(frame) -> None:
+        if box is not None:
+            app.select(box)
+
+    source = LatestFrame(cap.read, time.monotonic, time.sleep, pace_fps=fps, first=first)
+    runner = RealtimeRunner(app, vehicle, source, time.monotonic, time.sleep, sink=sink,
+                            on_first_frame=first_frame)
+    signal.signal(signal.SIGINT, lambda *_: runner.stop())
+    signal.signal(signal.SIGTERM, lambda *_: runner.stop())
+    print(f"follow run: {args.video} ({w}x{h}{f' @ {fps:g} fps' if fps else ''}) + {args.mavlink} "
+          f"-> {folder}" + ("" if box else "; waiting for a ground-station selection"),
+          file=sys.stderr)
+    try:
+        stats = runner.run(args.duration)
+    except (AppError, LinkError) as exc:
+        print(f"follow run: the run failed: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        status.close()
+        if writer is not None:
+            writer.release()
+        cap.release()
+        vehicle.close()
+    summary = stats.summary()
+    states = [r.state for r in runner.records]
+    summary["final_state"] = states[-1] if states else None
+    summary["state_share_pct"] = {s: round(100.0 * states.count(s) / len(states), 2)
+                                  for s in dict.fromkeys(states)} if states else {}
+    (folder / "summary.json").write_text(json.dumps({"kind": "follow run", "video": args.video,
+                                                     "mavlink": args.mavlink, "realtime": summary},
+                                                    indent=2) + "\n", encoding="utf-8")
+    f2c, f2s = summary["frame_to_command"], summary["frame_to_setpoint"]
+
+    def ms(v):
+        return "n/a" if v is None else f"{v:.1f} ms"
+
+    print(f"run folder          {folder}\n"
+          f"frames              {stats.frames_captured} captured, {stats.frames_processed} processed, "
+          f"{stats.frames_dropped} dropped in {stats.duration_s:.1f} s\n"
+          f"frame -> command    median {ms(f2c['median_ms'])}, p99 {ms(f2c['p99_ms'])}\n"
+          f"frame -> setpoint   median {ms(f2s['median_ms'])}, p99 {ms(f2s['p99_ms'])}\n"
+          f"setpoint stream     longest gap {ms(summary['setpoint_gap_max_ms'])}\n"
+          f"final state         {summary['final_state']}")
+    if stats.error:
+        print(f"follow run: processing failed: {stats.error}", file=sys.stderr)
+        return 1
+    return 0

@@ -52,7 +52,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="the simulated pilot flips the mode switch at this scenario time")
     parser.add_argument("--no-video", action="store_true", help="do not write raw/annotated video")
     parser.add_argument("--realtime", action="store_true",
-                        help="real-time mode over UDP 127.0.0.1 (not built yet: exits 2)")
+                        help="serve the simulator in real time for `follow run` in another "
+                             "process: MAVLink on UDP 127.0.0.1:--mavlink-port, camera as MJPEG "
+                             "on http://127.0.0.1:--http-port/video.mjpg (for --duration s; "
+                             "0 = until Ctrl-C)")
+    parser.add_argument("--mavlink-port", type=int, default=14600, metavar="PORT",
+                        help="--realtime: UDP port of the fake autopilot (default 14600)")
+    parser.add_argument("--http-port", type=int, default=8090, metavar="PORT",
+                        help="--realtime: HTTP port of the MJPEG camera stream (default 8090)")
     parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
     parser.add_argument("--print-config", action="store_true",
                         help="print the (default or --config) configuration as TOML and exit")
@@ -88,9 +95,6 @@ def run(args: argparse.Namespace) -> int:
     if args.print_config:
         sys.stdout.write(default_config_toml(config))
         return 0
-    if args.realtime:
-        return _err("--realtime is not built yet (issue 6: real-time runner over UDP 127.0.0.1); "
-                    "nothing was run. Run without it for the lock-step simulation.")
 
     import tracker as tracker_pkg
     from sim.scenarios import SCENARIOS
@@ -126,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
                           pilot_override_at_s=args.pilot_override)
     except SimError as exc:
         return _err(str(exc))
+    if args.realtime:
+        return _serve_realtime(args, opts, config)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     try:
         if args.out is not None:
@@ -177,6 +183,38 @@ def run(args: argparse.Namespace) -> int:
     write_plots(folder, result.records, result.truth, config,
                 title=f"{args.scenario} / {args.autopilot} / {args.tracker}")
     print(format_summary(metrics, result, folder))
+    return 0
+
+
+def _serve_realtime(args, opts, config) -> int:
+    import signal
+
+    from follow.simserver import RealtimeSimServer
+
+    if not (0 <= args.mavlink_port <= 65535 and 0 <= args.http_port <= 65535):
+        return _err("ports must be in 0..65535")
+    try:
+        server = RealtimeSimServer(opts, config, args.mavlink_port, args.http_port,
+                                   time.monotonic, time.sleep)
+    except OSError as exc:
+        return _err(f"cannot open the ports on 127.0.0.1: {exc}")
+    signal.signal(signal.SIGINT, lambda *_: server.stop())
+    signal.signal(signal.SIGTERM, lambda *_: server.stop())
+    host, mport = server.mavlink_address
+    _, hport = server.http_address
+
+    def ready(truth: dict) -> None:
+        box = truth.get("box")
+        sel = "" if not box else " --box " + ",".join(f"{v:.0f}" for v in box)
+        print(f"follow sim --realtime: {args.scenario}, {args.autopilot}, airborne and holding.\n"
+              f"  MAVLink  udp 127.0.0.1:{mport}\n"
+              f"  camera   http://127.0.0.1:{hport}/video.mjpg   (truth: /truth.json)\n"
+              f"  follow it with:\n"
+              f"  follow run --video http://127.0.0.1:{hport}/video.mjpg "
+              f"--mavlink udpout:127.0.0.1:{mport}{sel}", flush=True)
+
+    server.serve(args.duration or None, on_ready=ready)
+    print("follow sim --realtime: stopped", file=sys.stderr)
     return 0
 
 

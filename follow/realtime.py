@@ -1,0 +1,294 @@
+"""The real-time runner: capture, processing and the link on their own schedules.
+
+Three loops, each in its own thread::
+
+    capture     reads frames as the camera delivers them; keeps only the newest one — a frame
+                that processing has not taken when the next arrives is dropped, never queued
+    processing  takes the newest frame: FollowApp.track (the tracker, without the lock), then
+                FollowApp.decide under the link lock (geometry … commands, about a millisecond)
+    link        Vehicle.poll at ``poll_hz`` under the lock: telemetry in, the 20 Hz setpoint
+                stream out — whatever the tracker is doing, so a slow frame never stalls it
+                (the link sends zeros once the app's command is older than its stale limit)
+
+The clock and the sleep are injected (``time.monotonic`` and ``time.sleep`` in the field); the
+runner reads no other time. It measures what the architecture budgets: latency from frame
+capture to the command handed to the link and to the first setpoint that carries it (median,
+p99), frames dropped, and the longest gap of the setpoint stream.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video"]
+
+log = logging.getLogger(__name__)
+
+
+class FrameSourceError(OSError):
+    """The video source cannot be opened or read."""
+
+
+def open_video(source: str):
+    """``cv2.VideoCapture`` for a device number, a file, or an RTSP/HTTP URL; raises
+    :class:`FrameSourceError` when it does not open or gives no first frame.
+
+    Returns (capture, first frame, frames per second of a file or 0 for live sources).
+    """
+    import cv2
+
+    target: int | str = int(source) if source.isdigit() else source
+    cap = cv2.VideoCapture(target)
+    if not cap.isOpened():
+        raise FrameSourceError(f"cannot open video source {source!r}")
+    ok, frame = cap.read()
+    if not ok or frame is None:
+        cap.release()
+        raise FrameSourceError(f"video source {source!r} opened but gave no frame")
+    is_file = not isinstance(target, int) and "://" not in source
+    fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0) if is_file else 0.0
+    return cap, frame, fps
+
+
+class LatestFrame:
+    """A capture thread that keeps only the newest frame.
+
+    Parameters
+    ----------
+    read : callable
+        ``read() -> (ok, frame)`` (``cv2.VideoCapture.read``); blocks until a frame is there.
+    clock : callable
+        Capture timestamps (the link's clock).
+    sleep : callable
+        Used only to pace a file source at ``pace_fps``.
+    pace_fps : float
+        > 0: deliver at most this many frames per second (a video file played as a camera).
+    first : ndarray, optional
+        A frame already read (delivered first).
+    """
+
+    def __init__(self, read: Callable, clock: Callable[[], float], sleep: Callable[[float], None],
+                 pace_fps: float = 0.0, first: np.ndarray | None = None) -> None:
+        self._read, self._clock, self._sleep = read, clock, sleep
+        self._pace = pace_fps
+        self._cond = threading.Condition()
+        self._latest: tuple[np.ndarray, float, int] | None = None
+        self.captured = 0
+        self.dropped = 0
+        self.ended = False
+        self._stop = threading.Event()
+        self._first = first
+        self._thread = threading.Thread(target=self._loop, name="capture", daemon=True)
+
+    def start(self) -> LatestFrame:
+        self._thread.start()
+        return self
+
+    def _publish(self, frame: np.ndarray) -> None:
+        with self._cond:
+            if self._latest is not None:
+                self.dropped += 1
+            self._latest = (frame, self._clock(), self.captured)
+            self.captured += 1
+            self._cond.notify_all()
+
+    def _loop(self) -> None:
+        next_t = self._clock()
+        try:
+            if self._first is not None:
+                self._publish(self._first)
+                next_t += 1.0 / self._pace if self._pace > 0 else 0.0
+            while not self._stop.is_set():
+                if self._pace > 0:
+                    wait = next_t - self._clock()
+                    if wait > 0:
+                        self._sleep(wait)
+                    next_t = max(next_t + 1.0 / self._pace, self._clock() - 1.0)
+                ok, frame = self._read()
+                if not ok or frame is None:
+                    break
+                self._publish(frame)
+        finally:
+            with self._cond:
+                self.ended = True
+                self._cond.notify_all()
+
+    def take(self, timeout_s: float) -> tuple[np.ndarray, float, int] | None:
+        """The newest frame not taken yet, as (frame, capture time, index); waits up to
+        ``timeout_s``; None on timeout or at the end of the source."""
+        with self._cond:
+            if self._latest is None and not self.ended:
+                self._cond.wait(timeout_s)
+            item, self._latest = self._latest, None
+            return item
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    if not values:
+        return {"median_ms": None, "p99_ms": None, "max_ms": None, "n": 0}
+    a = 1000.0 * np.asarray(values)
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "n": int(a.size)}
+
+
+@dataclass
+class RealtimeStats:
+    """What a real-time run measured (times in the injected clock)."""
+
+    frames_captured: int = 0
+    frames_processed: int = 0
+    frames_dropped: int = 0
+    frame_to_command_s: list[float] = field(default_factory=list)
+    frame_to_setpoint_s: list[float] = field(default_factory=list)
+    setpoint_gaps_s: list[float] = field(default_factory=list)
+    poll_gaps_s: list[float] = field(default_factory=list)
+    duration_s: float = 0.0
+    error: str | None = None
+
+    def summary(self) -> dict:
+        gaps = self.setpoint_gaps_s
+        return {
+            "duration_s": round(self.duration_s, 3),
+            "frames_captured": self.frames_captured,
+            "frames_processed": self.frames_processed,
+            "frames_dropped": self.frames_dropped,
+            "frame_to_command": _stats(self.frame_to_command_s),
+            "frame_to_setpoint": _stats(self.frame_to_setpoint_s),
+            "setpoint_gap_max_ms": 1000.0 * max(gaps) if gaps else None,
+            "setpoints": len(gaps) + 1 if gaps else 0,
+            "poll_gap_max_ms": 1000.0 * max(self.poll_gaps_s) if self.poll_gaps_s else None,
+            "error": self.error,
+        }
+
+
+class RealtimeRunner:
+    """Drive a :class:`~follow.app.FollowApp` and its vehicle in real time.
+
+    Parameters
+    ----------
+    app : FollowApp
+    vehicle : link.vehicle.Vehicle
+        The app's vehicle (the runner polls it; the app only commands it).
+    source : LatestFrame
+        Not started yet; the runner starts and stops it.
+    clock, sleep : callable
+        ``time.monotonic`` and ``time.sleep`` in the field.
+    poll_hz : float
+        Link polls per second (≥ 2 × the setpoint rate).
+    sink : callable, optional
+        ``sink(frame, record)`` after each processed frame (the recorder), outside the lock.
+    on_first_frame : callable, optional
+        ``on_first_frame(frame)`` before the first frame is processed (e.g. ``app.select``).
+    """
+
+    def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
+                 sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
+                 on_first_frame=None) -> None:
+        if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
+            raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
+        self.app, self.vehicle, self.source = app, vehicle, source
+        self.clock, self.sleep = clock, sleep
+        self.period_s = 1.0 / poll_hz
+        self.sink = sink
+        self.on_first_frame = on_first_frame
+        self.lock = threading.Lock()
+        self.stats = RealtimeStats()
+        self.records = []
+        self._stop = threading.Event()
+        self._pending_capture_s: float | None = None  # capture time of a command not yet sent
+
+    def stop(self) -> None:
+        """Ask the loops to end (safe from any thread or a signal handler)."""
+        self._stop.set()
+
+    def _process(self) -> None:
+        st = self.stats
+        first = True
+        try:
+            while not self._stop.is_set():
+                item = self.source.take(0.5)
+                if item is None:
+                    if self.source.ended:
+                        break
+                    continue
+                frame, t_cap, _index = item
+                if first and self.on_first_frame is not None:
+                    self.on_first_frame(frame)
+                first = False
+                stage = self.app.track(frame)
+                with self.lock:
+                    rec = self.app.decide(stage, t_cap, self.clock())
+                    t_cmd = self.clock()
+                    if rec.cmd_vel_ned_mps is not None:
+                        self._pending_capture_s = t_cap
+                st.frames_processed += 1
+                if rec.cmd_vel_ned_mps is not None:
+                    st.frame_to_command_s.append(t_cmd - t_cap)
+                self.records.append(rec)
+                if self.sink is not None:
+                    self.sink(frame, rec)
+        except Exception as exc:  # noqa: BLE001 - reported, the link loop then stops cleanly
+            log.exception("processing failed")
+            st.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> RealtimeStats:
+        """Run until the source ends, :meth:`stop` is called, or ``duration_s`` has passed.
+        On the way out the vehicle is released (the autopilot's own failsafe takes over)."""
+        st = self.stats
+        t0 = self.clock()
+        self.source.start()
+        worker = threading.Thread(target=self._process, name="processing", daemon=True)
+        worker.start()
+        last_poll = None
+        last_setpoints = self.vehicle.stats.setpoints_sent
+        last_sp_t = None
+        next_t = t0
+        try:
+            while not self._stop.is_set():
+                now = self.clock()
+                if duration_s is not None and now - t0 >= duration_s:
+                    break
+                with self.lock:
+                    self.vehicle.poll(now)
+                    n = self.vehicle.stats.setpoints_sent
+                    if n != last_setpoints:
+                        if last_sp_t is not None:
+                            st.setpoint_gaps_s.append(now - last_sp_t)
+                        last_sp_t = now
+                        last_setpoints = n
+                        if self._pending_capture_s is not None:
+                            st.frame_to_setpoint_s.append(now - self._pending_capture_s)
+                            self._pending_capture_s = None
+                if last_poll is not None:
+                    st.poll_gaps_s.append(now - last_poll)
+                last_poll = now
+                next_t += self.period_s
+                wait = next_t - self.clock()
+                if wait > 0:
+                    self.sleep(wait)
+                else:
+                    next_t = self.clock()
+        finally:
+            self._stop.set()
+            worker.join(timeout=5.0)
+            self.source.stop()
+            with self.lock:
+                if self.vehicle.commanding:
+                    self.vehicle.release()
+                self.vehicle.poll(self.clock())
+            st.frames_captured = self.source.captured
+            st.frames_dropped = self.source.dropped
+            st.duration_s = self.clock() - t0
+        return st
