@@ -1,0 +1,125 @@
+"""The real-time runner: a slow tracker makes frames drop (never queue) and never stalls the
+setpoint stream; a pilot override stops all commanding. Real threads and the real clock, the
+fake autopilot on an in-memory link (no network)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from follow.app import FollowApp
+from follow.config import FollowConfig
+from follow.realtime import LatestFrame, RealtimeRunner
+from link.transport import memory_pair
+from link.vehicle import LinkConfig, Vehicle
+from sim.autopilot import FakeAutopilot
+from sim.vehicle import GimbalCommand, GimbalState, MulticopterState
+from tracker.base import Box, TrackResult
+
+W, H = 320, 240
+
+
+class SlowTracker:
+    """Reports a person-sized box at the image centre, confidently, after ``delay_s``."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+        self.updates = 0
+
+    def init(self, frame, box) -> None:
+        self.box = box
+
+    def update(self, frame) -> TrackResult:
+        time.sleep(self.delay_s)  # stands for a slow frame; releases the GIL like numba/FFT do
+        self.updates += 1
+        return TrackResult(self.box, 0.95, 1.0)
+
+
+class PolledTogether:
+    """The app's Vehicle, with the fake autopilot polled in the same call (one process)."""
+
+    def __init__(self, vehicle: Vehicle, ap: FakeAutopilot) -> None:
+        self._v, self.ap = vehicle, ap
+
+    def poll(self, now_s: float) -> None:
+        self.ap.poll(now_s)
+        self._v.poll(now_s)
+
+    def __getattr__(self, name):
+        return getattr(self._v, name)
+
+
+def _setup(delay_s: float):
+    ours, theirs = memory_pair()
+    pos = (0.0, 0.0, -8.0)
+    ap = FakeAutopilot("px4", transport=theirs, initial_state=MulticopterState.hovering(pos))
+    t0 = time.monotonic()
+    ap.poll(t0)
+    ap.set_armed(True, "test")
+    ap.enter_mode(ap.personality.mode("AUTO.LOITER"), "test")
+    pitch = -math.atan2(7.0, 8.0)
+    ap.gimbal_manager.target = GimbalCommand(pitch_rad=pitch)
+    ap.gimbal_state = GimbalState(t_s=t0, pitch_rad=pitch)
+    vehicle = PolledTogether(Vehicle(ours, LinkConfig(camera=None)), ap)
+    trk = SlowTracker(delay_s)
+    app = FollowApp(vehicle, trk, FollowConfig(), (W, H))
+    frame = np.full((H, W, 3), 90, np.uint8)
+    period = 1.0 / 30.0
+
+    def read():
+        time.sleep(period)
+        return True, frame
+
+    source = LatestFrame(read, time.monotonic, time.sleep)
+    runner = RealtimeRunner(app, vehicle, source, time.monotonic, time.sleep,
+                            on_first_frame=lambda f: app.select(Box(150, 90, 20, 50)))
+    return runner, ap, trk
+
+
+@pytest.mark.slow
+def test_slow_frames_are_dropped_and_the_setpoint_stream_never_stalls():
+    runner, ap, trk = _setup(delay_s=0.12)  # ~8 frames/s processed of 30 captured
+    stats = runner.run(duration_s=6.0)
+    assert stats.error is None
+    assert stats.frames_dropped > 0.5 * stats.frames_captured
+    assert stats.frames_processed <= trk.updates + 1
+    states = [r.state for r in runner.records]
+    assert "engage" in states, states[-5:]
+    # the stream started (pre-stream before OFFBOARD) and kept its 20 Hz cadence while every
+    # frame took 120 ms: no gap beyond 2 periods (+ one 10 ms poll, the gap's resolution)
+    assert len(stats.setpoint_gaps_s) > 20
+    assert max(stats.setpoint_gaps_s) <= 2 * 0.05 + 0.01, max(stats.setpoint_gaps_s)
+    s = stats.summary()
+    assert s["frame_to_command"]["median_ms"] >= 120.0  # the tracker's delay is in the latency
+    assert s["frame_to_setpoint"]["n"] > 0
+
+
+@pytest.mark.slow
+def test_a_pilot_override_in_real_time_stops_all_commanding():
+    runner, ap, _ = _setup(delay_s=0.0)
+    box: dict = {}
+
+    def override_when_following():
+        end = time.monotonic() + 8.0
+        while time.monotonic() < end:
+            if ap.mode.name == "OFFBOARD":
+                time.sleep(0.5)
+                ap.pilot.switch_mode("POSCTL")
+                box["at"] = time.monotonic()
+                return
+            time.sleep(0.02)
+
+    t = threading.Thread(target=override_when_following)
+    t.start()
+    stats = runner.run(duration_s=7.0)
+    t.join()
+    assert stats.error is None
+    assert "at" in box, "never reached OFFBOARD"
+    after = [r for r in runner.records if r.t_s > box["at"] + 0.2]
+    assert after and all(r.cmd_vel_ned_mps is None for r in after)
+    assert runner.records[-1].state == "pilot_override"
+    assert ap.mode.name == "POSCTL"
