@@ -214,6 +214,9 @@ class FollowApp:
         self._pending: tuple[UserCommand, object | None] | None = None
         self._last_step_s = math.nan
         self._last_box = None
+        self._last_conf = math.nan
+        self._last_near = True
+        self._last_frame_s = math.nan
         self.home_ne_m: tuple[float, float] | None = None
 
     # -- operator input ----------------------------------------------------------------------
@@ -291,20 +294,34 @@ class FollowApp:
             timings["track"] = 1000.0 * (self._perf() - t0)
         return TrackStage(frame, command, box_sel, result, timings)
 
-    def decide(self, stage: TrackStage, frame_time_s: float, now_s: float) -> StatusRecord:
-        """The rest of a tick: geometry, estimator, state machine, control, link commands."""
+    def tick(self, now_s: float) -> StatusRecord:
+        """A tick without a new frame (the camera stalled or processing is behind): the state
+        machine sees the age of the latest frame — beyond ``frame_timeout_s`` the target counts
+        as lost — and the control laws run on the prediction. Nothing is tracked or measured."""
+        last = self._last_frame_s if math.isfinite(self._last_frame_s) else now_s
+        return self.decide(None, last, now_s)
+
+    def decide(self, stage: TrackStage | None, frame_time_s: float, now_s: float) -> StatusRecord:
+        """The rest of a tick: geometry, estimator, state machine, control, link commands.
+        ``stage`` None: a tick between frames (:meth:`tick`)."""
         t_start = self._perf()
         if not (math.isfinite(frame_time_s) and math.isfinite(now_s)):
             raise AppError(f"times must be finite, got frame {frame_time_s!r}, now {now_s!r}")
-        timings = dict(stage.timings)
-        frame, command, box_sel, result = stage.frame, stage.command, stage.box_sel, stage.result
-        self.frame_index += 1
+        new_frame = stage is not None
+        if new_frame:
+            timings = dict(stage.timings)
+            frame, command, box_sel, result = stage.frame, stage.command, stage.box_sel, stage.result
+            self.frame_index += 1
+        else:
+            timings, frame, command, box_sel, result = {}, None, UserCommand.NONE, None, None
         cfg = self.config
         tel = self.vehicle.telemetry
         self._collect_requests()
         conf = float(result.confidence) if result is not None else math.nan
         if not math.isfinite(conf):
             conf = math.nan
+        if not new_frame:
+            conf = self._last_conf  # the state machine judges the latest processed frame
 
         # 2. geometry at the frame's time
         t0 = self._perf()
@@ -333,6 +350,11 @@ class FollowApp:
                                                 radius_m=cfg.state.reacquire_radius_m)
         elif healthy:
             near = False  # seen, but cannot be placed on the ground: not a usable measurement
+        if new_frame:
+            self._last_conf, self._last_near, self._last_frame_s = conf, near, frame_time_s
+        else:
+            near = self._last_near
+        frame_age = now_s - self._last_frame_s if math.isfinite(self._last_frame_s) else math.nan
         est_now = self.estimator.predicted(now_s)
         timings["estimate"] = 1000.0 * (self._perf() - t0)
 
@@ -345,7 +367,8 @@ class FollowApp:
         airborne = self._airborne(tel, now_snap)
         inputs = Inputs(now_s=now_s, command=command, track_confidence=conf, near_prediction=near,
                         telemetry_age_s=tel_age, follow_mode_active=follow_active, airborne=airborne,
-                        estimate_valid=est_now.valid or not self.estimator.initialised)
+                        estimate_valid=est_now.valid or not self.estimator.initialised,
+                        new_frame=new_frame, frame_age_s=frame_age)
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
         self.machine, act = transition(self.machine, inputs, cfg.state)
@@ -357,7 +380,8 @@ class FollowApp:
             self.estimator.clear()
         if act.reset_controller:
             self.controller.reset()
-        if act.start_tracker and command is not UserCommand.SELECT and self._last_box is not None:
+        if (act.start_tracker and command is not UserCommand.SELECT and self._last_box is not None
+                and frame is not None):
             self.tracker.init(frame, self._last_box)  # not reached today: SELECT is the only start
             self._tracking = True
         if command is UserCommand.SELECT:
@@ -365,11 +389,11 @@ class FollowApp:
         est_update = "none"
         nis = None
         t0 = self._perf()
-        if fix is not None and fix.valid and healthy and r_meas is not None:
+        if new_frame and fix is not None and fix.valid and healthy and r_meas is not None:
             upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
             est_update = upd.outcome
             nis = _finite_or_none(upd.nis)
-        elif self.estimator.initialised:
+        elif new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
             est_update = "coast"
         timings["estimate"] += 1000.0 * (self._perf() - t0)
@@ -402,7 +426,7 @@ class FollowApp:
             self._send(cmd, now_s)
         timings["control"] = 1000.0 * (self._perf() - t0)
         self._report_tracking(result)
-        timings["total"] = 1000.0 * (self._perf() - t_start) + sum(stage.timings.values())
+        timings["total"] = 1000.0 * (self._perf() - t_start) + (sum(stage.timings.values()) if stage else 0.0)
 
         reason = act.reason
         if fix_error:
@@ -416,8 +440,8 @@ class FollowApp:
             log.info("%s", act.statustext)
         return StatusRecord(
             t_s=float(now_s),
-            frame_index=self.frame_index,
-            frame_time_s=float(frame_time_s),
+            frame_index=self.frame_index if new_frame else None,
+            frame_time_s=float(frame_time_s) if new_frame else None,
             box=_tuple((result.box.x, result.box.y, result.box.w, result.box.h)) if result is not None
             else (_tuple((box_sel.x, box_sel.y, box_sel.w, box_sel.h)) if act.start_tracker and box_sel else None),
             confidence=_finite_or_none(conf),

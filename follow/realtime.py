@@ -148,6 +148,7 @@ class RealtimeStats:
     frames_captured: int = 0
     frames_processed: int = 0
     frames_dropped: int = 0
+    stall_ticks: int = 0
     frame_to_command_s: list[float] = field(default_factory=list)
     frame_to_setpoint_s: list[float] = field(default_factory=list)
     setpoint_gaps_s: list[float] = field(default_factory=list)
@@ -162,6 +163,7 @@ class RealtimeStats:
             "frames_captured": self.frames_captured,
             "frames_processed": self.frames_processed,
             "frames_dropped": self.frames_dropped,
+            "stall_ticks": self.stall_ticks,
             "frame_to_command": _stats(self.frame_to_command_s),
             "frame_to_setpoint": _stats(self.frame_to_setpoint_s),
             "setpoint_gap_max_ms": 1000.0 * max(gaps) if gaps else None,
@@ -189,11 +191,14 @@ class RealtimeRunner:
         ``sink(frame, record)`` after each processed frame (the recorder), outside the lock.
     on_first_frame : callable, optional
         ``on_first_frame(frame)`` before the first frame is processed (e.g. ``app.select``).
+    stall_tick_s : float
+        Without a new frame for this long, :meth:`FollowApp.tick` runs (a camera stall still
+        leads to COAST and HOLD); the sink then gets ``frame=None``.
     """
 
     def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
                  sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
-                 on_first_frame=None) -> None:
+                 on_first_frame=None, stall_tick_s: float = 0.1) -> None:
         if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
             raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
         self.app, self.vehicle, self.source = app, vehicle, source
@@ -201,6 +206,7 @@ class RealtimeRunner:
         self.period_s = 1.0 / poll_hz
         self.sink = sink
         self.on_first_frame = on_first_frame
+        self.stall_tick_s = float(stall_tick_s)
         self.lock = threading.Lock()
         self.stats = RealtimeStats()
         self.records = []
@@ -216,10 +222,17 @@ class RealtimeRunner:
         first = True
         try:
             while not self._stop.is_set():
-                item = self.source.take(0.5)
+                item = self.source.take(self.stall_tick_s)
                 if item is None:
                     if self.source.ended:
                         break
+                    # no frame: tick anyway, so a stalled camera still coasts and holds
+                    with self.lock:
+                        rec = self.app.tick(self.clock())
+                    st.stall_ticks += 1
+                    self.records.append(rec)
+                    if self.sink is not None:
+                        self.sink(None, rec)
                     continue
                 frame, t_cap, _index = item
                 if first and self.on_first_frame is not None:

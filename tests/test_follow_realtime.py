@@ -53,7 +53,7 @@ class PolledTogether:
         return getattr(self._v, name)
 
 
-def _setup(delay_s: float):
+def _setup(delay_s: float, stall_after_s: float | None = None):
     ours, theirs = memory_pair()
     pos = (0.0, 0.0, -8.0)
     ap = FakeAutopilot("px4", transport=theirs, initial_state=MulticopterState.hovering(pos))
@@ -70,13 +70,20 @@ def _setup(delay_s: float):
     frame = np.full((H, W, 3), 90, np.uint8)
     period = 1.0 / 30.0
 
+    start = time.monotonic()
+    stop = threading.Event()
+
     def read():
         time.sleep(period)
+        if stall_after_s is not None and time.monotonic() - start > stall_after_s:
+            stop.wait(30.0)  # the camera stalls: read blocks, as a dead stream's read does
+            return False, None
         return True, frame
 
     source = LatestFrame(read, time.monotonic, time.sleep)
     runner = RealtimeRunner(app, vehicle, source, time.monotonic, time.sleep,
                             on_first_frame=lambda f: app.select(Box(150, 90, 20, 50)))
+    runner.camera_stop = stop
     return runner, ap, trk
 
 
@@ -123,3 +130,22 @@ def test_a_pilot_override_in_real_time_stops_all_commanding():
     assert after and all(r.cmd_vel_ned_mps is None for r in after)
     assert runner.records[-1].state == "pilot_override"
     assert ap.mode.name == "POSCTL"
+
+
+@pytest.mark.slow
+def test_a_stalled_camera_still_leads_to_coast_and_hold():
+    runner, ap, _ = _setup(delay_s=0.0, stall_after_s=3.5)
+    try:
+        stats = runner.run(duration_s=7.5)
+    finally:
+        runner.camera_stop.set()
+    assert stats.error is None
+    states = [r.state for r in runner.records]
+    assert "follow" in states, states[-5:]
+    i = states.index("follow")
+    later = states[i:]
+    assert "coast" in later and later[-1] == "hold", later[-5:]
+    assert stats.stall_ticks > 20
+    # holding is still commanding (zero velocity), never a release of the vehicle
+    assert runner.records[-1].cmd_vel_ned_mps == (0.0, 0.0, 0.0)
+    assert not any(r.release for r in runner.records)

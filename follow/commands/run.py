@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
 
     def sink(frame, rec) -> None:
         status.write(rec)
-        if writer is not None:
+        if writer is not None and frame is not None:
             writer.write(annotate(frame, rec, None, config.state.confidence_threshold))
 
     def first_frame(frame) -> None:
