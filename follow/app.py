@@ -54,7 +54,8 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["AppError", "FollowApp", "TrackStage", "VehicleSnapshot", "vehicle_snapshot"]
+__all__ = ["AppError", "FollowApp", "TrackStage", "VehicleSnapshot", "ground_size_disagreement",
+           "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
 
@@ -165,6 +166,21 @@ def vehicle_snapshot(telemetry, t_s: float, max_gap_s: float = 0.25) -> VehicleS
         if b.yaw_in_earth_frame:
             g_yaw = float(wrap_angle(g_yaw - yaw)) if math.isfinite(yaw) else nan
     return VehicleSnapshot(pos, roll, pitch, yaw, height, g_pitch, g_yaw)
+
+
+def ground_size_disagreement(fix: TargetFix) -> float:
+    """Squared Mahalanobis distance between the ground-intersection and the box-size position
+    estimates of one fix (NaN unless both are valid): ``yᵀ (P_g + P_s)⁻¹ y``, y their difference.
+    Large values mean the box is not a whole upright person at its feet's position."""
+    g, z = fix.ground, fix.size
+    if not (g.valid and z.valid):
+        return math.nan
+    y = np.asarray(g.offset_ne_m) - np.asarray(z.offset_ne_m)
+    s = np.asarray(g.cov_ne_m2) + np.asarray(z.cov_ne_m2)
+    try:
+        return float(y @ np.linalg.solve(s, y))
+    except np.linalg.LinAlgError:
+        return math.nan
 
 
 def _tuple(v) -> tuple[float, ...] | None:
@@ -329,6 +345,7 @@ class FollowApp:
         now_snap = vehicle_snapshot(tel, now_s)
         fix: TargetFix | None = None
         fix_error = ""
+        fix_note = ""
         if result is not None and math.isfinite(conf) and snap.complete:
             try:
                 mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
@@ -344,10 +361,19 @@ class FollowApp:
         healthy = math.isfinite(conf) and conf >= cfg.state.confidence_threshold
         r_meas = None
         near = True
+        size_nis = math.nan
         if fix is not None and fix.valid:
             r_meas = measurement_covariance(fix.cov_ne_m2, fix.range_m, conf, cfg.estimator)
             near = self.estimator.is_consistent(fix.pos_ne_m, r_meas, frame_time_s,
                                                 radius_m=cfg.state.reacquire_radius_m)
+            size_nis = ground_size_disagreement(fix)
+            if size_nis > cfg.estimator.gate_chi2:
+                # The feet say one range, the box height another: the box is not a whole
+                # upright person (a tracker that slid onto the ground or an occluder, or a
+                # person half hidden). Not a measurement to follow.
+                near = False
+                fix_note = (f"ground and size ranges disagree ({fix.ground.range_m:.1f} m vs "
+                            f"{fix.size.range_m:.1f} m): box not used")
         elif healthy:
             near = False  # seen, but cannot be placed on the ground: not a usable measurement
         if new_frame:
@@ -389,7 +415,8 @@ class FollowApp:
         est_update = "none"
         nis = None
         t0 = self._perf()
-        if new_frame and fix is not None and fix.valid and healthy and r_meas is not None:
+        if (new_frame and fix is not None and fix.valid and healthy and r_meas is not None
+                and not size_nis > cfg.estimator.gate_chi2):
             upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
             est_update = upd.outcome
             nis = _finite_or_none(upd.nis)
@@ -429,6 +456,8 @@ class FollowApp:
         timings["total"] = 1000.0 * (self._perf() - t_start) + (sum(stage.timings.values()) if stage else 0.0)
 
         reason = act.reason
+        if fix_note:
+            reason = f"{reason}; {fix_note}"
         if fix_error:
             reason = f"{reason}; geometry: {fix_error}"
         elif fix is not None and not fix.valid:
