@@ -240,3 +240,32 @@ def test_sim_options_refuse_bad_values_by_name():
         SimOptions(duration_s=0.0)
     with pytest.raises(SimError, match="fps"):
         SimOptions(fps=500)
+
+
+def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
+    from follow.app import ground_size_disagreement
+    from follow.geometry import (
+        Attitude,
+        CameraIntrinsics,
+        GimbalMount,
+        camera_to_ned,
+        locate_target,
+        ray_to_pixel,
+    )
+
+    p = FollowConfig().camera
+    intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
+    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-30.0)))
+    cam = np.array([0.0, 0.0, -8.0])
+    feet, head = np.array([12.0, 0.0, 0.0]), np.array([12.0, 0.0, -1.75])
+    (uf, vf), (uh, vh) = (ray_to_pixel(intr, r.T @ (q - cam)) for q in (feet, head))
+    h = vf - vh
+    whole = locate_target((uf - 0.2 * h, vh, 0.4 * h, h), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(whole) < 1.0
+    # the same feet, a box twice as tall (the tracker grew onto a trunk or a post): flagged
+    tall = locate_target((uf - 0.2 * h, vf - 2 * h, 0.4 * h, 2 * h), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(tall) > FollowConfig().estimator.gate_chi2
+    # a box too short is NOT caught: a far size range is too uncertain to contradict the feet
+    # (this is a weak check, documented as such; see the issue 6 report)
+    short = locate_target((uf - 0.2 * h, vf - h / 3, 0.4 * h, h / 3), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(short) < FollowConfig().estimator.gate_chi2
