@@ -149,3 +149,35 @@ def test_a_stalled_camera_still_leads_to_coast_and_hold():
     # holding is still commanding (zero velocity), never a release of the vehicle
     assert runner.records[-1].cmd_vel_ned_mps == (0.0, 0.0, 0.0)
     assert not any(r.release for r in runner.records)
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["run"], "--video SOURCE and --mavlink URL are both required"),
+    (["run", "--video", "x.mp4", "--mavlink", "udpin:127.0.0.1:1", "--box", "1,2,3"],
+     "--box must be x,y,w,h"),
+    (["run", "--video", "/nonexistent/clip.mp4", "--mavlink", "udpin:127.0.0.1:1"],
+     "cannot open video source"),
+])
+def test_follow_run_bad_input_exits_2_with_a_clear_message(argv, message, capsys):
+    from follow.cli import main
+
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_follow_run_refuses_a_bad_connection_string_and_a_box_outside_the_video(tmp_path, capsys):
+    import cv2
+
+    from follow.cli import main
+
+    clip = tmp_path / "clip.mp4"
+    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (64, 48))
+    for _ in range(5):
+        out.write(np.full((48, 64, 3), 100, np.uint8))
+    out.release()
+    assert main(["run", "--video", str(clip), "--mavlink", "bogus:thing", "--out",
+                 str(tmp_path / "r1")]) == 2
+    assert "cannot open MAVLink connection 'bogus:thing'" in capsys.readouterr().err
+    assert main(["run", "--video", str(clip), "--mavlink", "udpin:127.0.0.1:0", "--box",
+                 "100,10,10,20", "--out", str(tmp_path / "r2")]) == 2
+    assert "lies outside the 64x48 video" in capsys.readouterr().err
