@@ -38,7 +38,7 @@ from follow.status import StatusRecord
 __all__ = [
     "SimError",
     "SimOptions",
-    "FrameTruth",
+    "TickTruth",
     "SimRun",
     "LockstepSim",
     "PILOT_OVERRIDE_MODE",
@@ -117,7 +117,7 @@ class SimOptions:
 
 
 @dataclass(frozen=True)
-class FrameTruth:
+class TickTruth:
     """The simulator's truth at one frame (what the metrics are computed from).
 
     Attributes
@@ -161,7 +161,7 @@ class SimRun:
     options: SimOptions
     config: FollowConfig
     records: list[StatusRecord]
-    truth: list[FrameTruth]
+    truth: list[TickTruth]
     sim_time_s: float
     wall_time_s: float
     setup_wall_s: float
@@ -359,7 +359,7 @@ class LockstepSim:
         self._prev_pose = pose
         return self.renderer.render(pose, world_t, omega, vs.velocity_ned_mps), vs
 
-    def _truth(self, frame, vs, t: float, world_t: float) -> FrameTruth:
+    def _truth(self, frame, vs, t: float, world_t: float) -> TickTruth:
         tgt = frame.truth.target
         person = self.scenario.world.target.state_at(world_t)
         tne = (float(person.position_ned_m[0]), float(person.position_ned_m[1]))
@@ -376,7 +376,7 @@ class LockstepSim:
                 centre = (float(uv[0]), float(uv[1]))
                 inside = bool(-0.5 <= uv[0] <= self.camera.width_px - 0.5
                               and -0.5 <= uv[1] <= self.camera.height_px - 0.5)
-        return FrameTruth(t, world_t, tne, vpos, dist, box, vis, inside, centre)
+        return TickTruth(t, world_t, tne, vpos, dist, box, vis, inside, centre)
 
     def run(self) -> SimRun:
         """Pre-flight, then the frame loop for ``duration_s`` simulated seconds."""
@@ -390,7 +390,7 @@ class LockstepSim:
                                              at_s=t0 + float(opts.pilot_override_at_s))
         n_frames = int(math.floor(self.duration_s * opts.fps + 1e-9))
         records: list[StatusRecord] = []
-        truths: list[FrameTruth] = []
+        truths: list[TickTruth] = []
         selected = False
         override_at = None
         wall0 = self._perf()
