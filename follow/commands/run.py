@@ -82,8 +82,12 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         return _err(f"--duration must be > 0 s, got {args.duration}")
 
+    import cv2
+
     import tracker as tracker_pkg
     from follow.app import AppError, FollowApp
+
+    cv2.setNumThreads(1)  # performance-notes.md: OpenCV's threads only fight the tracker's
     from follow.realtime import FrameSourceError, LatestFrame, RealtimeRunner, open_video
     from follow.recording import RecordingError, annotate, new_run_dir
     from follow.status import StatusWriter

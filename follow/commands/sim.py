@@ -113,7 +113,11 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.fps) and 1 <= args.fps <= 120):
         return _err(f"--fps must be in 1..120, got {args.fps}")
 
+    import cv2
+
     from follow.lockstep import LockstepSim, SimError, SimOptions
+
+    cv2.setNumThreads(1)  # performance-notes.md: OpenCV's threads only fight the tracker's
     from follow.recording import (
         RecordingError,
         RunRecorder,
