@@ -69,12 +69,15 @@ def _run_admm(xs, weights, y, rows, cols, lam, gamma, htil, **kw):
     )
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize("grid", [10, 9])
-def test_admm_with_fixed_penalty_converges_to_the_dense_least_squares_minimiser(grid):
+def test_admm_with_fixed_penalty_converges_to_the_dense_least_squares_minimiser(grid, backend):
     xs, y, rows, cols, htil = _problem(grid=grid)
     weights = np.array([1.0, 0.28, 0.2, 0.1])
     want = _dense_minimiser(xs, weights, y, rows, cols, 0.01, 5.0, htil)
-    got = _run_admm(xs, weights, y, rows, cols, 0.01, 5.0, htil, beta=1.0, iterations=300).h_block
+    got = _run_admm(
+        xs, weights, y, rows, cols, 0.01, 5.0, htil, beta=1.0, iterations=300, backend=backend
+    ).h_block
     assert np.linalg.norm(got - want) / np.linalg.norm(want) < 1e-5  # complex64 arithmetic
 
 
@@ -161,8 +164,9 @@ def _full_spectrum_admm(x0, ctx, weights, y, rows, cols, lam, gamma, htil, iters
     return g, h, imag_ratio
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize("grid", [11, 12])
-def test_half_spectrum_pipeline_equals_the_full_spectrum_one(grid):
+def test_half_spectrum_pipeline_equals_the_full_spectrum_one(grid, backend):
     rng = np.random.default_rng(6)
     d, p = 4, 8
     x0 = rng.standard_normal((d, grid, grid))
@@ -183,6 +187,7 @@ def test_half_spectrum_pipeline_equals_the_full_spectrum_one(grid):
         keyfilter_block=htil.astype(np.float32),
         context_f=rfft2(ctx.astype(np.float32)),
         context_weights=weights,
+        backend=backend,
     )
     half = g_full[..., : grid // 2 + 1]
     assert np.linalg.norm(res.g_f - half) / np.linalg.norm(half) < 1e-5
@@ -275,3 +280,16 @@ def test_matlab_rank1_surrogate_is_exact_only_without_context():
     exact = g_step_woodbury(xs_f, c, q_f, 64.0)
     rank1 = g_step_rank1(xs_f, c, q_f, 64.0)
     assert np.linalg.norm(rank1 - exact) > 1e-3 * np.linalg.norm(exact)
+
+
+def test_compiled_and_numpy_context_solvers_agree_on_a_tracker_sized_problem():
+    rng = np.random.default_rng(13)
+    d, f, p = 42, 63, 8
+    x_f = rfft2(rng.standard_normal((p + 1, d, f, f)).astype(np.float32))
+    y_f = rfft2(gaussian_label(f, 0.8173)).real.astype(np.float32)
+    htil = rng.standard_normal((d, 19, 9)).astype(np.float32) * 0.01
+    kw = dict(context_f=x_f[1:], context_weights=np.full(p, 0.2), keyfilter_block=htil)
+    a = admm_train(x_f[0], y_f, f, slice(22, 41), slice(27, 36), 0.01, 20.0, backend="numba", **kw)
+    b = admm_train(x_f[0], y_f, f, slice(22, 41), slice(27, 36), 0.01, 20.0, backend="numpy", **kw)
+    assert np.linalg.norm(a.g_f - b.g_f) / np.linalg.norm(b.g_f) < 1e-5
+    assert np.linalg.norm(a.h_block - b.h_block) / np.linalg.norm(b.h_block) < 1e-5

@@ -15,12 +15,15 @@ x_1..x_P the context samples and h̃ the keyfilter.
 
 from __future__ import annotations
 
+import functools
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft
 
 __all__ = [
+    "context_backend",
     "rfft2",
     "irfft2",
     "AdmmResult",
@@ -35,6 +38,29 @@ __all__ = [
     "h_step",
     "admm_train",
 ]
+
+
+@functools.lru_cache(maxsize=1)
+def _numba_importable() -> bool:
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency; fallback path
+        return False
+    return True
+
+
+def context_backend(backend: str = "auto") -> str:
+    """"numba" or "numpy" for the context g-step.
+
+    "auto" is numba unless it cannot be imported or ``KAOT_NO_NUMBA`` is set (not "0").
+    """
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "auto":
+        if os.environ.get("KAOT_NO_NUMBA", "") not in ("", "0") or not _numba_importable():
+            return "numpy"
+        return "numba"
+    return backend
 
 
 def rfft2(x: np.ndarray) -> np.ndarray:
@@ -268,6 +294,7 @@ def admm_train(
     context_weights: np.ndarray | None = None,
     solver: str = "exact",
     want_h: bool = True,
+    backend: str = "auto",
 ) -> AdmmResult:
     """Learn the filter by ADMM (§4.2–4.5), with ĝ = ĥ = ζ̂ = 0 and μ = μ₀ at the start.
 
@@ -298,15 +325,26 @@ def admm_train(
     solver : {"exact", "matlab_rank1"}
     want_h : bool
         Return the last iteration's h on Ω.
+    backend : {"auto", "numba", "numpy"}
+        Implementation of the exact context g-step (:func:`context_backend`); same numbers
+        up to float rounding.
     """
     n = grid * grid
     use_context = context_f is not None and context_f.shape[0] > 0
     yx = model_f * label_f[None].astype(np.float32)
     xx = None if use_context else energy(model_f)
     if use_context:
-        samples = np.concatenate([model_f[None], context_f], axis=0)
+        samples = np.concatenate([model_f[None], context_f], axis=0).astype(np.complex64, copy=False)
         weights = np.concatenate([[1.0], np.asarray(context_weights, dtype=np.float64)])
-        gram = context_gram(samples) if solver == "exact" else None
+        compiled = solver == "exact" and context_backend(backend) == "numba"
+        if compiled:
+            from tracker.kaot import _woodbury_numba
+
+            flat = samples.reshape(samples.shape[0], samples.shape[1], -1)
+            xr, xi = np.ascontiguousarray(flat.real), np.ascontiguousarray(flat.imag)
+            gram = _woodbury_numba.gram_k(xr, xi)
+        else:
+            gram = context_gram(samples) if solver == "exact" else None
     mu = float(mu0)
     zeta_f = None
     hat_h = None
@@ -323,6 +361,22 @@ def admm_train(
             g_f = yx * (np.float32(1.0) / (xx + np.float32(n_mu)))[None]
         elif not use_context:
             g_f = g_step_sherman_morrison(model_f, q_f, n_mu, xx)
+        elif solver == "exact" and compiled:
+            qk = q_f.reshape(q_f.shape[0], -1)
+            outr = np.empty(qk.shape, dtype=np.float32)
+            outi = np.empty(qk.shape, dtype=np.float32)
+            _woodbury_numba.woodbury_k(
+                xr,
+                xi,
+                gram,
+                n_mu / weights,
+                np.ascontiguousarray(qk.real, dtype=np.float32),
+                np.ascontiguousarray(qk.imag, dtype=np.float32),
+                1.0 / n_mu,
+                outr,
+                outi,
+            )
+            g_f = (outr + 1j * outi).astype(np.complex64).reshape(q_f.shape)
         elif solver == "exact":
             g_f = g_step_woodbury(samples, weights, q_f, n_mu, gram)
         else:
