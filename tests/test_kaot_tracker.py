@@ -286,8 +286,13 @@ def test_any_valid_box_gives_finite_estimates(x, y, w, h):
     box = Box(x, y, w, h)
     if box.clipped(320, 240).area <= 0:
         return
-    t = tracker.create("kaot", feature_fn=gray_cells, n_scales=3)
-    t.init(frame, box)
+    for name in ("kaot", "bacf_iccv17"):
+        t = tracker.create(name, feature_fn=gray_cells, n_scales=3)
+        t.init(frame, box)
+        _two_finite_updates(t, frame)
+
+
+def _two_finite_updates(t, frame):
     for _ in range(2):
         r = t.update(frame)
         assert r.box.is_finite() and r.box.w > 0 and r.box.h > 0
