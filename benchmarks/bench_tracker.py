@@ -20,6 +20,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
     os.environ.setdefault(_var, "1")
 
 import argparse  # noqa: E402
+import ast  # noqa: E402
 import pathlib  # noqa: E402
 import resource  # noqa: E402
 import sys  # noqa: E402
@@ -101,7 +102,7 @@ class StageTimer:
         self._undo.clear()
 
 
-def run_one(preset: str, res: str, n_frames: int, stages: bool) -> dict:
+def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict | None = None) -> dict:
     shape, size_wh = RESOLUTIONS[res]
     seq = SyntheticSequence(shape, size_wh)
     timer = StageTimer()
@@ -113,7 +114,7 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool) -> dict:
         timer.wrap(kt, "admm_train", "ADMM")
         timer.wrap(kt, "detect", "detect (response, irfft, Newton)")
         timer.wrap(kt, "peak_to_sidelobe", "confidence (PSR)")
-    t = tracker.create(preset)
+    t = tracker.create(preset, **(overrides or {}))
     if stages:
         inner = t._feature_fn if t._feature_fn is not None else None
         from tracker.kaot.tracker import _default_features
@@ -169,7 +170,18 @@ def main(argv=None) -> int:
     ap.add_argument("--presets", nargs="+", default=["kaot", "bacf"])
     ap.add_argument("--res", nargs="+", default=list(RESOLUTIONS), choices=list(RESOLUTIONS))
     ap.add_argument("--stages", action="store_true", help="print a per-stage time breakdown")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="parameter override for every preset, e.g. resize_interpolation=linear")
     args = ap.parse_args(argv)
+    overrides = {}
+    for item in args.overrides:
+        key, _, value = item.partition("=")
+        try:
+            overrides[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            overrides[key] = value
+    if overrides:
+        print("overrides:", overrides)
 
     import_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     # Warm-up: first use pays imports, numba JIT or cache load; reported, not counted.
@@ -193,7 +205,7 @@ def main(argv=None) -> int:
     )
     for preset in args.presets:
         for res in args.res:
-            r = run_one(preset, res, args.frames, args.stages)
+            r = run_one(preset, res, args.frames, args.stages, overrides)
             print(
                 f"{preset:7} {res:9} {r['S']}/{r['F']}/{r['D']:<4} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
                 f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {r['ctx_median_ms']:8.2f} "
