@@ -317,3 +317,28 @@ def test_a_target_leaving_the_image_never_yields_nan():
     frames, gt = moving_blob_sequence(25, velocity_px=(12.0, 0.0), box=(200.0, 90.0, 40.0, 60.0))
     results = _run(tracker.create("kaot", feature_fn=gray_cells), frames, gt)
     assert all(r.box.is_finite() and np.isfinite(r.score) for r in results)
+
+
+def test_context_spread_extracts_one_context_sample_per_frame_before_a_context_frame():
+    frames, gt = moving_blob_sequence(34, seed=10)
+    sizes = []
+
+    def counting(patches, kinds, cell):
+        sizes.append(patches.shape[0])
+        return gray_cells(patches, kinds, cell)
+
+    t = tracker.create("kaot", context_spread=True, feature_fn=counting)
+    t._reuse_detection_sample = False  # one training call per frame, easier to count
+    results = _run(t, frames, gt)
+    train = sizes[2::2]  # init (9), then per frame: detection (5), training (1 + context)
+    assert sizes[0] == 9
+    per_frame = dict(zip(range(2, 35), train, strict=True))
+    assert [per_frame[k] for k in range(2, 8)] == [1] * 6  # frames before the run-up
+    assert [per_frame[k] for k in range(8, 16)] == [2] * 8  # frames 8..15 gather samples 0..7
+    assert per_frame[16] == 1  # the context frame reuses them
+    assert [per_frame[k] for k in range(24, 32)] == [2] * 8 and per_frame[32] == 1
+    err = _centre_errors([r.box for r in results], gt[1:])
+    assert err.mean() < 2.0
+    plain = tracker.create("kaot", feature_fn=gray_cells)
+    base = _centre_errors([r.box for r in _run(plain, frames, gt)], gt[1:])
+    assert abs(err.mean() - base.mean()) < 0.5

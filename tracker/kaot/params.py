@@ -80,6 +80,11 @@ class KaotParams:
         Default True (KAOT); False for BACF.
     context_period_frames : int
         Context frames are k = 1 and k mod period = 0 (§5.1); ≥ 1. Default 16 = c·Period ([M]).
+    context_spread : bool
+        Extract the 8 context samples one per frame on the 8 frames before each context frame
+        (each around that frame's position) instead of all on the context frame; flattens the
+        latency spike (§8.3 option, our deviation: the samples are up to 8 frames old). Frame 1
+        always samples all 8. Default False.
     context_base_score : float
         Constant s of the context weights S_p = s·min(w,h)/|OO_p| (§5.4, [P] eq. 10); ≥ 0.
         Default 0.28 ([M]).
@@ -133,6 +138,7 @@ class KaotParams:
     keyfilter_period_frames: int = 8
     context: bool = True
     context_period_frames: int = 16
+    context_spread: bool = False
     context_base_score: float = 0.28
     context_offset_factor: float = 1.0
     context_solver: str = "exact"
@@ -178,6 +184,8 @@ class KaotParams:
                 raise BadParamError(f"kappa must lie in [0, 1), got {self.kappa!r}")
         _check_int(self, "keyfilter_period_frames", 1, 10**6)
         _check_int(self, "context_period_frames", 1, 10**6)
+        if not isinstance(self.context_spread, bool):
+            raise BadParamError(f"context_spread must be True or False, got {self.context_spread!r}")
         if not isinstance(self.context, bool):
             raise BadParamError(f"context must be True or False, got {self.context!r}")
         _check_range(self, "context_base_score", 0.0, 10.0)

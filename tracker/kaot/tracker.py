@@ -146,6 +146,7 @@ class KaotTracker:
         self._model_f: np.ndarray | None = None
         self._g_f: np.ndarray | None = None
         self._keyfilter: np.ndarray | None = None
+        self._context_store: dict[int, np.ndarray] = {}
         self._initialised = True
         self._train(self._prepare(frame))
         log.debug(
@@ -245,8 +246,10 @@ class KaotTracker:
         return self._g_f.copy()
 
     def state_nbytes(self) -> int:
-        """Bytes held by the per-sequence arrays (model, filter, keyfilter, label, window)."""
-        arrays = (self._model_f, self._g_f, self._keyfilter, self._window, self._label_f)
+        """Bytes held by the per-sequence arrays (model, filter, keyfilter, label, window and
+        context samples gathered ahead with ``context_spread``)."""
+        arrays = [self._model_f, self._g_f, self._keyfilter, self._window, self._label_f]
+        arrays += list(self._context_store.values())
         return int(sum(a.nbytes for a in arrays if a is not None))
 
     # ------------------------------------------------------------------ internals
@@ -292,19 +295,29 @@ class KaotTracker:
         q = round_half_up(self._pos).astype(np.float64)
         side = round_half_up(geom.window_px * self._csf)
         with_context = p.context and is_context_frame(k, p.context_period_frames)
+        slots = self._context_slots(k, with_context)
         centres = [] if target_f is not None else [q[None]]
-        if with_context:
+        if slots:
             target_sz = (geom.base_sz[0] * self._csf, geom.base_sz[1] * self._csf)
-            centres.append(context_centres(self._pos, target_sz, p.context_offset_factor))
+            all_centres = context_centres(self._pos, target_sz, p.context_offset_factor)
+            centres.append(all_centres[slots])
         if centres:
             centres = np.concatenate(centres, axis=0)
             x_f = self._spectra(extract_patches(img, centres, side, geom.window_px, self._area))
         else:
             x_f = np.empty((0,) + target_f.shape, dtype=target_f.dtype)
         if target_f is None:
-            target_f, context_f = x_f[0], x_f[1:]
+            target_f, new_context = x_f[0], x_f[1:]
         else:
-            context_f = x_f
+            new_context = x_f
+        context_f = None
+        if with_context:
+            fresh = dict(zip(slots, new_context, strict=True))
+            context_f = np.stack([fresh[j] if j in fresh else self._context_store[j] for j in range(8)])
+            self._context_store = {}
+        else:
+            for j, spec in zip(slots, new_context, strict=True):
+                self._context_store[j] = spec.copy()
         if self._model_f is None:
             self._model_f = target_f.copy()
         else:
@@ -324,7 +337,7 @@ class KaotTracker:
             beta=p.admm_beta,
             mu_max=p.admm_mu_max,
             iterations=p.admm_iterations,
-            context_f=context_f if with_context else None,
+            context_f=context_f,
             context_weights=self._context_weights if with_context else None,
             solver=p.context_solver,
             want_h=keyframe,
@@ -332,6 +345,28 @@ class KaotTracker:
         self._g_f = result.g_f
         if keyframe:
             self._keyfilter = result.h_block.copy()
+
+
+    def _context_slots(self, k: int, with_context: bool) -> list[int]:
+        """Which of the 8 context samples (§5.3) to extract on frame k.
+
+        All 8 on a context frame, unless ``context_spread`` already gathered some of them on
+        the frames before it; with ``context_spread``, frame K − 8 + j of the run up to the
+        next context frame K extracts sample j.
+        """
+        p = self.params
+        if not p.context:
+            return []
+        if with_context:
+            if p.context_spread and k > 1:
+                return [j for j in range(8) if j not in self._context_store]
+            return list(range(8))
+        if not p.context_spread:
+            return []
+        period = p.context_period_frames
+        next_context = (k // period + 1) * period
+        j = k - (next_context - 8)
+        return [j] if 0 <= j < 8 else []
 
 
 def _logistic(t: float) -> float:
