@@ -333,6 +333,7 @@ def admm_train(
     use_context = context_f is not None and context_f.shape[0] > 0
     yx = model_f * label_f[None].astype(np.float32)
     xx = None if use_context else energy(model_f)
+    compiled = False
     if use_context:
         samples = np.concatenate([model_f[None], context_f], axis=0).astype(np.complex64, copy=False)
         weights = np.concatenate([[1.0], np.asarray(context_weights, dtype=np.float64)])
@@ -376,7 +377,9 @@ def admm_train(
                 outr,
                 outi,
             )
-            g_f = (outr + 1j * outi).astype(np.complex64).reshape(q_f.shape)
+            g_f = np.empty(q_f.shape, dtype=np.complex64)
+            g_f.real = outr.reshape(q_f.shape)
+            g_f.imag = outi.reshape(q_f.shape)
         elif solver == "exact":
             g_f = g_step_woodbury(samples, weights, q_f, n_mu, gram)
         else:
