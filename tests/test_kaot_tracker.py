@@ -342,3 +342,35 @@ def test_context_spread_extracts_one_context_sample_per_frame_before_a_context_f
     plain = tracker.create("kaot", feature_fn=gray_cells)
     base = _centre_errors([r.box for r in _run(plain, frames, gt)], gt[1:])
     assert abs(err.mean() - base.mean()) < 0.5
+
+
+def test_a_faulty_feature_extractor_never_puts_nan_into_the_state():
+    frames, gt = moving_blob_sequence(8, seed=11)
+    calls = {"n": 0}
+
+    def flaky(patches, kinds, cell):
+        calls["n"] += 1
+        out = gray_cells(patches, kinds, cell)
+        if calls["n"] in (2, 5):  # a detection batch, then a training sample
+            out[:, 0, 3, 3] = np.nan
+        return out
+
+    t = tracker.create("kaot", feature_fn=flaky)
+    t._reuse_detection_sample = False
+    results = _run(t, frames, gt)
+    assert results[0].confidence == 0.0  # the frame whose response was NaN
+    assert all(r.box.is_finite() and np.isfinite(r.score) for r in results)
+    assert np.all(np.isfinite(t.filter_spectrum))
+    assert _centre_errors([r.box for r in results[2:]], gt[3:]).max() < 4.0
+    def all_nan(patches, kinds, cell):
+        return np.full_like(gray_cells(patches, kinds, cell), np.nan)
+
+    bad = tracker.create("kaot", feature_fn=all_nan)
+    with pytest.raises(FeatureError, match="non-finite"):
+        bad.init(frames[0], Box(*gt[0]))
+
+
+def test_matlab_rank1_context_solver_runs_in_the_tracker():
+    frames, gt = moving_blob_sequence(18, seed=12)
+    results = _run(tracker.create("kaot", context_solver="matlab_rank1", feature_fn=gray_cells), frames, gt)
+    assert _centre_errors([r.box for r in results], gt[1:]).mean() < 2.0

@@ -186,10 +186,10 @@ class KaotTracker:
             psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
             self._last_psr = psr
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
-        else:  # pragma: no cover - guarded against, not reachable with finite features
+        else:  # only with a faulty feature extractor (NaN/inf features): keep the state
             log.warning("KAOT: non-finite response on frame %d; position kept", self._k)
-            confidence = 0.0
             self._last_psr = 0.0
+            return TrackResult(self.box, 0.0, 0.0)
         # The training sample is the detection sample of the same (centre, side) when the
         # rounded position did not move: reuse its spectrum (identical patch, exact shortcut).
         reuse = None
@@ -318,6 +318,11 @@ class KaotTracker:
         else:
             for j, spec in zip(slots, new_context, strict=True):
                 self._context_store[j] = spec.copy()
+        if not (np.isfinite(target_f.sum()) and np.isfinite(new_context.sum())):
+            if self._model_f is None:
+                raise FeatureError("the feature extractor returned non-finite values on the first frame")
+            log.warning("KAOT: non-finite features on frame %d; not trained on it", k)
+            return
         if self._model_f is None:
             self._model_f = target_f.copy()
         else:
