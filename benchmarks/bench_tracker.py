@@ -2,6 +2,7 @@
 
 Prints, for each preset and resolution: median / p99 / mean ms per frame (context frames
 amortised in), fps, the median of context frames (k mod 16 = 0) and of the other frames,
+the same in thread CPU time (a fairer figure on a shared machine),
 peak RSS and the tracker's state size; the first-use warm-up (numba JIT / cache load) is
 measured and reported separately. ``--stages`` adds a per-stage breakdown.
 
@@ -133,16 +134,19 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict 
     t0 = time.perf_counter()
     t.init(seq.frame(0), Box(*seq.box(0)))
     init_ms = (time.perf_counter() - t0) * 1e3
-    times, errs = [], []
+    times, cpu, errs = [], [], []
     for k in range(1, n_frames + 1):
         frame = seq.frame(k)
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         r = t.update(frame)
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
         gx, gy, gw, gh = seq.box(k)
         errs.append(np.hypot(r.box.cx - (gx + (gw - 1) / 2), r.box.cy - (gy + (gh - 1) / 2)))
     timer.restore()
     times = np.array(times)
+    cpu = np.array(cpu)
     ks = np.arange(2, n_frames + 2)
     ctx = ks % 16 == 0
     out = {
@@ -157,6 +161,9 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict 
         "mean_ms": float(times.mean()),
         "ctx_median_ms": float(np.median(times[ctx])) if ctx.any() and t.params.context else float("nan"),
         "other_median_ms": float(np.median(times[~ctx])),
+        "cpu_median_ms": float(np.median(cpu)),
+        "cpu_mean_ms": float(cpu.mean()),
+        "cpu_ctx_median_ms": float(np.median(cpu[ctx])) if ctx.any() and t.params.context else float("nan"),
         "state_mb": t.state_nbytes() / 1e6,
         "mean_err_px": float(np.mean(errs)),
         "stages": {k: (v * 1e3 / n_frames, timer.calls[k]) for k, v in timer.total_s.items()},
@@ -201,7 +208,8 @@ def main(argv=None) -> int:
     print(f"warm-up (first tracker use, FHOG backend {backend}): {warm_s:.2f} s")
     print(
         f"{'preset':7} {'res':9} {'S/F/D':11} {'median':>7} {'p99':>7} {'mean':>7} {'fps':>6} "
-        f"{'ctx-med':>8} {'other':>7} {'init':>7} {'state':>7} {'err':>6}"
+        f"{'ctx-med':>8} {'other':>7} {'init':>7} {'state':>7} {'err':>6} "
+        f"{'cpu-med':>7} {'cpu-mean':>8} {'cpu-ctx':>7}"
     )
     for preset in args.presets:
         for res in args.res:
@@ -209,13 +217,18 @@ def main(argv=None) -> int:
             print(
                 f"{preset:7} {res:9} {r['S']}/{r['F']}/{r['D']:<4} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
                 f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {r['ctx_median_ms']:8.2f} "
-                f"{r['other_median_ms']:7.2f} {r['init_ms']:7.1f} {r['state_mb']:6.2f}M {r['mean_err_px']:6.2f}"
+                f"{r['other_median_ms']:7.2f} {r['init_ms']:7.1f} {r['state_mb']:6.2f}M {r['mean_err_px']:6.2f} "
+                f"{r['cpu_median_ms']:7.2f} {r['cpu_mean_ms']:8.2f} {r['cpu_ctx_median_ms']:7.2f}"
             )
             if args.stages:
                 for name, (ms, calls) in sorted(r["stages"].items(), key=lambda kv: -kv[1][0]):
                     print(f"    {name:34} {ms:7.2f} ms/frame  ({calls} calls)")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    print("times in ms per frame (update = detect + train); ctx-med: frames k mod 16 = 0")
+    print(
+        "times in ms per frame (update = detect + train), wall clock; ctx-med: frames k mod 16 = 0;"
+        " cpu-*: this thread's CPU time (less sensitive to other load on the machine)"
+    )
+    print(f"load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     print(f"peak RSS {peak_mb:.0f} MB (after imports: {import_mb:.0f} MB; after warm-up: {warm_mb:.0f} MB)")
     return 0
 
