@@ -25,6 +25,9 @@ __all__ = [
 ]
 
 
+_STEP_TOL = 1e-10
+
+
 def response_spectra(g_f: np.ndarray, z_f: np.ndarray) -> np.ndarray:
     """R̂_i(k) = Σ_d conj(ĝ_d(k)) ẑ_{i,d}(k) (§6.2; conjugate on the filter, pitfall 2).
 
@@ -80,7 +83,8 @@ def newton_refine(
 
     Starts from the integer peak; no line search. If the Hessian is singular or a step is not
     finite the integer peak is kept (pitfall 20); if the refined value is below the integer
-    peak value the integer peak is kept (acceptance rule, §6.6).
+    peak value the integer peak is kept (acceptance rule, §6.6). Iterations stop early once
+    every step is below 1e-10 rad (converged to rounding).
 
     Parameters
     ----------
@@ -115,6 +119,10 @@ def newton_refine(
             ok &= ~bad
             u = np.where(ok, u - du, u0)
             v = np.where(ok, v - dv, v0)
+            # Converged everywhere (steps below 1e-10 rad ≈ 1e-9 cells): further iterations
+            # cannot change the result beyond rounding, so stop (matters for BACF's 50).
+            if np.all(~ok | ((np.abs(du) < _STEP_TOL) & (np.abs(dv) < _STEP_TOL))):
+                break
         f_end = _series_terms(spec, u, v, rho, kap)[0]
     ok &= np.isfinite(f_end) & (f_end >= m0)
     u = np.where(ok, u, u0)
