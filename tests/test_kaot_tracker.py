@@ -286,8 +286,13 @@ def test_any_valid_box_gives_finite_estimates(x, y, w, h):
     box = Box(x, y, w, h)
     if box.clipped(320, 240).area <= 0:
         return
-    t = tracker.create("kaot", feature_fn=gray_cells, n_scales=3)
-    t.init(frame, box)
+    for name in ("kaot", "bacf_iccv17"):
+        t = tracker.create(name, feature_fn=gray_cells, n_scales=3)
+        t.init(frame, box)
+        _two_finite_updates(t, frame)
+
+
+def _two_finite_updates(t, frame):
     for _ in range(2):
         r = t.update(frame)
         assert r.box.is_finite() and r.box.w > 0 and r.box.h > 0
@@ -312,3 +317,60 @@ def test_a_target_leaving_the_image_never_yields_nan():
     frames, gt = moving_blob_sequence(25, velocity_px=(12.0, 0.0), box=(200.0, 90.0, 40.0, 60.0))
     results = _run(tracker.create("kaot", feature_fn=gray_cells), frames, gt)
     assert all(r.box.is_finite() and np.isfinite(r.score) for r in results)
+
+
+def test_context_spread_extracts_one_context_sample_per_frame_before_a_context_frame():
+    frames, gt = moving_blob_sequence(34, seed=10)
+    sizes = []
+
+    def counting(patches, kinds, cell):
+        sizes.append(patches.shape[0])
+        return gray_cells(patches, kinds, cell)
+
+    t = tracker.create("kaot", context_spread=True, feature_fn=counting)
+    t._reuse_detection_sample = False  # one training call per frame, easier to count
+    results = _run(t, frames, gt)
+    train = sizes[2::2]  # init (9), then per frame: detection (5), training (1 + context)
+    assert sizes[0] == 9
+    per_frame = dict(zip(range(2, 35), train, strict=True))
+    assert [per_frame[k] for k in range(2, 8)] == [1] * 6  # frames before the run-up
+    assert [per_frame[k] for k in range(8, 16)] == [2] * 8  # frames 8..15 gather samples 0..7
+    assert per_frame[16] == 1  # the context frame reuses them
+    assert [per_frame[k] for k in range(24, 32)] == [2] * 8 and per_frame[32] == 1
+    err = _centre_errors([r.box for r in results], gt[1:])
+    assert err.mean() < 2.0
+    plain = tracker.create("kaot", feature_fn=gray_cells)
+    base = _centre_errors([r.box for r in _run(plain, frames, gt)], gt[1:])
+    assert abs(err.mean() - base.mean()) < 0.5
+
+
+def test_a_faulty_feature_extractor_never_puts_nan_into_the_state():
+    frames, gt = moving_blob_sequence(8, seed=11)
+    calls = {"n": 0}
+
+    def flaky(patches, kinds, cell):
+        calls["n"] += 1
+        out = gray_cells(patches, kinds, cell)
+        if calls["n"] in (2, 5):  # a detection batch, then a training sample
+            out[:, 0, 3, 3] = np.nan
+        return out
+
+    t = tracker.create("kaot", feature_fn=flaky)
+    t._reuse_detection_sample = False
+    results = _run(t, frames, gt)
+    assert results[0].confidence == 0.0  # the frame whose response was NaN
+    assert all(r.box.is_finite() and np.isfinite(r.score) for r in results)
+    assert np.all(np.isfinite(t.filter_spectrum))
+    assert _centre_errors([r.box for r in results[2:]], gt[3:]).max() < 4.0
+    def all_nan(patches, kinds, cell):
+        return np.full_like(gray_cells(patches, kinds, cell), np.nan)
+
+    bad = tracker.create("kaot", feature_fn=all_nan)
+    with pytest.raises(FeatureError, match="non-finite"):
+        bad.init(frames[0], Box(*gt[0]))
+
+
+def test_matlab_rank1_context_solver_runs_in_the_tracker():
+    frames, gt = moving_blob_sequence(18, seed=12)
+    results = _run(tracker.create("kaot", context_solver="matlab_rank1", feature_fn=gray_cells), frames, gt)
+    assert _centre_errors([r.box for r in results], gt[1:]).mean() < 2.0
