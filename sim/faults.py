@@ -56,6 +56,8 @@ FRAME_FAULT_KINDS: dict[str, str] = {
     "garbage": "things that are not images: empty, 1-D, 4-D arrays, a list, bytes, None",
     "odd_size": "frames of another size (cropped to odd sizes, halved, 1×1)",
     "wrong_dtype": "the picture as float32, float64 with NaN, uint16, int8, bool",
+    "odd_layout": "the right size in an unusual memory layout or colour kind: mirrored view "
+                  "(negative strides), Fortran order, read-only, gray H×W, BGRA H×W×4",
     "occlude": "the target's box (from `target_box(t)`) painted over with the image beside it",
 }
 
@@ -206,7 +208,7 @@ class FaultyFrames:
                 np.zeros((0, 0, 3), np.uint8),
                 frame.reshape(-1)[:1000].copy(),
                 frame[None, ...].copy(),
-                frame.tolist()[:2],
+                frame[:2, :2].tolist(),
                 bytes(frame.reshape(-1)[:64]),
                 None,
             ]
@@ -225,6 +227,14 @@ class FaultyFrames:
             f64.flat[0] = np.nan
             options = [frame.astype(np.float32), f64, frame.astype(np.uint16) * 257,
                        frame.astype(np.int8), frame > 127]
+            return options[self._rng.randrange(len(options))]
+        if kind == "odd_layout":
+            ro = frame.copy()
+            ro.flags.writeable = False
+            options = [frame[:, ::-1], np.asfortranarray(frame), ro]
+            if frame.ndim == 3:
+                options += [np.ascontiguousarray(frame[:, :, 1]),
+                            np.concatenate([frame, np.full(frame.shape[:2] + (1,), 255, np.uint8)], axis=2)]
             return options[self._rng.randrange(len(options))]
         if kind == "occlude":
             box = self._target_box(t_s) if self._target_box is not None else None
