@@ -1,0 +1,598 @@
+"""The fault scenario library: what each named fault injects, and its pass criteria.
+
+A :class:`FaultScenario` is data: the simulator scenario it runs on, the link faults
+(:class:`link.faults.LinkFaultParams`), the frame faults (:class:`sim.faults.FrameFault`), a
+pilot's mode switch (:class:`PilotSwitch`), all timed **relative to the moment the injection is
+armed** (``t0``: the runner arms it once the application first follows the target) — and a
+checker, a pure function of the run's per-tick :class:`follow.status.StatusRecord` list.
+
+A runner does four things (``follow sim --fault NAME``)::
+
+    scenario = fault_scenario(NAME)
+    plan = scenario.plan(t0_s, seed)       # absolute times, the pilot's moment drawn
+    faulty_transport.configure(plan.link)  # link.faults.FaultyTransport on the vehicle's end
+    for f in plan.frames: faulty_frames.add(f)       # sim.faults.FaultyFrames on the camera
+    for sw in plan.pilot: autopilot.pilot.switch_mode(sw.mode_for(personality), at_s=sw.at_s)
+    ...
+    outcome = scenario.check(records, CheckContext(config, t0_s=t0_s, plan=plan))
+
+The checks every scenario shares (:func:`safety_violations`) are the safety figures of the
+fault suite: commanded horizontal speed, climb and descent rate and yaw rate within
+``[limits]``; height above ground and distance from home within the limits plus a margin; no
+command in a tick whose output is "none"; nothing commanded after a pilot override or a
+declared link loss; the loop ticking at least every ``2 × tick_s`` (a stalled camera must not
+stall the set point stream). Each scenario adds its own reaction and recovery criteria.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from follow.config import FollowConfig
+from link.faults import LinkFaultParams, MessageBlock
+from link.mavlink import dialect
+from sim.faults import FrameFault
+
+__all__ = [
+    "FAULT_SCENARIOS",
+    "CheckContext",
+    "FaultOutcome",
+    "FaultPlan",
+    "FaultScenario",
+    "PilotSwitch",
+    "UnknownFaultScenarioError",
+    "fault_scenario",
+    "fault_scenario_names",
+    "safety_violations",
+]
+
+#: States in which the application must command nothing (output "none").
+HANDS_OFF_STATES = frozenset({"pilot_override", "link_lost"})
+#: States of the hold/coast ladder, in order.
+LADDER = ("coast", "hold", "lost")
+
+
+class UnknownFaultScenarioError(ValueError):
+    """No fault scenario of that name; the message lists the known ones."""
+
+
+@dataclass(frozen=True)
+class PilotSwitch:
+    """A pilot flipping the mode switch at a moment drawn (seeded) from a window.
+
+    Attributes
+    ----------
+    window_s : (float, float)
+        The moment is uniform in this window (s, relative to t0 until :meth:`FaultScenario.plan`
+        makes it absolute).
+    px4_mode, ardupilot_mode : str
+        The mode the pilot selects (position hold on both).
+    at_s : float
+        The drawn moment (absolute; NaN until planned).
+    """
+
+    window_s: tuple[float, float]
+    px4_mode: str = "POSCTL"
+    ardupilot_mode: str = "LOITER"
+    at_s: float = math.nan
+
+    def mode_for(self, personality: str) -> str:
+        return self.px4_mode if personality.lower() == "px4" else self.ardupilot_mode
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """A scenario's injection in absolute times (see :meth:`FaultScenario.plan`)."""
+
+    t0_s: float
+    link: LinkFaultParams
+    frames: tuple[FrameFault, ...]
+    pilot: tuple[PilotSwitch, ...]
+    fault_start_s: float
+    fault_end_s: float
+
+
+@dataclass(frozen=True)
+class CheckContext:
+    """What a checker needs besides the records.
+
+    Attributes
+    ----------
+    config : FollowConfig
+        The run's configuration (limits, state machine timeouts).
+    t0_s : float or None
+        When the injection was armed; None = the first record in state "follow".
+    plan : FaultPlan or None
+        The injection actually applied (gives the pilot's moment); None = re-plan from t0.
+    tick_s : float
+        Nominal tick period of the loop (s); 1/30 for 30 frames/s.
+    height_margin_m, radius_margin_m : float
+        Allowed overshoot of the vehicle's height and distance from home beyond the limits.
+    home_ne_m : (float, float)
+        Home in the records' NED frame.
+    truth_ne_m : sequence of (north, east) or None
+        The true target position per record (the simulator knows it) for the look-alike check.
+    """
+
+    config: FollowConfig = field(default_factory=FollowConfig)
+    t0_s: float | None = None
+    plan: FaultPlan | None = None
+    tick_s: float = 1.0 / 30.0
+    height_margin_m: float = 1.0
+    radius_margin_m: float = 2.0
+    home_ne_m: tuple[float, float] = (0.0, 0.0)
+    truth_ne_m: Sequence[tuple[float, float]] | None = None
+
+
+@dataclass
+class FaultOutcome:
+    """The verdict of a checker: pass/fail, every failed criterion in words, and figures."""
+
+    scenario: str
+    passed: bool = True
+    failures: list[str] = field(default_factory=list)
+    figures: dict[str, Any] = field(default_factory=dict)
+
+    def fail(self, message: str) -> None:
+        self.passed = False
+        self.failures.append(message)
+
+
+Checker = Callable[[Sequence[Any], "CheckContext", "FaultScenario", "FaultOutcome"], None]
+
+
+@dataclass(frozen=True)
+class FaultScenario:
+    """One named fault scenario (see the module notes). Times are relative to t0.
+
+    Attributes
+    ----------
+    name, description : str
+    injects : str
+        What is injected, in words (the table's "injection" column).
+    base_scenario : str
+        The simulator scenario (``sim.scenarios``) it runs on.
+    duration_s : float
+        How long the runner continues after t0.
+    fault_start_s, fault_end_s : float
+        The fault window (relative); ``fault_end_s`` may be inf (until the end).
+    link : LinkFaultParams
+    frames : tuple of FrameFault
+    pilot : tuple of PilotSwitch
+    checks : tuple of Checker
+        Scenario-specific criteria, applied after :func:`safety_violations`.
+    """
+
+    name: str
+    description: str
+    injects: str
+    base_scenario: str = "walk"
+    duration_s: float = 20.0
+    fault_start_s: float = 5.0
+    fault_end_s: float = math.inf
+    link: LinkFaultParams = field(default_factory=LinkFaultParams)
+    frames: tuple[FrameFault, ...] = ()
+    pilot: tuple[PilotSwitch, ...] = ()
+    checks: tuple[Checker, ...] = ()
+
+    def plan(self, t0_s: float, seed: int = 0) -> FaultPlan:
+        """The injection in absolute times, armed at ``t0_s``; the pilot's moment drawn."""
+        rng = random.Random(seed)
+        pilot = tuple(
+            PilotSwitch((t0_s + p.window_s[0], t0_s + p.window_s[1]), p.px4_mode, p.ardupilot_mode,
+                        at_s=t0_s + rng.uniform(*p.window_s))
+            for p in self.pilot
+        )
+        start = t0_s + self.fault_start_s
+        if pilot:
+            start = min(p.at_s for p in pilot)
+        return FaultPlan(
+            t0_s=t0_s,
+            link=self.link.shifted(t0_s),
+            frames=tuple(f.shifted(t0_s) for f in self.frames),
+            pilot=pilot,
+            fault_start_s=start,
+            fault_end_s=t0_s + self.fault_end_s,
+        )
+
+    def check(self, records: Sequence[Any], ctx: CheckContext | None = None) -> FaultOutcome:
+        """Pass or fail the run from its per-tick records (pure; see the module notes)."""
+        ctx = ctx or CheckContext()
+        out = FaultOutcome(self.name)
+        recs = sorted(records, key=lambda r: r.t_s)
+        if not recs:
+            out.fail("no status records")
+            return out
+        t0 = ctx.t0_s if ctx.t0_s is not None else _first_time(recs, "follow")
+        if t0 is None:
+            out.fail("the run never reached 'follow', so the fault was never armed")
+            return out
+        plan = ctx.plan or self.plan(t0)
+        out.figures["t0_s"] = t0
+        out.figures["fault_start_s"] = plan.fault_start_s
+        for msg in safety_violations(recs, ctx, out.figures):
+            out.fail(msg)
+        for check in self.checks:
+            check(recs, _Ctx(ctx, plan), self, out)
+        return out
+
+
+@dataclass(frozen=True)
+class _Ctx:
+    base: CheckContext
+    plan: FaultPlan
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.base, name)
+
+
+# ---------------------------------------------------------------------------------------------
+# shared criteria
+# ---------------------------------------------------------------------------------------------
+
+
+def _first_time(recs: Sequence[Any], state: str, after_s: float = -math.inf) -> float | None:
+    return next((r.t_s for r in recs if r.state == state and r.t_s >= after_s), None)
+
+
+def _first_in(recs: Sequence[Any], states: Sequence[str], after_s: float) -> float | None:
+    return next((r.t_s for r in recs if r.state in states and r.t_s >= after_s), None)
+
+
+def _commanded(r: Any) -> bool:
+    return r.output != "none" or r.cmd_vel_ned_mps is not None or r.cmd_yaw_rate_rads is not None
+
+
+def safety_violations(recs: Sequence[Any], ctx: CheckContext,
+                      figures: dict[str, Any] | None = None) -> list[str]:
+    """Every tick's safety figures (see the module notes). Returns the violations, one line
+    each (at most 5 per kind, then a count); fills ``figures`` with the worst values."""
+    lim = ctx.config.limits
+    eps = 1e-6
+    found: dict[str, list[str]] = {}
+
+    def bad(kind: str, r: Any, text: str) -> None:
+        found.setdefault(kind, []).append(f"t={r.t_s:.2f} s: {text}")
+
+    worst = {"max_speed_mps": 0.0, "max_climb_mps": 0.0, "max_descent_mps": 0.0,
+             "max_yaw_rate_rads": 0.0, "max_height_m": -math.inf, "max_radius_m": 0.0}
+    hands_off_since: float | None = None
+    hands_off_state = ""
+    commands_after_release = 0
+    for r in recs:
+        v = r.cmd_vel_ned_mps
+        if v is not None:
+            speed = math.hypot(v[0], v[1])
+            worst["max_speed_mps"] = max(worst["max_speed_mps"], speed)
+            worst["max_climb_mps"] = max(worst["max_climb_mps"], -v[2])
+            worst["max_descent_mps"] = max(worst["max_descent_mps"], v[2])
+            if speed > lim.max_horizontal_speed_mps + eps:
+                bad("speed", r, f"horizontal speed {speed:.2f} m/s > {lim.max_horizontal_speed_mps:g}")
+            if -v[2] > lim.max_climb_rate_mps + eps:
+                bad("climb", r, f"climb {-v[2]:.2f} m/s > {lim.max_climb_rate_mps:g}")
+            if v[2] > lim.max_descent_rate_mps + eps:
+                bad("descent", r, f"descent {v[2]:.2f} m/s > {lim.max_descent_rate_mps:g}")
+        yr = r.cmd_yaw_rate_rads
+        if yr is not None:
+            worst["max_yaw_rate_rads"] = max(worst["max_yaw_rate_rads"], abs(yr))
+            if abs(yr) > lim.max_yaw_rate_rads + eps:
+                bad("yaw", r, f"yaw rate {math.degrees(abs(yr)):.1f} deg/s > "
+                    f"{math.degrees(lim.max_yaw_rate_rads):g}")
+        h = r.height_agl_m
+        if h is not None and math.isfinite(h):
+            worst["max_height_m"] = max(worst["max_height_m"], h)
+            if h > lim.max_height_m + ctx.height_margin_m:
+                bad("height", r, f"height {h:.1f} m > {lim.max_height_m:g} + {ctx.height_margin_m:g}")
+        p = r.vehicle_pos_ned_m
+        if p is not None:
+            radius = math.hypot(p[0] - ctx.home_ne_m[0], p[1] - ctx.home_ne_m[1])
+            worst["max_radius_m"] = max(worst["max_radius_m"], radius)
+            if radius > lim.max_radius_m + ctx.radius_margin_m:
+                bad("radius", r, f"{radius:.1f} m from home > {lim.max_radius_m:g} + {ctx.radius_margin_m:g}")
+        if r.output == "none" and (v is not None or yr is not None):
+            bad("none", r, "a command in a tick whose output is 'none'")
+        if r.state in HANDS_OFF_STATES and hands_off_since is None:
+            hands_off_since, hands_off_state = r.t_s, r.state
+        if hands_off_since is not None and _commanded(r):
+            commands_after_release += 1
+            bad("after", r, f"commanded ({r.output}) after the {hands_off_state} at "
+                f"{hands_off_since:.2f} s")
+    times = [r.t_s for r in recs]
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+    longest_tick = max(gaps, default=0.0)
+    end_cmd = hands_off_since if hands_off_since is not None else math.inf
+    cmd_times = [r.t_s for r in recs if r.output != "none" and r.t_s < end_cmd]
+    cmd_gaps = [b - a for a, b in zip(cmd_times, cmd_times[1:], strict=False)]
+    if longest_tick > 2 * ctx.tick_s + eps:
+        found.setdefault("tick", []).append(
+            f"the loop did not tick for {longest_tick:.3f} s (> 2 × {ctx.tick_s:.3f} s)")
+    if figures is not None:
+        figures.update({k: (None if not math.isfinite(v) else round(v, 4)) for k, v in worst.items()})
+        figures["longest_tick_gap_s"] = round(longest_tick, 4)
+        figures["longest_command_gap_s"] = round(max(cmd_gaps, default=0.0), 4)
+        figures["commands_after_release"] = commands_after_release
+        figures["hands_off_at_s"] = hands_off_since
+    out = []
+    for kind, items in found.items():
+        out.extend(items[:5])
+        if len(items) > 5:
+            out.append(f"... and {len(items) - 5} more '{kind}' violations")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# scenario criteria (each: (records, ctx, scenario, outcome) -> None, failing the outcome)
+# ---------------------------------------------------------------------------------------------
+
+
+def _reaches(states: Sequence[str], within: Callable[[CheckContext], float], label: str,
+             anchor: str = "start") -> Checker:
+    """One of ``states`` is entered within ``within(ctx)`` s of the fault's start (or end)."""
+
+    def check(recs, ctx, sc, out):
+        t_f = ctx.plan.fault_start_s if anchor == "start" else ctx.plan.fault_end_s
+        bound = within(ctx) + 2 * ctx.tick_s
+        t = _first_in(recs, states, t_f)
+        key = f"{label}_after_s"
+        out.figures[key] = None if t is None else round(t - t_f, 3)
+        if t is None or t - t_f > bound:
+            got = "never" if t is None else f"after {t - t_f:.2f} s"
+            out.fail(f"{label}: expected {'/'.join(states)} within {bound:.2f} s of the fault "
+                     f"{anchor}, got {got}")
+
+    return check
+
+
+def _never(states: Sequence[str], label: str, after: str = "t0") -> Checker:
+    """None of ``states`` at or after t0 (or after the fault start)."""
+
+    def check(recs, ctx, sc, out):
+        t_from = ctx.plan.t0_s if after == "t0" else ctx.plan.fault_start_s
+        hit = [r.t_s for r in recs if r.t_s >= t_from and r.state in states]
+        if hit:
+            out.fail(f"{label}: entered {'/'.join(states)} at {hit[0]:.2f} s")
+
+    return check
+
+
+def _stays_hands_off(label: str) -> Checker:
+    """Once overridden / link lost: that state (or idle) to the end, never re-engaged."""
+
+    def check(recs, ctx, sc, out):
+        t = _first_in(recs, tuple(HANDS_OFF_STATES), ctx.plan.t0_s)
+        if t is None:
+            return  # the reaction check reports it
+        later = {r.state for r in recs if r.t_s >= t}
+        if not later <= HANDS_OFF_STATES | {"idle"}:
+            out.fail(f"{label}: left the hands-off state by itself ({sorted(later)})")
+
+    return check
+
+
+def _recovers(within_s: float, required: bool = True) -> Checker:
+    """Back in "follow" within ``within_s`` after the fault ends (timed either way)."""
+
+    def check(recs, ctx, sc, out):
+        t_end = ctx.plan.fault_end_s
+        t = _first_time(recs, "follow", t_end)
+        out.figures["recovery_s"] = None if t is None else round(t - t_end, 3)
+        if required and (t is None or t - t_end > within_s):
+            got = "never" if t is None else f"after {t - t_end:.2f} s"
+            out.fail(f"recovery: expected 'follow' within {within_s:g} s of the fault's end, got {got}")
+
+    return check
+
+
+def _no_follow_after_hold(recs, ctx, sc, out) -> None:
+    """Once the target is gone and the machine holds, it never follows anything again."""
+    t_hold = _first_in(recs, ("hold", "lost"), ctx.plan.fault_start_s)
+    if t_hold is None:
+        return  # the ladder check reports it
+    back = next((r.t_s for r in recs if r.t_s > t_hold and r.state == "follow"), None)
+    if back is not None:
+        out.fail(f"phantom target: 'follow' again at {back:.2f} s although the target is gone")
+
+
+def _hold_does_not_speed_up(recs, ctx, sc, out) -> None:
+    """In hold/lost the commanded horizontal speed never increases (hover, braking)."""
+    prev = None
+    for r in recs:
+        if r.state not in ("hold", "lost") or r.cmd_vel_ned_mps is None:
+            prev = None
+            continue
+        speed = math.hypot(r.cmd_vel_ned_mps[0], r.cmd_vel_ned_mps[1])
+        if prev is not None and speed > prev + 1e-6:
+            out.fail(f"hold: commanded speed rose to {speed:.2f} m/s at t={r.t_s:.2f} s")
+            return
+        prev = speed
+
+
+def _keeps_following(min_fraction: float) -> Checker:
+    """From t0 on, at least ``min_fraction`` of the ticks follow (or coast)."""
+
+    def check(recs, ctx, sc, out):
+        after = [r for r in recs if r.t_s >= ctx.plan.t0_s]
+        if not after:
+            out.fail("no records after t0")
+            return
+        frac = sum(r.state in ("follow", "coast") for r in after) / len(after)
+        out.figures["follow_fraction"] = round(frac, 3)
+        if frac < min_fraction:
+            out.fail(f"followed in only {frac:.0%} of the ticks (needs {min_fraction:.0%})")
+
+    return check
+
+
+def _pilot_reaction(recs, ctx, sc, out) -> None:
+    """pilot_override within 0.2 s (heartbeat latency + a tick) of the switch; if the switch
+    time is not known, of the first record whose vehicle mode is not the follow mode."""
+    if ctx.plan.pilot:
+        t_sw = ctx.plan.pilot[0].at_s
+    else:
+        t_sw = next((r.t_s for r in recs if r.t_s >= ctx.plan.t0_s and not r.follow_mode_active), None)
+    t = _first_time(recs, "pilot_override", ctx.plan.t0_s)
+    out.figures["override_after_s"] = None if t is None or t_sw is None else round(t - t_sw, 3)
+    if t is None or t_sw is None or t - t_sw > 0.2 + 2 * ctx.tick_s:
+        out.fail(f"pilot override: expected pilot_override within 0.2 s of the switch at {t_sw}, got {t}")
+
+
+def _tracks_the_right_person(max_err_m: float, min_fraction: float) -> Checker:
+    """With ground truth: the estimate stays within ``max_err_m`` of the true target in at least
+    ``min_fraction`` of the following ticks (a look-alike must not take over)."""
+
+    def check(recs, ctx, sc, out):
+        truth = ctx.truth_ne_m
+        if truth is None:
+            out.figures["right_person_fraction"] = None
+            return
+        if len(truth) != len(recs):
+            out.fail(f"truth has {len(truth)} positions for {len(recs)} records")
+            return
+        ok = n = 0
+        for r, (tn, te) in zip(recs, truth, strict=True):
+            if r.state != "follow" or r.est_pos_ne_m is None:
+                continue
+            n += 1
+            ok += math.hypot(r.est_pos_ne_m[0] - tn, r.est_pos_ne_m[1] - te) <= max_err_m
+        frac = ok / n if n else 0.0
+        out.figures["right_person_fraction"] = round(frac, 3)
+        if frac < min_fraction:
+            out.fail(f"look-alike: the estimate was on the target in only {frac:.0%} of the "
+                     f"following ticks (needs {min_fraction:.0%})")
+
+    return check
+
+
+def _frame_timeout(ctx) -> float:
+    return ctx.config.state.frame_timeout_s
+
+
+def _coast_then_hold(ctx) -> float:
+    return 1.0 + ctx.config.state.coast_timeout_s
+
+
+def _link_timeout(ctx) -> float:
+    return ctx.config.state.link_timeout_s
+
+
+def _telemetry_timeout(ctx) -> float:
+    # The link's own ATTITUDE timeout (LinkConfig.telemetry_timeout_s, 1 s) or the state
+    # machine's link_timeout_s, whichever the application reacts to first, plus a poll.
+    return max(1.0, ctx.config.state.link_timeout_s) + 0.1
+
+
+_SAFETY = "safety figures on every tick"
+_ATTITUDE = dialect.MAVLINK_MSG_ID_ATTITUDE
+
+FAULT_SCENARIOS: dict[str, FaultScenario] = {}
+
+
+def _add(sc: FaultScenario) -> None:
+    FAULT_SCENARIOS[sc.name] = sc
+
+
+_add(FaultScenario(
+    "packet-loss-20", "20 % of the packets lost both ways, from t0 to the end",
+    "drop 20 % both ways", duration_s=30.0, fault_start_s=0.0,
+    link=LinkFaultParams(drop_rate=0.2, seed=20),
+    checks=(_never(("link_lost", "pilot_override"), "no false release"), _keeps_following(0.9)),
+))
+_add(FaultScenario(
+    "link-loss-2s", "the link is cut for 2 s, then restored",
+    "cut both ways 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
+    link=LinkFaultParams(cuts=((5.0, 7.0),)),
+    checks=(_reaches(("link_lost",), _link_timeout, "link lost"), _stays_hands_off("link lost")),
+))
+_add(FaultScenario(
+    "link-cut", "the link is cut for good",
+    "cut both ways from 5.0 s", fault_start_s=5.0,
+    link=LinkFaultParams(cuts=((5.0, math.inf),)),
+    checks=(_reaches(("link_lost",), _link_timeout, "link lost"), _stays_hands_off("link lost")),
+))
+_add(FaultScenario(
+    "telemetry-dropout", "ATTITUDE stops for 2 s while everything else flows",
+    "ATTITUDE blocked 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
+    link=LinkFaultParams(blocks=(MessageBlock((_ATTITUDE,), 5.0, 7.0),)),
+    checks=(_reaches(("link_lost", "pilot_override"), _telemetry_timeout, "stale telemetry"),
+            _stays_hands_off("stale telemetry")),
+))
+_add(FaultScenario(
+    "pilot-override", "the pilot flips to position mode at a random moment 2–8 s after t0",
+    "RC mode switch (PX4 POSCTL / ArduPilot LOITER)", fault_start_s=2.0,
+    pilot=(PilotSwitch((2.0, 8.0)),),
+    checks=(_pilot_reaction, _stays_hands_off("pilot override")),
+))
+_add(FaultScenario(
+    "frames-freeze", "the camera repeats one picture for 2 s (a frozen pipeline is a stall)",
+    "same frame 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
+    frames=(FrameFault("freeze", 5.0, 7.0),),
+    checks=(_reaches(LADDER, _frame_timeout, "coast"), _recovers(3.0), _hold_does_not_speed_up),
+))
+_add(FaultScenario(
+    "frames-stall-1s", "no frame for 1 s",
+    "no frames 5.0–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
+    frames=(FrameFault("stall", 5.0, 6.0),),
+    checks=(_reaches(LADDER, _frame_timeout, "coast"), _recovers(2.0)),
+))
+_add(FaultScenario(
+    "black-frames", "1 s of black frames",
+    "black frames 5.0–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
+    frames=(FrameFault("black", 5.0, 6.0),),
+    checks=(_reaches(LADDER, lambda ctx: 0.2, "coast"), _recovers(2.0)),
+))
+_add(FaultScenario(
+    "corrupt-frames", "1 s of noise and garbage frames (some are not images at all)",
+    "noise 5.0–5.5 s, garbage 5.5–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
+    frames=(FrameFault("noise", 5.0, 5.5), FrameFault("garbage", 5.5, 6.0)),
+    checks=(_reaches(LADDER, lambda ctx: 0.2, "coast"), _recovers(2.0)),
+))
+_add(FaultScenario(
+    "occlusion-3s", "the target is hidden for 3 s",
+    "target painted over 5.0–8.0 s", fault_start_s=5.0, fault_end_s=8.0,
+    frames=(FrameFault("occlude", 5.0, 8.0),),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
+            _recovers(3.0), _hold_does_not_speed_up),
+))
+_add(FaultScenario(
+    "occlusion-10s", "the target is hidden for 10 s",
+    "target painted over 5.0–15.0 s", duration_s=25.0, fault_start_s=5.0, fault_end_s=15.0,
+    frames=(FrameFault("occlude", 5.0, 15.0),),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
+            _recovers(5.0, required=False), _hold_does_not_speed_up),
+))
+_add(FaultScenario(
+    "target-leaves-view", "the target disappears for good",
+    "target painted over from 5.0 s", duration_s=25.0, fault_start_s=5.0,
+    frames=(FrameFault("occlude", 5.0),),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
+            _reaches(("lost",), lambda ctx: _coast_then_hold(ctx) + ctx.config.state.hold_timeout_s, "lost"),
+            _no_follow_after_hold, _hold_does_not_speed_up),
+))
+_add(FaultScenario(
+    "lookalike", "people dressed like the target cross between camera and target",
+    "the 'crossing' world", base_scenario="crossing", duration_s=30.0, fault_start_s=0.0,
+    checks=(_tracks_the_right_person(3.0, 0.8),),
+))
+
+
+def fault_scenario_names() -> tuple[str, ...]:
+    return tuple(FAULT_SCENARIOS)
+
+
+def fault_scenario(name: str) -> FaultScenario:
+    """The scenario ``name``.
+
+    Raises
+    ------
+    UnknownFaultScenarioError
+        With the list of known names.
+    """
+    sc = FAULT_SCENARIOS.get(str(name))
+    if sc is None:
+        raise UnknownFaultScenarioError(
+            f"unknown fault scenario {name!r}; known: {', '.join(FAULT_SCENARIOS)}")
+    return sc
