@@ -41,6 +41,7 @@ __all__ = [
     "FAULT_SCENARIOS",
     "CheckContext",
     "FaultOutcome",
+    "FaultInjector",
     "FaultPlan",
     "FaultScenario",
     "PilotSwitch",
@@ -577,6 +578,72 @@ _add(FaultScenario(
     "the 'crossing' world", base_scenario="crossing", duration_s=30.0, fault_start_s=0.0,
     checks=(_tracks_the_right_person(3.0, 0.8),),
 ))
+
+
+class FaultInjector:
+    """Arms a scenario's injection once, the first time the application follows.
+
+    Parameters
+    ----------
+    scenario : FaultScenario
+    transport : link.faults.FaultyTransport, optional
+        The wrapper around the vehicle's transport (receives ``plan.link``).
+    frames : sim.faults.FaultyFrames, optional
+        The wrapper around the frame source (receives ``plan.frames``).
+    pilot : object with ``switch_mode(name, at_s=...)``, optional
+        The fake autopilot's simulated pilot (``FakeAutopilot.pilot``).
+    personality : str
+        ``"px4"`` or ``"ardupilot"`` (picks the pilot's mode).
+    seed : int
+        Seed of the pilot's moment.
+
+    Call :meth:`observe` with every tick's record (or its ``state`` and time); the plan it
+    arms is in :attr:`plan` (None until armed) and goes into :class:`CheckContext`.
+    """
+
+    def __init__(self, scenario: FaultScenario, transport: Any = None, frames: Any = None,
+                 pilot: Any = None, personality: str = "px4", seed: int = 0) -> None:
+        needs = {"link": scenario.link.random_faults or bool(scenario.link.cuts or scenario.link.blocks),
+                 "frames": bool(scenario.frames), "pilot": bool(scenario.pilot)}
+        given = {"link": transport, "frames": frames, "pilot": pilot}
+        missing = [k for k, need in needs.items() if need and given[k] is None]
+        if missing:
+            raise ValueError(f"fault scenario {scenario.name!r} injects into {', '.join(missing)}, "
+                             "but no wrapper was given for it")
+        self.scenario = scenario
+        self._transport, self._frames, self._pilot = transport, frames, pilot
+        self._personality, self._seed = personality, seed
+        self.plan: FaultPlan | None = None
+
+    def arm(self, t0_s: float) -> FaultPlan:
+        """Apply the injection with its times counted from ``t0_s`` (once)."""
+        if self.plan is not None:
+            return self.plan
+        plan = self.scenario.plan(t0_s, self._seed)
+        if self._transport is not None:
+            self._transport.configure(plan.link)
+        if self._frames is not None:
+            for f in plan.frames:
+                self._frames.add(f)
+        if self._pilot is not None:
+            for sw in plan.pilot:
+                self._pilot.switch_mode(sw.mode_for(self._personality), at_s=sw.at_s)
+        self.plan = plan
+        return plan
+
+    def observe(self, record: Any = None, *, state: str | None = None,
+                t_s: float | None = None) -> FaultPlan | None:
+        """Arm at the first tick in state "follow" (give a record, or ``state`` and ``t_s``)."""
+        st = record.state if record is not None else state
+        t = record.t_s if record is not None else t_s
+        if self.plan is None and st == "follow" and t is not None:
+            self.arm(float(t))
+        return self.plan
+
+    def context(self, config: FollowConfig | None = None, **kw: Any) -> CheckContext:
+        """The :class:`CheckContext` for :meth:`FaultScenario.check` of this run."""
+        return CheckContext(config=config or FollowConfig(),
+                            t0_s=self.plan.t0_s if self.plan else None, plan=self.plan, **kw)
 
 
 def fault_scenario_names() -> tuple[str, ...]:

@@ -193,3 +193,30 @@ def test_every_injection_is_data_the_wrappers_accept(name):
 def test_unknown_scenario_lists_the_known_ones():
     with pytest.raises(UnknownFaultScenarioError, match="packet-loss-20"):
         fault_scenario("meteor-strike")
+
+
+def test_injector_arms_the_wrappers_once_at_the_first_follow_tick():
+    from follow.faults import FaultInjector
+    from sim.autopilot import SimulatedPilot
+
+    a, _b = memory_pair()
+    ft = FaultyTransport(a, lambda: 0.0)
+    frames = FaultyFrames([], target_box=lambda t: (0, 0, 1, 1))
+    pilot = SimulatedPilot()
+    inj = FaultInjector(fault_scenario("link-loss-2s"), transport=ft, frames=frames, pilot=pilot)
+    for r in run(BEFORE, end_s=T0 + 1.0):
+        inj.observe(r)
+    assert inj.plan is not None and inj.plan.t0_s == pytest.approx(T0)
+    assert ft.params.cuts == ((T0 + 5.0, T0 + 7.0),)
+    assert inj.observe(state="follow", t_s=T0 + 50.0).t0_s == pytest.approx(T0)  # armed once
+    ctx = inj.context()
+    assert ctx.plan is inj.plan and ctx.t0_s == pytest.approx(T0)
+    over = FaultInjector(fault_scenario("pilot-override"), pilot=pilot, personality="ardupilot", seed=2)
+    over.arm(3.0)
+    (sw,) = over.plan.pilot
+    assert pilot.due(sw.at_s) == ["LOITER"]
+    occl = FaultInjector(fault_scenario("occlusion-3s"), frames=frames)
+    occl.arm(1.0)
+    assert frames.faults[-1] == FrameFault("occlude", 6.0, 9.0)
+    with pytest.raises(ValueError, match="no wrapper"):
+        FaultInjector(fault_scenario("packet-loss-20"))
