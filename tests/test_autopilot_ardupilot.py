@@ -217,3 +217,17 @@ def test_request_data_stream_sets_the_rate_of_a_group_and_stops_it(gcs):
     gcs.run(2.0)
     assert gcs.of_type("ATTITUDE", since) == [] and gcs.of_type("GLOBAL_POSITION_INT", since) == []
     assert len(gcs.of_type("HEARTBEAT", since)) >= 1         # not a stream: always sent
+
+
+def test_sticks_change_no_mode_on_ardupilot(guided):
+    guided.ap.pilot.move_sticks()
+    guided.run(0.5)
+    assert guided.ap.mode.name == "GUIDED"
+    assert guided.ap.pilot.log[-1][1] == "sticks"
+
+
+def test_nan_in_ignored_fields_is_fine_but_nan_in_a_used_field_stops(guided):
+    guided.stream(velocity_setpoint(2.0, 0, 0, x=math.nan, y=math.nan, z=math.nan, yaw=math.nan), 3.0)
+    assert guided.ap.vehicle.velocity_ned_mps[0] == pytest.approx(2.0, abs=0.05)
+    guided.stream(velocity_setpoint(math.nan, 0, 0), 5.0)
+    assert np.linalg.norm(guided.ap.vehicle.velocity_ned_mps) < 0.05

@@ -10,7 +10,7 @@ import pytest
 
 from sim.camera import PinholeCamera, camera_pose
 from sim.people import Appearance, Leg, Person, Stop, WalkPath
-from sim.render import Renderer, RenderParams, angular_rate_between
+from sim.render import Renderer, RenderError, RenderParams, angular_rate_between
 from sim.world import GroundParams, Lighting, Post, Tree, Wall, World, make_ground
 
 CAM = PinholeCamera.from_fov_deg(320, 240, 80.0)
@@ -42,28 +42,30 @@ def test_frames_are_uint8_bgr_of_the_camera_size():
     assert fr.image.dtype == np.uint8 and fr.image.shape == (240, 320, 3)
 
 
-def _mask_box_iou(with_p, empty, thr):
+def _changed_box(with_p, empty, thr):
     diff = np.abs(with_p.image.astype(int) - empty.image.astype(int)).max(axis=2) > thr
     ys, xs = np.nonzero(diff)
-    m = (xs.min(), ys.min(), xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min())
-    b = with_p.truth.target.box
-    ix = max(0, min(b.x + b.w, m[0] + m[2]) - max(b.x, m[0]))
-    iy = max(0, min(b.y + b.h, m[1] + m[3]) - max(b.y, m[1]))
-    return ix * iy / (b.w * b.h + m[2] * m[3] - ix * iy)
+    return np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float)
 
 
-@pytest.mark.parametrize("antialias, min_iou", [(False, 0.97), (True, 0.85)])
 @pytest.mark.parametrize("back_m, up_m", [(8.0, 6.0), (4.0, 2.5)])
-def test_box_matches_the_rendered_figure(antialias, min_iou, back_m, up_m):
+@pytest.mark.parametrize("antialias", [False, True])
+def test_box_matches_the_rendered_figure(antialias, back_m, up_m):
     pose = _behind_pose(back_m=back_m, up_m=up_m)
     params = RenderParams(noise_std_dn=0.0, shadows=False, antialias=antialias)
     for heading in (0.0, 1.0, 2.5):
         person = _standing(1, (0, 0), heading, Appearance(shirt_bgr=(255, 0, 255)))
         with_p = Renderer(CAM, _world([person]), params).render(pose, 1.0)
         empty = Renderer(CAM, World(GROUND), params).render(pose, 1.0)
-        # anti-aliased fringes are partial coverage: count a pixel when it changed by > 25 %
-        iou = _mask_box_iou(with_p, empty, 60 if antialias else 1)
-        assert iou > min_iou, (heading, with_p.truth.target.box)
+        b = with_p.truth.target.box
+        truth = np.array([b.x, b.y, b.x + b.w, b.y + b.h])
+        if antialias:
+            # anti-aliased edges add partial-coverage fringes: edges agree within 1.5 px
+            mask = _changed_box(with_p, empty, 40)
+            assert np.abs(mask - truth).max() <= 1.5, (heading, truth, mask)
+        else:
+            mask = _changed_box(with_p, empty, 0)
+            np.testing.assert_array_equal(mask, truth)
         assert with_p.truth.target.visible_fraction == pytest.approx(1.0)
 
 
@@ -156,6 +158,10 @@ def test_same_inputs_give_identical_frames_and_another_noise_seed_differs():
         hashes.append([_digest(r.render(_behind_pose((t, 0)), t).image) for t in (0.0, 1.0, 2.5)])
     assert hashes[0] == hashes[1]
     assert len(set(hashes[0])) == 3
+    # order does not matter: a frame depends on its own inputs only
+    r = Renderer(CAM, world, RenderParams(noise_seed=7))
+    backwards = [_digest(r.render(_behind_pose((t, 0)), t).image) for t in (2.5, 1.0, 0.0)]
+    assert backwards[::-1] == hashes[0]
     other = Renderer(CAM, world, RenderParams(noise_seed=8)).render(_behind_pose(), 0.0).image
     assert _digest(other) != hashes[0][0]
 
@@ -217,11 +223,22 @@ def test_truth_gives_target_position_and_velocity_relative_to_the_camera():
 
 def test_bad_render_inputs_raise_clear_errors():
     r = Renderer(CAM, World(GROUND), QUIET)
-    with pytest.raises(ValueError, match="t_s"):
+    with pytest.raises(RenderError, match="t_s"):
         r.render(_behind_pose(), float("nan"))
-    with pytest.raises(ValueError, match="angular_rate"):
+    with pytest.raises(RenderError, match="angular_rate"):
         r.render(_behind_pose(), 0.0, (1.0, 2.0))
     with pytest.raises(TypeError, match="PinholeCamera"):
         Renderer((320, 240), World(GROUND))
-    with pytest.raises(ValueError, match="jpeg_quality"):
+    with pytest.raises(RenderError, match="jpeg_quality"):
         RenderParams(jpeg_quality=5)
+
+
+def test_bad_world_contents_raise_world_errors():
+    from sim.world import WorldError
+
+    with pytest.raises(WorldError, match="Tree, Post or Wall"):
+        World(GROUND, occluders=("a tree",))
+    with pytest.raises(WorldError, match="target id 3"):
+        World(GROUND, (_standing(1, (0, 0)),), target_id=3)
+    with pytest.raises(WorldError, match="unique"):
+        World(GROUND, (_standing(1, (0, 0)), _standing(1, (1, 0))))
