@@ -214,7 +214,7 @@ def test_injector_arms_the_wrappers_once_at_the_first_follow_tick():
     over = FaultInjector(fault_scenario("pilot-override"), pilot=pilot, personality="ardupilot", seed=2)
     over.arm(3.0)
     (sw,) = over.plan.pilot
-    assert pilot.due(sw.at_s) == ["LOITER"]
+    assert [arg for _kind, arg in pilot.due(sw.at_s)] == ["LOITER"]
     occl = FaultInjector(fault_scenario("occlusion-3s"), frames=frames)
     occl.arm(1.0)
     assert frames.faults[-1] == FrameFault("occlude", 6.0, 9.0)
