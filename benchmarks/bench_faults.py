@@ -9,6 +9,7 @@ lock-step over an in-memory pair with ``link.faults.FaultyTransport`` on the veh
 none               no fault (the baseline)
 loss-20            20 % of the packets lost, both ways, from the start
 reorder-20         20 % held back 60 ms (overtaken by later packets)
+reorder-300ms      50 % of what the vehicle's end receives held back 300 ms (two radio paths)
 duplicate-20       20 % delivered twice
 corrupt-20         20 % with 1–3 bytes changed or cut short
 jitter-30ms        20 ms latency + 0–30 ms jitter
@@ -16,6 +17,9 @@ link-loss-2s       the link cut 2 s (5 s after engaging), then restored
 link-cut           the link cut 5 s (longer than the 3 s heartbeat timeout), then restored
 telemetry-dropout  ATTITUDE blocked 2 s, everything else flows
 pilot-override     the pilot flips to POSCTL/LOITER at a random moment 1–8 s after engaging
+pilot-sticks       the pilot moves the sticks then (PX4 default COM_RC_OVERRIDE=1: not in OFFBOARD;
+                   ArduPilot: sticks never change the mode) — the vehicle keeps following
+pilot-sticks-rc3   the same with PX4 COM_RC_OVERRIDE=3 (sticks also leave OFFBOARD)
 =================  ===========================================================================
 
 Columns: outcome (the link's state at the end, and when/why it released), commands ACKed /
@@ -58,6 +62,8 @@ def scenarios(seed: int) -> dict[str, tuple[str, LinkFaultParams | None, LinkFau
         "none": ("-", None, None),
         "loss-20": ("drop 20 % both ways", LinkFaultParams(drop_rate=0.2, seed=seed), None),
         "reorder-20": ("20 % held 60 ms", LinkFaultParams(reorder_rate=0.2, seed=seed), None),
+        "reorder-300ms": ("50 % in held 300 ms", LinkFaultParams(reorder_rate=0.5, reorder_delay_s=0.3,
+                                                                 direction="incoming", seed=seed + 10), None),
         "duplicate-20": ("20 % twice", LinkFaultParams(duplicate_rate=0.2, seed=seed), None),
         "corrupt-20": ("20 % corrupted", LinkFaultParams(corrupt_rate=0.2, seed=seed), None),
         "jitter-30ms": ("20 ms + 0-30 ms", LinkFaultParams(delay_s=0.02, jitter_s=0.03, seed=seed), None),
@@ -66,6 +72,8 @@ def scenarios(seed: int) -> dict[str, tuple[str, LinkFaultParams | None, LinkFau
         "telemetry-dropout": ("ATTITUDE off 2 s at +5 s", None,
                               LinkFaultParams(blocks=(MessageBlock((mav.MAVLINK_MSG_ID_ATTITUDE,), 5.0, 7.0),))),
         "pilot-override": ("RC switch at +1..8 s", None, None),
+        "pilot-sticks": ("sticks at +1..8 s", None, None),
+        "pilot-sticks-rc3": ("sticks, COM_RC_OVERRIDE=3", None, None),
     }
 
 
@@ -85,9 +93,14 @@ def run_one(personality: str, name: str, seed: int, seconds: float) -> dict:
         if armed_faults is not None:
             rig.inject(armed_faults)
             cuts = list(rig.faulty.params.cuts)
-        if name == "pilot-override":
+        if name.startswith("pilot-"):
             switch_at = rig.t + random.Random(seed).uniform(1.0, 8.0)
-            rig.autopilot.pilot.switch_mode(PILOT_MODE[personality], at_s=switch_at)
+            if name == "pilot-override":
+                rig.autopilot.pilot.switch_mode(PILOT_MODE[personality], at_s=switch_at)
+            else:
+                if name == "pilot-sticks-rc3" and personality == "px4":
+                    rig.autopilot.set_param("COM_RC_OVERRIDE", 3)  # sticks also leave OFFBOARD
+                rig.autopilot.pilot.move_sticks(at_s=switch_at)
         handles = []
         end = rig.t + seconds
         next_cmd = rig.t + 1.0
@@ -107,8 +120,8 @@ def run_one(personality: str, name: str, seed: int, seconds: float) -> dict:
     latency = rig.faulty.params.max_latency_s
     if released is not None:
         after = f"{released.reason.value} at +{released.t_s - t_engaged:.2f} s"
-        if name == "pilot-override":
-            after += f" ({(released.t_s - switch_at) * 1e3:.0f} ms after the switch)"
+        if name.startswith("pilot-"):
+            after += f" ({(released.t_s - switch_at) * 1e3:.0f} ms after the pilot)"
         outcome = f"released: {after}"
     elif not engaged:
         outcome = "did not take off" if not airborne else f"not engaged ({rig.vehicle.engage_error})"

@@ -22,6 +22,16 @@ fault suite: commanded horizontal speed, climb and descent rate and yaw rate wit
 command in a tick whose output is "none"; nothing commanded after a pilot override or a
 declared link loss; the loop ticking at least every ``2 × tick_s`` (a stalled camera must not
 stall the set point stream). Each scenario adds its own reaction and recovery criteria.
+
+Criteria that ask something of the application (not only of the link):
+
+* ``frames-freeze``: a picture repeated unchanged for ``[state] frame_timeout_s`` counts as a
+  video stall (COAST), like no picture at all — the application has to notice repeats
+  (identical frame bytes or a capture counter that does not advance).
+* ``telemetry-dropout``: when the link releases for stale ATTITUDE, the application's records
+  show it (state ``link_lost`` or ``pilot_override``, output ``none``) within 1.1 s.
+* ``pilot-override``: ``pilot_override`` within 0.2 s of the switch (the autopilot publishes the
+  new mode at once; one tick of the loop).
 """
 
 from __future__ import annotations

@@ -367,3 +367,15 @@ def test_wrapper_works_on_a_udp_listening_transport():
     finally:
         ft.close()
         client.close()
+
+
+@pytest.mark.xfail(strict=True, reason="link.vehicle acts on heartbeats in arrival order: a stale "
+                   "HEARTBEAT (sent before the engage, delivered 300 ms late, as over two radio "
+                   "paths) reads as 'OFFBOARD -> AUTO.LOITER without the application asking' and "
+                   "releases with PILOT_OVERRIDE; the MAVLink sequence number would tell it is old")
+def test_late_stale_heartbeats_are_not_taken_for_a_pilot_override():
+    rig = LinkRig("px4")
+    rig.inject(LinkFaultParams(reorder_rate=0.5, reorder_delay_s=0.3, direction="incoming", seed=11))
+    assert rig.take_off() and rig.engage()
+    rig.run(10.0)
+    assert rig.first_event(FollowState.RELEASED) is None, rig.vehicle.release_detail
