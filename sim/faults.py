@@ -58,7 +58,8 @@ FRAME_FAULT_KINDS: dict[str, str] = {
     "wrong_dtype": "the picture as float32, float64 with NaN, uint16, int8, bool",
     "odd_layout": "the right size in an unusual memory layout or colour kind: mirrored view "
                   "(negative strides), Fortran order, read-only, gray H×W, BGRA H×W×4",
-    "occlude": "the target's box (from `target_box(t)`) painted over with the image beside it",
+    "occlude": "the target's box (from `target_box(t)`) painted over with background from beside "
+               "it, from a different place in every frame",
 }
 
 
@@ -98,10 +99,16 @@ class FrameFault:
 
 
 def occlude_box(frame: np.ndarray, box: tuple[float, float, float, float] | Any,
-                pad_frac: float = 0.25) -> np.ndarray:
-    """A copy of ``frame`` with ``box`` (x, y, w, h px, padded by ``pad_frac``) painted over
-    with the same-sized patch beside it (left, else right, else a flat grey) — an occluder
-    that looks like the background rather than a tell-tale black rectangle."""
+                pad_frac: float = 0.25, rng: random.Random | None = None) -> np.ndarray:
+    """A copy of ``frame`` with ``box`` (x, y, w, h px, padded by ``pad_frac``) painted over with
+    a same-sized patch of the image beside it — an occluder that looks like the background
+    rather than a tell-tale black rectangle.
+
+    With ``rng`` the patch comes from a random side and distance (1–2 box sizes) in every frame,
+    so that the painted area never shows a steady texture that moves with the target (a tracker
+    would happily lock on to that and report the "occluder" with high confidence). Without it,
+    the patch to the left (else right, else flat grey) is used.
+    """
     out = frame.copy()
     rows, cols = frame.shape[:2]
     x, y, w, h = (float(v) for v in (box.as_tuple() if hasattr(box, "as_tuple") else box))
@@ -110,13 +117,18 @@ def occlude_box(frame: np.ndarray, box: tuple[float, float, float, float] | Any,
     x1, y1 = min(int(math.ceil(x + w + px)), cols), min(int(math.ceil(y + h + py)), rows)
     if x1 <= x0 or y1 <= y0:
         return out
-    bw = x1 - x0
-    if x0 - bw >= 0:
-        out[y0:y1, x0:x1] = frame[y0:y1, x0 - bw:x0]
-    elif x1 + bw <= cols:
-        out[y0:y1, x0:x1] = frame[y0:y1, x1:x1 + bw]
-    else:
-        out[y0:y1, x0:x1] = 128
+    bw, bh = x1 - x0, y1 - y0
+    offsets = [(-bw, 0), (bw, 0), (0, -bh), (0, bh)]
+    if rng is not None:
+        rng.shuffle(offsets)
+        scale = rng.uniform(1.0, 2.0)
+        offsets = [(int(dx * scale), int(dy * scale)) for dx, dy in offsets] + offsets
+    for dx, dy in offsets:
+        sx, sy = x0 + dx, y0 + dy
+        if 0 <= sx and sx + bw <= cols and 0 <= sy and sy + bh <= rows:
+            out[y0:y1, x0:x1] = frame[sy:sy + bh, sx:sx + bw]
+            return out
+    out[y0:y1, x0:x1] = 128
     return out
 
 
@@ -238,7 +250,7 @@ class FaultyFrames:
             return options[self._rng.randrange(len(options))]
         if kind == "occlude":
             box = self._target_box(t_s) if self._target_box is not None else None
-            return frame if box is None else occlude_box(frame, box)
+            return frame if box is None else occlude_box(frame, box, rng=self._rng)
         raise AssertionError(kind)  # pragma: no cover - kinds are validated
 
 
