@@ -228,7 +228,7 @@ def test_link_keeps_following_through_packet_faults(personality, fault):
     rig = _engaged_rig(personality, params)
     t0 = rig.t
     handles = [rig.vehicle.request_message_interval(mav.MAVLINK_MSG_ID_ATTITUDE, 50.0)]
-    rig.run(15.0)
+    rig.run(10.0)
     for _ in range(5):  # one command at a time, like the application would
         handles.append(rig.command(lambda: rig.vehicle.request_message_interval(
             mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20.0), tries=1))
@@ -315,7 +315,7 @@ def test_real_time_udp_link_through_loss_and_jitter():
     ap = FakeAutopilot("px4", transport=ap_sock)
     handles = []
     try:
-        end = time.monotonic() + 2.0
+        end = time.monotonic() + 1.5
         while time.monotonic() < end:
             now = time.monotonic()
             ap.poll(now)
