@@ -6,13 +6,21 @@ Each sub-command lives in its own module under ``follow.commands`` and exposes
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import logging
-import sys
-from collections.abc import Sequence
+import os
 
-from follow import __version__
+# One BLAS/OpenMP thread for the whole process, before numpy is first imported (through a
+# sub-command): on a loaded 2-core companion computer OpenBLAS's default threads make small
+# matrix work 20x slower (performance-notes.md, "Threads"). A user's own setting wins.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+
+from follow import __version__  # noqa: E402
 
 __all__ = ["main", "build_parser"]
 

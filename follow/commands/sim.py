@@ -150,15 +150,23 @@ def run(args: argparse.Namespace) -> int:
 
     show = not args.no_progress
     state = {"last": 0.0}
+    # On a terminal the progress line is redrawn in place; in a log file (CI, a pipe) it is
+    # a plain line every few seconds instead of hundreds of carriage returns.
+    interactive = sys.stderr.isatty()
+    interval_s = 0.25 if interactive else 5.0
 
     def progress(done_s: float, total_s: float, rec) -> None:
         now = time.monotonic()
-        if not show or (now - state["last"] < 0.25 and done_s < total_s):
+        if not show or (now - state["last"] < interval_s and done_s < total_s):
             return
         state["last"] = now
         conf = "-" if rec.confidence is None else f"{rec.confidence:.2f}"
-        print(f"\r  {done_s:6.1f}/{total_s:.0f} s  {rec.state:14s} conf {conf:4s}  "
-              f"{'cmd' if rec.cmd_vel_ned_mps else '   '}", end="", file=sys.stderr, flush=True)
+        line = (f"  {done_s:6.1f}/{total_s:.0f} s  {rec.state:14s} conf {conf:4s}  "
+                f"{'cmd' if rec.cmd_vel_ned_mps else '   '}")
+        if interactive:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        else:
+            print(line.rstrip(), file=sys.stderr, flush=True)
 
     print(f"follow sim: scenario {args.scenario}, {args.autopilot}, tracker {args.tracker}, "
           f"{size[0]}x{size[1]} @ {args.fps:g} fps -> {folder}", file=sys.stderr)
