@@ -138,6 +138,13 @@ def parse_connection_string(conn: str, baud: int | None = None) -> Endpoint:
     match = _NET_RE.match(text)
     if match:
         scheme, host, port_text = match.groups()
+        if ":" in host:
+            # "udpin:0.0.0.0:14550:5" would otherwise read as host "0.0.0.0:14550", port 5
+            # (the transports are IPv4: a host never contains a colon).
+            raise BadConnectionStringError(
+                f"host {host!r} contains ':' in {conn!r}; expected SCHEME:HOST:PORT with one port "
+                "(an IPv4 address or a host name)"
+            )
         port = int(port_text)
         if not 0 <= port <= 65535:
             raise BadConnectionStringError(f"port {port} out of range 0..65535 in {conn!r}")

@@ -86,13 +86,15 @@ def test_follow_track_boxes_outside_the_image_are_bad_input_with_the_line_named(
     assert rc == 2 and "groundtruth_rect.txt:1" in err and "outside the 80×60 image" in err
 
 
-@pytest.mark.xfail(strict=True, raises=OSError,
-                   reason="follow track: --video-fps nan passes the '<= 0' check and ends in an OSError "
-                   "traceback after the evaluation (and --video-fps inf hangs the video writer)")
-def test_follow_track_non_finite_video_fps_is_refused_up_front(seqs, capsys):
+@pytest.mark.parametrize("option, value", [("--video-fps", "nan"), ("--video-fps", "inf"), ("--video-fps", "-inf"),
+                                           ("--video-fps", "1e9"), ("--jobs", "100000")])
+def test_follow_track_non_finite_or_absurd_numbers_are_refused_up_front(seqs, capsys, option, value):
+    """Was: --video-fps nan passed the '<= 0' check and ended in an OSError traceback after the
+    evaluation, and --video-fps inf hung the video writer."""
     rc, err = _track([str(seqs / "seqs"), "--tracker", "mil", "--out", str(seqs / "o"), "--jobs", "0",
-                      "--no-progress", "--video", "s1", "--video-fps", "nan"], capsys)
-    assert rc == 2 and "--video-fps" in err
+                      "--no-progress", "--video", "s1", f"{option}={value}"], capsys)
+    assert rc == 2 and option in err and "Traceback" not in err
+    assert not (seqs / "o").exists()  # refused before any work
 
 
 # ---------------------------------------------------------------------------------------------
@@ -232,11 +234,12 @@ def test_connections_that_cannot_open_are_a_link_connection_error(conn):
     assert str(exc.value)
 
 
-@pytest.mark.xfail(strict=True, reason="link.transport: 'udpin:0.0.0.0:14550:5' parses as host "
-                   "'0.0.0.0:14550' port 5 (greedy host pattern); the error comes only at open")
-def test_a_connection_string_with_two_ports_is_refused_when_parsed():
-    with pytest.raises(BadConnectionStringError):
-        parse_connection_string("udpin:0.0.0.0:14550:5")
+@pytest.mark.parametrize("conn", ["udpin:0.0.0.0:14550:5", "tcp:127.0.0.1:5760:1"])
+def test_a_connection_string_with_two_ports_is_refused_when_parsed(conn):
+    """Was: 'udpin:0.0.0.0:14550:5' parsed as host '0.0.0.0:14550' port 5 (greedy host
+    pattern), the error came only at open."""
+    with pytest.raises(BadConnectionStringError, match="contains ':'"):
+        parse_connection_string(conn)
 
 
 def test_video_source_that_does_not_open_is_a_sequence_error(seqs):

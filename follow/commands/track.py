@@ -175,6 +175,27 @@ def _json_safe(obj):
     return obj
 
 
+_MAX_JOBS = 256
+_MAX_VIDEO_FPS = 1000.0
+
+
+def _check_numbers(args: argparse.Namespace) -> None:
+    """The numeric options, checked before any work starts (NaN and inf pass a plain ``<= 0``
+    test: ``--video-fps nan`` used to fail in the video writer after the whole evaluation and
+    ``--video-fps inf`` hung it)."""
+    if args.jobs < 0:
+        raise _BadInput("--jobs must be 0 or more")
+    if args.jobs > _MAX_JOBS:
+        raise _BadInput(f"--jobs must be at most {_MAX_JOBS}, got {args.jobs}")
+    fps = args.video_fps
+    if not math.isfinite(fps):
+        raise _BadInput(f"--video-fps must be a finite number of frames per second, got {fps}")
+    if fps <= 0:
+        raise _BadInput(f"--video-fps must be positive, got {fps:g}")
+    if fps > _MAX_VIDEO_FPS:
+        raise _BadInput(f"--video-fps must be at most {_MAX_VIDEO_FPS:g}, got {fps:g}")
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         return _run(args)
@@ -196,10 +217,7 @@ def _run(args: argparse.Namespace) -> int:
         raise _BadInput("--tracker is required (e.g. --tracker kaot,csrt; --list-trackers lists them)")
     if args.out is None:
         raise _BadInput("--out DIR is required")
-    if args.jobs < 0:
-        raise _BadInput("--jobs must be 0 or more")
-    if args.video_fps <= 0:
-        raise _BadInput("--video-fps must be positive")
+    _check_numbers(args)
     specs = _specs(args.tracker, args.param)
     seqs = _sequences(args)
     video_names = [n.strip() for v in args.video for n in v.split(",") if n.strip()]
