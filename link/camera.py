@@ -28,12 +28,15 @@ Every ACK is addressed to the sender (target_system/target_component = the reque
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
+from link.errors import LinkConfigError
 from link.mavlink import CAMERA_COMPONENT_ID, MAV_TYPE_CAMERA, Message, dialect, heartbeat
 
 __all__ = [
@@ -95,6 +98,12 @@ class CameraConfig:
         Fastest status interval honoured (0.02 s = 50 Hz); faster requests are capped.
     heartbeat_interval_s : float
         HEARTBEAT period (1 s, devguide heartbeat.md).
+    min_rectangle_side_px : float
+        A MAV_CMD_CAMERA_TRACK_RECTANGLE whose width or height, in pixels of ``resolution_px``,
+        is below this is denied (MAV_RESULT_DENIED, counted in
+        :attr:`CameraComponent.rectangles_too_small`): a rectangle the tracker cannot start on
+        must not be ACKed. 2 px = the trackers' minimum box side (``tracker.base.check_init_box``);
+        0.5..1000 px.
     """
 
     component_id: int = CAMERA_COMPONENT_ID
@@ -107,16 +116,56 @@ class CameraConfig:
     default_status_interval_s: float = 0.5
     min_status_interval_s: float = 0.02
     heartbeat_interval_s: float = 1.0
+    min_rectangle_side_px: float = 2.0
 
     def __post_init__(self) -> None:
-        if not 100 <= self.component_id <= 105:
-            raise ValueError(f"camera component_id must be 100..105, got {self.component_id}")
-        w, h = self.resolution_px
-        if w <= 0 or h <= 0:
-            raise ValueError(f"camera resolution must be positive, got {self.resolution_px}")
+        def fail(name: str, expected: str) -> None:
+            raise LinkConfigError(
+                f"camera.{name} must be {expected}, got {getattr(self, name)!r}"
+            )
+
+        cid = self.component_id
+        if not (_is_int(cid) and 100 <= cid <= 105):
+            fail("component_id", "an integer 100..105")
+        for name in ("vendor_name", "model_name"):
+            if not isinstance(getattr(self, name), str):
+                fail(name, "a string")
+        res = self.resolution_px
+        if not (
+            isinstance(res, tuple) and len(res) == 2 and all(_is_int(v) and v > 0 for v in res)
+        ):
+            fail("resolution_px", "(width, height) in pixels, two positive integers")
+        for name in ("focal_length_mm", "sensor_size_h_mm", "sensor_size_v_mm"):
+            v = getattr(self, name)
+            if not (_is_number(v) and (math.isnan(v) or (math.isfinite(v) and v > 0))):
+                fail(name, "a positive number or NaN (unknown)")
         for name in ("default_status_interval_s", "min_status_interval_s", "heartbeat_interval_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"camera {name} must be > 0, got {getattr(self, name)}")
+            v = getattr(self, name)
+            if not (_is_number(v) and math.isfinite(v) and v > 0):
+                fail(name, "a finite number > 0 s")
+        v = self.min_rectangle_side_px
+        if not (_is_number(v) and 0.5 <= v <= 1000.0):
+            fail("min_rectangle_side_px", "0.5..1000 px")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> CameraConfig:
+        """Build from a TOML table (``[link.camera]``): unknown keys and wrong types are a
+        :class:`~link.errors.LinkConfigError` naming the key (``resolution_px`` may be a list)."""
+        if not isinstance(values, Mapping):
+            raise LinkConfigError(
+                f"camera must be a table of camera settings (or false: no camera component), "
+                f"got {values!r}"
+            )
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(str(k) for k in set(values) - known)
+        if unknown:
+            raise LinkConfigError(
+                f"camera: unknown setting(s) {', '.join(unknown)}; known: {sorted(known)}"
+            )
+        kwargs = dict(values)
+        if isinstance(kwargs.get("resolution_px"), list):
+            kwargs["resolution_px"] = tuple(kwargs["resolution_px"])
+        return cls(**kwargs)
 
 
 @dataclass(frozen=True)
@@ -241,6 +290,14 @@ class TrackingStatus:
         return cls(flags=TrackingStatusFlag.ERROR, mode=TrackingMode.RECTANGLE)
 
 
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _in_unit(*values: float) -> bool:
     return all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in values)
 
@@ -268,8 +325,9 @@ class CameraComponent:
         self.status_interval_s: float | None = None  # None = not streaming
         self._next_status_s = -math.inf
         self._next_heartbeat_s = -math.inf
-        self.commands_denied = 0
+        self.commands_denied = 0  # every DENIED answer (bad parameters, other camera, too small)
         self.commands_unsupported = 0
+        self.rectangles_too_small = 0  # TRACK_RECTANGLEs denied for min_rectangle_side_px
 
     @property
     def component_id(self) -> int:
@@ -310,8 +368,22 @@ class CameraComponent:
         elif cmd == _CMD_TRACK_RECTANGLE:
             x1, y1, x2, y2, cam_id = params[:5]
             if _in_unit(x1, y1, x2, y2) and x1 < x2 and y1 < y2 and self._is_our_camera_id(cam_id):
-                self._requests.append(TrackRectangle(x1, y1, x2, y2, now_s, requester))
-                result = _ACCEPTED
+                rect = TrackRectangle(x1, y1, x2, y2, now_s, requester)
+                _x, _y, w_px, h_px = rect.box_px(self.config.resolution_px)
+                least = self.config.min_rectangle_side_px
+                if w_px < least - 1e-9 or h_px < least - 1e-9:
+                    # ACKing it would promise tracking that the tracker then refuses.
+                    self.rectangles_too_small += 1
+                    _log.warning(
+                        "camera: rectangle %.3g×%.3g px is below the %g px minimum side",
+                        w_px,
+                        h_px,
+                        least,
+                    )
+                    result = _DENIED
+                else:
+                    self._requests.append(rect)
+                    result = _ACCEPTED
             else:
                 result = _DENIED
         elif cmd == _CMD_STOP_TRACKING:

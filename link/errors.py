@@ -18,6 +18,7 @@ __all__ = [
     "CommandTemporarilyRejected",
     "CommandTimeout",
     "CommandUnsupported",
+    "LinkConfigError",
     "LinkConnectionError",
     "LinkError",
     "NotConnectedError",
@@ -47,6 +48,11 @@ class LinkError(Exception):
 
 class BadConnectionStringError(LinkError, ValueError):
     """A connection string that is not one of the spellings pymavlink/MAVProxy accept."""
+
+
+class LinkConfigError(LinkError, ValueError):
+    """A link or camera setting with the wrong type or outside its range; the message names the
+    setting (``LinkConfig.setpoint_rate_hz``, ``camera.resolution_px``...)."""
 
 
 class LinkConnectionError(LinkError, OSError):

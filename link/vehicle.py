@@ -56,7 +56,7 @@ from typing import Any
 
 from link.camera import CameraComponent, CameraConfig
 from link.commands import CommandSender, PendingCommand
-from link.errors import BadSetpointError, NotConnectedError, NotReadyError
+from link.errors import BadSetpointError, LinkConfigError, NotConnectedError, NotReadyError
 from link.gimbal import GimbalController, GimbalControlState
 from link.mavlink import (
     AUTOPILOT_COMPONENT_ID,
@@ -122,6 +122,14 @@ _GIMBAL_MESSAGES = frozenset(
 _PROVISIONAL_SYSTEM_ID = 1
 
 _COMMANDS = frozenset({dialect.MAVLINK_MSG_ID_COMMAND_LONG, dialect.MAVLINK_MSG_ID_COMMAND_INT})
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -263,16 +271,25 @@ class LinkConfig:
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, expected: str) -> None:
             if not ok:
-                raise ValueError(
+                raise LinkConfigError(
                     f"LinkConfig.{name} must be {expected}, got {getattr(self, name)!r}"
                 )
 
-        check("system_id", self.system_id is None or 1 <= self.system_id <= 255, "None or 1..255")
-        check("component_id", 1 <= self.component_id <= 255, "1..255")
-        check("autopilot_component_id", 1 <= self.autopilot_component_id <= 255, "1..255")
-        check("setpoint_rate_hz", 2.0 <= self.setpoint_rate_hz <= 100.0, "2..100 Hz")
-        check("command_stale_s", 0.05 <= self.command_stale_s <= 2.0, "0.05..2 s")
-        check("px4_prestream_s", 1.0 < self.px4_prestream_s <= 10.0, "> 1 s and ≤ 10 s")
+        def integer(name: str, lo: int, hi: int, optional: bool = False) -> None:
+            v = getattr(self, name)
+            ok = (optional and v is None) or (_is_int(v) and lo <= v <= hi)
+            check(name, ok, ("None or " if optional else "") + f"an integer {lo}..{hi}")
+
+        def number(name: str, ok_range: Callable[[float], bool], expected: str) -> None:
+            v = getattr(self, name)
+            check(name, _is_number(v) and math.isfinite(v) and ok_range(v), expected)
+
+        integer("system_id", 1, 255, optional=True)
+        integer("component_id", 1, 255)
+        integer("autopilot_component_id", 1, 255)
+        number("setpoint_rate_hz", lambda v: 2.0 <= v <= 100.0, "a number 2..100 Hz")
+        number("command_stale_s", lambda v: 0.05 <= v <= 2.0, "a number 0.05..2 s")
+        number("px4_prestream_s", lambda v: 1.0 < v <= 10.0, "a number > 1 s and ≤ 10 s")
         for name in (
             "mode_confirm_timeout_s",
             "ack_timeout_s",
@@ -285,33 +302,87 @@ class LinkConfig:
             "gimbal_rate_hz",
             "legacy_mount_rate_hz",
         ):
-            value = getattr(self, name)
-            check(
-                name, isinstance(value, (int, float)) and math.isfinite(value) and value > 0, "> 0"
-            )
-        check("command_retries", 0 <= self.command_retries <= 10, "0..10")
-        check("history_len", self.history_len >= 2, "≥ 2")
-        check("gimbal_device_id", 0 <= self.gimbal_device_id <= 255, "0..255")
-        for msg_id, rate in self.stream_rates_hz:
-            if msg_id not in dialect.mavlink_map or not (math.isfinite(rate) and rate >= 0):
-                raise ValueError(f"LinkConfig.stream_rates_hz: bad entry ({msg_id}, {rate})")
+            number(name, lambda v: v > 0, "a finite number > 0")
+        integer("command_retries", 0, 10)
+        integer("history_len", 2, 1_000_000)
+        integer("gimbal_device_id", 0, 255)
+        check("request_streams", isinstance(self.request_streams, bool), "true or false")
+        rates = self.stream_rates_hz
+        check("stream_rates_hz", isinstance(rates, tuple), "a tuple of (message id, Hz) pairs")
+        for entry in rates:
+            ok = isinstance(entry, tuple) and len(entry) == 2
+            msg_id, rate = entry if ok else (None, None)
+            if not (
+                ok
+                and _is_int(msg_id)
+                and msg_id in dialect.mavlink_map
+                and _is_number(rate)
+                and math.isfinite(rate)
+                and 0 <= rate <= 1000
+            ):
+                raise LinkConfigError(
+                    f"LinkConfig.stream_rates_hz: bad entry {entry!r} (want (message id in the "
+                    "dialect, 0..1000 Hz))"
+                )
+        check(
+            "camera",
+            self.camera is None or isinstance(self.camera, CameraConfig),
+            "a CameraConfig or None",
+        )
+        check(
+            "signing",
+            self.signing is None or isinstance(self.signing, SigningConfig),
+            "a SigningConfig or None",
+        )
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> LinkConfig:
-        """Build from a TOML table; an unknown key is an error that names it."""
+        """Build from a TOML table (``[link]``).
+
+        ``camera`` is a table of :class:`~link.camera.CameraConfig` settings, or ``false`` for
+        no camera component; ``stream_rates_hz`` a list of ``[message id, Hz]`` pairs.
+        ``signing`` cannot come from a table (it needs the key and the wall-clock time): build a
+        :class:`SigningConfig` (e.g. :meth:`SigningConfig.from_file`) and pass it in code.
+
+        Raises
+        ------
+        LinkConfigError
+            (a ``ValueError``) An unknown key, a wrongly typed value or one outside its range;
+            the message names the key.
+        """
+        if not isinstance(values, Mapping):
+            raise LinkConfigError(f"link settings must be a table, got {values!r}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
+        unknown = sorted(str(k) for k in set(values) - known)
         if unknown:
-            raise ValueError(
+            raise LinkConfigError(
                 f"unknown link setting(s): {', '.join(unknown)}; known: {sorted(known)}"
             )
         kwargs = dict(values)
-        if isinstance(kwargs.get("camera"), Mapping):
-            kwargs["camera"] = CameraConfig(**kwargs["camera"])
-        if "stream_rates_hz" in kwargs:
-            kwargs["stream_rates_hz"] = tuple(
-                (int(k), float(v)) for k, v in kwargs["stream_rates_hz"]
+        if "camera" in kwargs:
+            camera = kwargs["camera"]
+            if camera is False or camera is None:
+                kwargs["camera"] = None
+            elif not isinstance(camera, CameraConfig):
+                kwargs["camera"] = CameraConfig.from_mapping(camera)
+        if "signing" in kwargs and not (
+            kwargs["signing"] is None or isinstance(kwargs["signing"], SigningConfig)
+        ):
+            raise LinkConfigError(
+                "signing cannot be given as a settings table (it needs the 32-byte key and the "
+                "wall-clock time); pass SigningConfig.from_file(KEY_FILE, time.time()) in code, "
+                f"got {kwargs['signing']!r:.40}"
             )
+        if "stream_rates_hz" in kwargs:
+            rates = kwargs["stream_rates_hz"]
+            if isinstance(rates, (list, tuple)) and all(
+                isinstance(e, (list, tuple)) for e in rates
+            ):
+                kwargs["stream_rates_hz"] = tuple(tuple(e) for e in rates)
+            else:
+                raise LinkConfigError(
+                    f"stream_rates_hz must be a list of [message id, Hz] pairs, got {rates!r}"
+                )
         return cls(**kwargs)
 
 

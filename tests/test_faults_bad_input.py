@@ -183,16 +183,29 @@ def test_fuzzed_values_of_real_keys_give_an_in_range_config_or_a_config_error(tm
             assert math.isfinite(shown) and lo - 1e-6 <= shown <= hi + 1e-6
 
 
-@pytest.mark.xfail(strict=True, raises=(TypeError, AttributeError),
-                   reason="link.vehicle.LinkConfig.from_mapping: a wrongly typed value is a bare "
-                   "TypeError/AttributeError that does not name the key (reported to the lead)")
-@pytest.mark.parametrize("values", [{"setpoint_rate_hz": "fast"}, {"system_id": "1"},
-                                    {"camera": {"bogus": 1}}, {"camera": "yes"}, {"signing": {"key": "x"}}])
-def test_link_settings_with_wrong_types_are_a_value_error_naming_the_key(values):
+@pytest.mark.parametrize("values", [{"setpoint_rate_hz": "fast"}, {"system_id": "1"}, {"system_id": True},
+                                    {"camera": {"bogus": 1}}, {"camera": "yes"}, {"signing": {"key": "x"}},
+                                    {"command_retries": 2.5}, {"request_streams": "yes"},
+                                    {"link_timeout_s": math.nan}, {"stream_rates_hz": [[30, "fast"]]},
+                                    {"stream_rates_hz": 5}, {"camera": {"resolution_px": [640]}},
+                                    {"camera": {"min_rectangle_side_px": 0.0}}])
+def test_link_settings_with_wrong_types_are_a_link_config_error_naming_the_key(values):
+    """Was: a bare TypeError/AttributeError that did not name the key (or, for
+    command_retries = 2.5, silently accepted)."""
+    from link.errors import LinkConfigError
     from link.vehicle import VehicleProtocol
 
-    with pytest.raises(ValueError, match=next(iter(values))):
+    key = next(iter(values))
+    inner = next(iter(values[key])) if isinstance(values[key], dict) else ""
+    with pytest.raises(LinkConfigError, match=f"{key}.*{inner}" if inner != "bogus" else "camera: unknown"):
         VehicleProtocol(LinkConfig.from_mapping(values)).update(0.0)
+
+
+def test_link_settings_from_a_toml_table_with_camera_and_streams():
+    cfg = LinkConfig.from_mapping({"camera": {"resolution_px": [640, 480]}, "stream_rates_hz": [[30, 10]],
+                                   "command_retries": 2})
+    assert cfg.camera.resolution_px == (640, 480) and cfg.stream_rates_hz == ((30, 10),)
+    assert LinkConfig.from_mapping({"camera": False}).camera is None
 
 
 def test_link_settings_unknown_keys_and_ranges_are_named():
@@ -354,12 +367,33 @@ def test_a_forged_packet_cannot_block_the_genuine_ground_station():
     assert len(rig.vehicle.camera.take_requests()) == 1
 
 
-def test_a_tiny_accepted_rectangle_still_reaches_the_tracker_as_a_bad_box():
-    """The protocol accepts any rectangle inside the image, however small; what the app gets
-    from a 1-pixel-wide one is a BadBoxError at tracker.init, which the app must answer (it
-    cannot un-ACK): pinned here so the application's runner handles it."""
+def test_a_tiny_rectangle_is_a_bad_box_for_the_tracker():
+    """What a 1e-4-wide rectangle would give the tracker: a BadBoxError at init, after the
+    camera ACKed it — which is why the camera component now denies it (next test)."""
     r = TrackRectangle(0.5, 0.5, 0.5 + 1e-4, 0.6, 0.0, (255, 190))
     frame = np.zeros((RES[1], RES[0], 3), np.uint8)
     with pytest.raises(BadBoxError, match="too small"):
         check_init_box(r.box_px(RES), frame.shape)
+
+
+@pytest.mark.parametrize("width, accepted", [(1e-4, False), (1.0 / RES[0], False), (2.0 / RES[0], True),
+                                             (0.1, True)])
+def test_rectangles_narrower_than_the_trackers_minimum_are_denied_and_counted(width, accepted):
+    """Was: any rectangle inside the image was ACKed, however small, and then failed the
+    tracker's 2-px minimum after the ground station had been told ACCEPTED."""
+    from link.camera import CameraComponent, CameraConfig
+
+    cam = CameraComponent(CameraConfig(resolution_px=RES), lambda now_s: 0)
+    msg = mav.MAVLink_command_long_message(1, 100, mav.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0,
+                                           0.5, 0.5, 0.5 + width, 0.6, 0, 0, 0)
+    msg.pack(mav.MAVLink(None, 255, 190))  # sets the sender ids
+    ack = cam.handle_command(msg, 0.0)[0]
+    requests = cam.take_requests()
+    if accepted:
+        assert ack.result == mav.MAV_RESULT_ACCEPTED and len(requests) == 1
+        check_init_box(requests[0].box_px(RES), (RES[1], RES[0], 3))  # the tracker takes it
+        assert cam.rectangles_too_small == 0
+    else:
+        assert ack.result == mav.MAV_RESULT_DENIED and requests == []
+        assert cam.rectangles_too_small == 1 and cam.commands_denied == 1
 
