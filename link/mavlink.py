@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import hmac
 import logging
 import math
 from collections.abc import Callable, Iterable
@@ -402,6 +403,44 @@ _V1, _V2 = dialect.PROTOCOL_MARKER_V1, dialect.PROTOCOL_MARKER_V2
 _SIGNED = dialect.MAVLINK_IFLAG_SIGNED
 
 
+class _VerifyFirstMAVLink(dialect.MAVLink):
+    """pymavlink's MAVLink object with the signature check done in the safe order.
+
+    pymavlink 2.4.50 ``MAVLink.check_signature`` stores a stream's timestamp *before* it
+    checks the signature, so one forged packet that copies a ground station's (link id,
+    system, component) with a timestamp far ahead makes every genuine packet of that stream a
+    "replay" until the genuine clock catches up (a denial of service). Here the signature is
+    verified first; only an authentic packet moves the stream's timestamp (and our own
+    signing time) forward. The rules are otherwise those of the devguide's message_signing.md:
+    per (link id, system, component) timestamps must increase; a new stream may be at most
+    one minute (6,000,000 ticks of 10 µs) behind our time.
+    """
+
+    _NEW_STREAM_SLACK_10US = 6000 * 1000
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803 - pymavlink's names
+        signing = self.signing
+        key = signing.secret_key
+        if key is None:
+            return False
+        # trailer: link id (1 B), timestamp (6 B little-endian), signature (6 B)
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        expected = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+            return False  # forged or corrupted: it must not touch any stream's state
+        stream = (link_id, srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # a replay (or a duplicate) of this stream
+        elif timestamp + self._NEW_STREAM_SLACK_10US < signing.timestamp:
+            return False  # a new stream that starts more than a minute in the past
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
 class MavParser:
     """Incremental, robust MAVLink 1/2 parser for a byte stream or for datagrams.
 
@@ -414,11 +453,13 @@ class MavParser:
 
     With signing enabled (:meth:`enable_signing`), unsigned, wrongly signed and replayed frames
     are rejected and counted unless the allow-unsigned policy lets that message id through
-    (default: RADIO_STATUS and RADIO only, as ArduPilot does).
+    (default: RADIO_STATUS and RADIO only, as ArduPilot does). The signature is verified before
+    any replay state is updated, so a forged frame cannot block a genuine stream
+    (:class:`_VerifyFirstMAVLink`).
     """
 
     def __init__(self) -> None:
-        self._mav = dialect.MAVLink(_NullFile(), 0, 0)
+        self._mav = _VerifyFirstMAVLink(_NullFile(), 0, 0)
         self._buf = bytearray()
         self.stats = ParserStats()
 

@@ -345,11 +345,10 @@ def test_fuzzed_ground_station_commands_with_signing_never_crash_and_only_valid_
     assert len(handed) <= len(ok)
 
 
-@pytest.mark.xfail(strict=True, reason="pymavlink 2.4.50 MAVLink.check_signature stores the stream "
-                   "timestamp BEFORE it verifies the signature: one forged packet with the ground "
-                   "station's ids and a later timestamp makes every genuine signed command until "
-                   "then a 'replay' (denial of service); link.mavlink.MavParser inherits it")
 def test_a_forged_packet_cannot_block_the_genuine_ground_station():
+    """Was: pymavlink 2.4.50 MAVLink.check_signature stores the stream timestamp BEFORE it
+    verifies the signature, so one forged packet with the ground station's ids and a later
+    timestamp made every genuine signed command a 'replay'; link.mavlink verifies first."""
     config = LinkConfig(signing=SigningConfig(KEY, UNIX), request_streams=False, system_id=1)
     rig = Rig(ARDUPILOT, config=config, sign_key=KEY).connect()
     forger = mav.MAVLink(None, 255, 190)
@@ -364,6 +363,14 @@ def test_a_forged_packet_cannot_block_the_genuine_ground_station():
     rig.vehicle.transport.inject(point.pack(genuine))
     rig.run(0.05)
     assert rig.vehicle.stats.parser.signature_rejected == 1  # only the forgery
+    assert len(rig.vehicle.camera.take_requests()) == 1
+    # the replay protection still holds for genuine packets: the same bytes again are refused
+    again = point.pack(genuine)
+    rig.vehicle.transport.inject(again)
+    rig.run(0.05)
+    rig.vehicle.transport.inject(again)
+    rig.run(0.05)
+    assert rig.vehicle.stats.parser.signature_rejected == 2
     assert len(rig.vehicle.camera.take_requests()) == 1
 
 
