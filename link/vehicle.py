@@ -34,7 +34,10 @@ Pilot override
     ground station, a failsafe), or a disarm, puts the link in :attr:`FollowState.RELEASED`:
     setpoints and gimbal commands stop at once, pending follow-mode commands are cancelled,
     gimbal control is handed back, and the link never requests the follow mode again by itself
-    (§1.9, §9.4). Losing the vehicle's heartbeat (or its ATTITUDE stream) releases the same way.
+    (§1.9, §9.4). Losing the vehicle (no message at all from its autopilot for
+    ``link_timeout_s``; any valid message is proof of life) or its ATTITUDE stream releases the
+    same way. Heartbeats are taken in the order they were *sent* (MAVLink sequence number): a
+    delayed or reordered one older than the newest is ignored, never read as a mode change.
 Telemetry
     :class:`~link.telemetry.Telemetry`, filled only from the vehicle's own system; messages from
     other systems are ignored (except commands addressed to our camera).
@@ -221,7 +224,17 @@ class LinkConfig:
     heartbeat_interval_s : float
         Our HEARTBEAT period (1 s).
     link_timeout_s : float
-        No vehicle heartbeat for this long = link lost (MAVSDK: 3 s).
+        No message at all from the vehicle's autopilot component for this long = link lost.
+        The 3 s of MAVSDK's heartbeat timeout (``mavlink-reference.md`` §5.3), but any valid
+        message from the autopilot (ATTITUDE, positions, ACKs as well as HEARTBEAT) proves the
+        link alive: with heartbeats alone, three 1 Hz heartbeats lost in a row (at 20 % loss
+        about once in two minutes) released a link that was working.
+    sequence_window_s : float
+        MAVLink sequence numbers (8 bit, per sender) of autopilot messages that arrive within
+        this of each other are unwrapped into one count, so that a HEARTBEAT older than the
+        newest one seen (delayed or reordered on the way) is recognised and not acted on.
+        Assumes fewer than 128 messages sent per window (0.25 s: < 512 msg/s); after a longer
+        silence the count restarts and the next heartbeat is taken as new. 0.01..1 s.
     telemetry_timeout_s : float
         While commanding, no ATTITUDE for this long (once it has been streaming) = stale state:
         stop commanding (§9.3: 0.5–1 s).
@@ -255,6 +268,7 @@ class LinkConfig:
     command_retries: int = 3
     heartbeat_interval_s: float = 1.0
     link_timeout_s: float = 3.0
+    sequence_window_s: float = 0.25
     telemetry_timeout_s: float = 1.0
     max_horizontal_speed_mps: float = 10.0
     max_vertical_speed_mps: float = 3.0
@@ -303,6 +317,7 @@ class LinkConfig:
             "legacy_mount_rate_hz",
         ):
             number(name, lambda v: v > 0, "a finite number > 0")
+        number("sequence_window_s", lambda v: 0.01 <= v <= 1.0, "a number 0.01..1 s")
         integer("command_retries", 0, 10)
         integer("history_len", 2, 1_000_000)
         integer("gimbal_device_id", 0, 255)
@@ -425,6 +440,9 @@ class LinkStats:
         Heartbeats that are not the vehicle's (ground stations, cameras, other autopilots).
     commands_to_companion : int
         Commands addressed to our component (all answered UNSUPPORTED).
+    stale_heartbeats : int
+        Vehicle heartbeats that arrived after a newer one (by sequence number: delayed,
+        reordered or duplicated on the way); ignored for mode and arming decisions.
     """
 
     parser: ParserStats
@@ -433,10 +451,50 @@ class LinkStats:
     ignored_other_system: int = 0
     ignored_heartbeats: int = 0
     commands_to_companion: int = 0
+    stale_heartbeats: int = 0
 
     @property
     def signature_rejected(self) -> int:
         return self.parser.signature_rejected
+
+
+class _SequenceTracker:
+    """Unwrapped MAVLink sequence numbers of one sender, to tell a late heartbeat from a new one.
+
+    The 8-bit ``seq`` counts every message a component sends (one counter for all message
+    types), modulo 256 [devguide serialization.md]. Between two messages that arrive less
+    than ``window_s`` apart the step is taken as the signed difference in −128..127, so a
+    message with a negative step is older than the newest one seen. After a silence longer
+    than ``window_s`` (more than 128 messages may have gone by unseen, or the sender rebooted)
+    the count restarts.
+    """
+
+    def __init__(self, window_s: float) -> None:
+        self._window_s = window_s
+        self._newest: int | None = None  # unwrapped position of the newest message seen
+        self._last_rx_s = -math.inf
+        self._last_heartbeat: int | None = None
+
+    def observe(self, seq: int, now_s: float) -> int:
+        """Record a message's ``seq`` arriving at ``now_s``; its unwrapped position."""
+        if self._newest is None or now_s - self._last_rx_s > self._window_s:
+            self._newest = int(seq)
+            self._last_heartbeat = None
+            position = self._newest
+        else:
+            step = (int(seq) - self._newest + 128) % 256 - 128
+            position = self._newest + step
+            self._newest = max(self._newest, position)
+        self._last_rx_s = now_s
+        return position
+
+    def heartbeat_is_new(self, seq: int, now_s: float) -> bool:
+        """Observe a heartbeat; False when it is not newer than the last heartbeat taken."""
+        position = self.observe(seq, now_s)
+        if self._last_heartbeat is not None and position <= self._last_heartbeat:
+            return False
+        self._last_heartbeat = position
+        return True
 
 
 class VehicleProtocol:
@@ -493,6 +551,8 @@ class VehicleProtocol:
         self._last_armed: bool | None = None
         self._next_heartbeat_s = -math.inf
         self._streams_requested = False
+        self._autopilot_seq = _SequenceTracker(cfg.sequence_window_s)
+        self._autopilot_rx_s: float | None = None  # newest valid message from the autopilot
 
     # ------------------------------------------------------------------------------------------
     # sans-I/O surface
@@ -555,9 +615,11 @@ class VehicleProtocol:
         return self._system_id
 
     def connected(self, now_s: float) -> bool:
-        """A vehicle heartbeat arrived within ``link_timeout_s``."""
-        hb = self.telemetry.heartbeat
-        return hb is not None and now_s - hb.t_s <= self.config.link_timeout_s
+        """The vehicle is known (a heartbeat was seen) and some valid message from its
+        autopilot component arrived within ``link_timeout_s``."""
+        if self.telemetry.heartbeat is None or self._autopilot_rx_s is None:
+            return False
+        return now_s - self._autopilot_rx_s <= self.config.link_timeout_s
 
     @property
     def commanding(self) -> bool:
@@ -858,6 +920,9 @@ class VehicleProtocol:
             self.stats.ignored_other_system += 1
             return
         self._observe(msg, now_s)
+        if msg.get_srcComponent() == self.config.autopilot_component_id:
+            self._autopilot_seq.observe(msg.get_seq(), now_s)
+            self._autopilot_rx_s = now_s  # proof of life, whatever the message
         if mid == dialect.MAVLINK_MSG_ID_COMMAND_ACK:
             self._sender.handle_ack(msg, now_s)
             return
@@ -901,6 +966,13 @@ class VehicleProtocol:
                 self.autopilot.name,
             )
             self.stats.ignored_heartbeats += 1
+            return
+        self._autopilot_rx_s = now_s
+        if not self._autopilot_seq.heartbeat_is_new(msg.get_seq(), now_s):
+            # Sent before a heartbeat we already acted on: its mode and arming state are old
+            # news (taking them would read as a mode change nobody made).
+            self.stats.stale_heartbeats += 1
+            _log.debug("stale heartbeat (seq %d) from the vehicle ignored", msg.get_seq())
             return
         state = self.telemetry.record_heartbeat(msg, self.autopilot, now_s)
         previous, self._last_mode = self._last_mode, state.mode
@@ -959,8 +1031,12 @@ class VehicleProtocol:
         if self.follow_state not in _COMMANDING:
             return
         if not self.connected(now_s):
+            last = self._autopilot_rx_s
+            silent = f"{now_s - last:.2f} s" if last is not None else "ever"
             self._stop_commanding(
-                FollowState.RELEASED, ReleaseReason.LINK_LOST, "no heartbeat from the vehicle"
+                FollowState.RELEASED,
+                ReleaseReason.LINK_LOST,
+                f"no message from the vehicle's autopilot (heartbeat or telemetry) for {silent}",
             )
             return
         att = self.telemetry.attitude

@@ -291,8 +291,11 @@ def test_a_long_cut_declares_the_vehicle_lost_and_restore_does_not_retake_contro
     assert lost is not None and lost.reason is ReleaseReason.LINK_LOST
     assert detail in lost.detail
     # declared exactly when the timeout ran out after the last message that got through
-    watched = HEARTBEAT_ID if detail == "heartbeat" else mav.MAVLINK_MSG_ID_ATTITUDE
-    last = max(t for t in rig.vehicle_tap.times(watched) if t < t_cut)
+    # (the link timeout counts from the last message of any kind: all are proof of life)
+    if detail == "heartbeat":
+        last = max(t for t, _mid in rig.vehicle_tap.received if t < t_cut)
+    else:
+        last = max(t for t in rig.vehicle_tap.times(mav.MAVLINK_MSG_ID_ATTITUDE) if t < t_cut)
     timeout = cfg.link_timeout_s if detail == "heartbeat" else telemetry_timeout_s
     assert timeout <= lost.t_s - last <= timeout + 2 * rig.dt_s
     # nothing commanding after the declaration, and no mode request to take control back
@@ -369,13 +372,46 @@ def test_wrapper_works_on_a_udp_listening_transport():
         client.close()
 
 
-@pytest.mark.xfail(strict=True, reason="link.vehicle acts on heartbeats in arrival order: a stale "
-                   "HEARTBEAT (sent before the engage, delivered 300 ms late, as over two radio "
-                   "paths) reads as 'OFFBOARD -> AUTO.LOITER without the application asking' and "
-                   "releases with PILOT_OVERRIDE; the MAVLink sequence number would tell it is old")
-def test_late_stale_heartbeats_are_not_taken_for_a_pilot_override():
-    rig = LinkRig("px4")
+@pytest.mark.parametrize("personality", PERSONALITIES)
+def test_late_stale_heartbeats_are_not_taken_for_a_pilot_override(personality):
+    """Was: link.vehicle acted on heartbeats in arrival order: a HEARTBEAT sent before the
+    engage and delivered 300 ms late read as 'OFFBOARD -> AUTO.LOITER without the application
+    asking' and released with PILOT_OVERRIDE. The sequence number tells it is old."""
+    rig = LinkRig(personality)
     rig.inject(LinkFaultParams(reorder_rate=0.5, reorder_delay_s=0.3, direction="incoming", seed=11))
     assert rig.take_off() and rig.engage()
     rig.run(10.0)
     assert rig.first_event(FollowState.RELEASED) is None, rig.vehicle.release_detail
+    if personality == "px4":  # (seed 11 on PX4 is the reproducer: late heartbeats were overtaken)
+        assert rig.vehicle.stats.stale_heartbeats > 0  # ... and they were ignored
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+
+
+def test_heavy_loss_with_heartbeats_missing_for_longer_than_the_timeout_is_not_a_lost_link():
+    """Was: liveness counted heartbeats only, so at 20 % loss three or more 1 Hz heartbeats
+    lost in a row (about every 160 s) released a working link as LINK_LOST. Every message from
+    the autopilot is proof of life now; the timeout itself is unchanged (3 s)."""
+    rig = LinkRig("px4")
+    rig.inject(LinkFaultParams(drop_rate=0.2, seed=10))
+    assert rig.take_off() and rig.engage()
+    t0 = rig.t
+    rig.run(100.0)
+    # the heartbeats alone had a gap beyond the link timeout (the old rule would have released)
+    assert _heartbeat_gap_s(rig, t0, rig.t) > rig.vehicle.config.link_timeout_s
+    assert rig.first_event(FollowState.RELEASED) is None, rig.vehicle.release_detail
+    assert rig.vehicle.follow_state is FollowState.FOLLOWING
+
+
+@pytest.mark.parametrize("personality", PERSONALITIES)
+def test_a_real_pilot_switch_is_still_seen_through_late_heartbeats(personality):
+    rig = LinkRig(personality)
+    rig.inject(LinkFaultParams(reorder_rate=0.5, reorder_delay_s=0.3, direction="incoming", seed=11))
+    assert rig.take_off() and rig.engage()
+    at = rig.t + 1.0
+    pilot_mode = {"px4": "POSCTL", "ardupilot": "LOITER"}[personality]
+    rig.autopilot.pilot.switch_mode(pilot_mode, at_s=at)
+    rig.run(4.0)
+    released = rig.first_event(FollowState.RELEASED)
+    assert released is not None and released.reason is ReleaseReason.PILOT_OVERRIDE
+    assert released.t_s - at <= 0.3 + 2 * rig.dt_s  # at worst its heartbeat was one of the late ones
+    assert rig.commands_sent_after(released.t_s) == 0
