@@ -18,13 +18,21 @@ tested exhaustively and replayed from a log.
     LOST, action 'loiter' | 'rtl' | 'land': that mode is requested, control released
     any commanding state ──the vehicle left our mode, landed or disarmed──► PILOT_OVERRIDE
     any commanding state ──telemetry older than link_timeout_s──► LINK_LOST
+    CONFIRM / ENGAGE ──a mode change nobody here asked for (pilot, GCS, failsafe)──► PILOT_OVERRIDE
+    any commanding state ──the link released control itself──► PILOT_OVERRIDE / LINK_LOST
+            (ENGAGE, the link's follow-mode request failed ──► IDLE)
     PILOT_OVERRIDE / LINK_LOST / LOST (handed over): nothing is commanded until the user
             selects a target or engages again — never on the machine's own initiative
     any state ──stop (user or ground station STOP_TRACKING)──► IDLE
 
 Safe defaults: an unknown confidence is "not tracked"; unknown telemetry age is "link lost";
 no processed frame for ``frame_timeout_s`` is "not tracked" (video stall); the follow mode is
-requested only on entering or in ENGAGE, and only once per engagement.
+requested only on entering or in ENGAGE, and only once per engagement, and never after the
+pilot (or anyone else) changed the vehicle's mode since the target was selected.
+
+The link's side of the inputs (``external_mode_changes``, ``link_release_reason``) comes from
+:func:`link_inputs`; they must describe the link *after* the previous tick's actions were
+applied (call ``transition``, apply its actions to the vehicle, poll, repeat).
 
 Call it on every tick of the application (per processed frame, and on a timer when frames
 stall, so that a dead camera still leads to COAST and HOLD); ``new_frame`` tells the two apart.
@@ -37,6 +45,7 @@ import math
 from dataclasses import dataclass, replace
 
 from follow.config import StateParams
+from link.vehicle import ReleaseReason, VehicleProtocol
 
 __all__ = [
     "Mode",
@@ -46,6 +55,7 @@ __all__ = [
     "MachineState",
     "Actions",
     "transition",
+    "link_inputs",
     "is_commanding",
     "tracking_status",
 ]
@@ -112,6 +122,17 @@ class Inputs:
         Armed and in the air.
     estimate_valid : bool
         The estimator can still predict the target (within its horizon).
+    external_mode_changes : int
+        How many mode changes the vehicle made that the application did not ask for (the
+        pilot's switch, a ground station, a failsafe) — ``Vehicle.mode_changes_by_others``, a
+        count that only grows. One more than when the target was selected cancels CONFIRM and
+        ENGAGE (PILOT_OVERRIDE): the follow mode is not requested over the pilot's choice.
+        -1: not known (no check; only for callers without a link).
+    link_release_reason : str
+        Why the link stopped commanding by itself: ``"pilot_override"``, ``"disarmed"``,
+        ``"link_lost"``, ``"engage_failed"`` (``Vehicle.release_reason.value``), or ``""``
+        while it commands or when the application released it. Acted on at once in ENGAGE
+        (after the follow-mode request) and in every state that owns the vehicle.
     """
 
     now_s: float
@@ -124,6 +145,19 @@ class Inputs:
     estimate_valid: bool = True
     new_frame: bool = True
     frame_age_s: float = 0.0
+    external_mode_changes: int = -1
+    link_release_reason: str = ""
+
+
+def link_inputs(vehicle: VehicleProtocol) -> dict[str, object]:
+    """The link's part of :class:`Inputs` from a :class:`link.vehicle.VehicleProtocol`:
+    ``Inputs(..., **link_inputs(vehicle))``."""
+    reason = vehicle.release_reason
+    released = not vehicle.commanding and reason not in (ReleaseReason.NONE, ReleaseReason.APP)
+    return {
+        "external_mode_changes": int(vehicle.mode_changes_by_others),
+        "link_release_reason": reason.value if released else "",
+    }
 
 
 @dataclass(frozen=True)
@@ -137,6 +171,7 @@ class MachineState:
     stream_since_s: float = math.nan  # ENGAGE: set points streamed since
     requested_s: float = math.nan  # ENGAGE: follow mode requested at (NaN: not yet)
     hold_since_s: float = math.nan  # when the current hold began (HOLD, REACQUIRE, LOST)
+    mode_changes_at_select: int = -1  # Inputs.external_mode_changes when CONFIRM began
 
 
 @dataclass(frozen=True)
@@ -219,17 +254,48 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                 output=Output.HOVER, start_tracker=True, reset_estimator=True, reset_controller=True,
                 reason="new target selected while engaged: hover and confirm")
         release = in_control or mode is Mode.ENGAGE
-        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames), Actions(
+        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames,
+                      mode_changes_at_select=inp.external_mode_changes), Actions(
             release=release, start_tracker=True, reset_estimator=True, reset_controller=True,
             reason="target selected")
 
     if inp.command is UserCommand.ENGAGE and (
         mode in (Mode.PILOT_OVERRIDE, Mode.LINK_LOST) or handed_over
     ):
-        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames), Actions(
+        return _fresh(Mode.CONFIRM, now, needed_frames=params.confirm_frames,
+                      mode_changes_at_select=inp.external_mode_changes), Actions(
             reset_estimator=True, reset_controller=True, reason="engage requested by the user")
 
-    # 2. losing the link or the vehicle stops all commanding at once
+    # 2. the pilot (or anyone else) changing the mode before we own the vehicle: never
+    #    request the follow mode over that choice
+    if mode in (Mode.CONFIRM, Mode.ENGAGE):
+        seen, base = inp.external_mode_changes, state.mode_changes_at_select
+        if base < 0 <= seen:  # the count became known after the selection: start from it
+            state = replace(state, mode_changes_at_select=seen)
+        elif 0 <= base < seen:
+            return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
+                release=mode is Mode.ENGAGE,
+                statustext="follow: mode changed by pilot or GCS, not engaging",
+                reason=f"vehicle mode changed by someone else during {mode.value}: engagement cancelled")
+
+    # 3. the link released control by itself (its reason is fresh once it was asked to command)
+    link_reason = inp.link_release_reason
+    asked = mode is Mode.ENGAGE and math.isfinite(state.requested_s) and now > state.requested_s
+    if link_reason and (owns or asked):
+        if link_reason == "link_lost":
+            return _fresh(Mode.LINK_LOST, now), Actions(
+                release=True, statustext="follow: link lost, stopped commanding",
+                reason="the link declared the vehicle lost")
+        if link_reason == "engage_failed" and mode is Mode.ENGAGE:
+            return _fresh(Mode.IDLE, now), Actions(
+                release=True, stop_tracker=True,
+                statustext="follow: autopilot did not enter OFFBOARD/GUIDED, not following",
+                reason="the link's follow-mode request failed")
+        return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
+            release=True, statustext="follow: control taken over, released",
+            reason=f"the link released control ({link_reason})")
+
+    # 4. losing the link or the vehicle stops all commanding at once
     if in_control or mode is Mode.ENGAGE:
         if not link_ok:
             return _fresh(Mode.LINK_LOST, now), Actions(
@@ -244,7 +310,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             release=True, statustext="follow: mode changed by pilot or GCS, released control",
             reason="vehicle left the follow mode")
 
-    # 3. the states
+    # 5. the states
     if mode is Mode.IDLE:
         return state, Actions(reason="idle")
 

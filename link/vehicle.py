@@ -537,6 +537,10 @@ class VehicleProtocol:
         # follow state
         self.follow_state = FollowState.IDLE
         self.release_reason = ReleaseReason.NONE
+        #: Mode changes the application did not ask for (pilot, ground station, failsafe),
+        #: counted whether or not the link was commanding; the follow-mode change that the
+        #: link's own engagement produces is not one of them.
+        self.mode_changes_by_others = 0
         self.release_detail = ""
         self.engage_error: Exception | None = None
         self._follow_requested = False
@@ -988,6 +992,9 @@ class VehicleProtocol:
         _log.info("mode %s -> %s", previous, new)
         expires = self._app_modes.pop(new.custom_mode, None)
         app_asked = expires is not None and now_s <= expires
+        ours = self.follow_state in _COMMANDING and new == self.follow_mode
+        if not app_asked and not ours:
+            self.mode_changes_by_others += 1
         if self.follow_state not in _COMMANDING:
             return
         if new == self.follow_mode:

@@ -15,7 +15,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from follow.config import StateParams
-from follow.state import Inputs, MachineState, Mode, Output, UserCommand, transition
+from follow.state import Inputs, MachineState, Mode, Output, UserCommand, link_inputs, transition
 from link.faults import LinkFaultParams, MessageBlock
 from link.telemetry import LandedState
 from link.vehicle import FollowState, ReleaseReason, VelocityNed
@@ -23,6 +23,7 @@ from sim.faults import LinkRig
 
 PILOT_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
 ATTITUDE = mav.MAVLINK_MSG_ID_ATTITUDE
+COMMAND_LONG = mav.MAVLINK_MSG_ID_COMMAND_LONG
 FRAME_S = 1.0 / 30.0
 
 
@@ -48,7 +49,7 @@ class MiniApp:
         airborne = bool(tel.armed) and tel.landed_state is LandedState.IN_AIR
         cmd, self.pending = self.pending, UserCommand.NONE
         return Inputs(now_s=now, command=cmd, track_confidence=0.9, telemetry_age_s=age,
-                      follow_mode_active=active, airborne=airborne)
+                      follow_mode_active=active, airborne=airborne, **link_inputs(v))
 
     def tick(self, rig: LinkRig) -> None:
         now = rig.t
@@ -138,20 +139,18 @@ def test_pilot_switch_at_a_random_moment_while_the_link_commands_is_never_fought
     assert rig.commands_sent_after(released.t_s) == 0
     assert rig.mode_requests_sent_after(released.t_s) == 0
     assert not v.commanding and v.follow_state is FollowState.RELEASED
+    # Following or still in ENGAGE, the machine sees the mode change (or the link's release)
+    # on its next tick (it used to wait for its engage timeout in ENGAGE).
     t_override = app.first(Mode.PILOT_OVERRIDE)
-    if app.first(Mode.FOLLOW) is not None and app.first(Mode.FOLLOW) < at:
-        # The machine owned the vehicle: it sees the mode change on its next tick.
-        assert t_override is not None and t_override - at <= FRAME_S + 2 * rig.dt_s
-        assert all(out is Output.NONE for t, _m, out in app.log if t >= t_override)
-    # else the machine was still in ENGAGE: see the note in the report (it waits for its
-    # engage timeout); the link sends nothing meanwhile, which the lines above check.
+    assert t_override is not None and t_override - at <= FRAME_S + 2 * rig.dt_s, app.log[-5:]
+    assert all(out is Output.NONE for t, _m, out in app.log if t >= t_override)
+    assert app.state.mode is Mode.PILOT_OVERRIDE
 
 
-@pytest.mark.xfail(strict=True, reason="follow.state: CONFIRM does not watch the vehicle's mode, so "
-                   "a pilot switch after the selection but before ENGAGE is followed by a "
-                   "follow-mode request that overrides the pilot (reported to the lead)")
-@pytest.mark.parametrize("personality", ["ardupilot"])
+@pytest.mark.parametrize("personality", ["ardupilot", "px4"])
 def test_pilot_switch_while_confirming_cancels_the_engagement(personality):
+    """Was: CONFIRM did not watch the vehicle's mode, so a pilot switch after the selection
+    but before ENGAGE was followed ~60 ms later by a follow-mode request over the pilot."""
     rig = LinkRig(personality)
     assert rig.take_off()
     app = MiniApp(rig, StateParams(confirm_frames=10))
@@ -160,3 +159,34 @@ def test_pilot_switch_while_confirming_cancels_the_engagement(personality):
     assert app.first(Mode.CONFIRM) is not None
     assert rig.autopilot.mode.name == PILOT_MODE[personality]
     assert rig.mode_requests_sent_after(0.0) <= 1  # only take-off's own GUIDED, none after
+    assert app.first(Mode.ENGAGE) is None and app.state.mode is Mode.PILOT_OVERRIDE
+    assert not rig.vehicle.commanding and rig.velocity is None
+
+
+def test_engage_learns_at_once_that_the_link_released():
+    """The link gives up on its follow-mode request (never answered): ENGAGE goes to IDLE on
+    the next tick instead of waiting for its engage timeout. (PX4: ArduPilot is already in
+    GUIDED after the take-off, so there is no request to fail.)"""
+    rig = LinkRig("px4")
+    assert rig.take_off()
+    # the mode request never reaches the autopilot: the link's command times out after retries
+    rig.inject(LinkFaultParams(blocks=(MessageBlock((COMMAND_LONG,), 0.0, math.inf, "outgoing"),)))
+    app = MiniApp(rig, StateParams(confirm_frames=3, engage_timeout_s=10.0))
+    rig.run(8.0)
+    v = rig.vehicle
+    assert v.release_reason is ReleaseReason.ENGAGE_FAILED and not v.commanding
+    t_engage, t_idle = app.first(Mode.ENGAGE), app.first(Mode.IDLE)
+    assert t_engage is not None and t_idle is not None and t_idle > t_engage
+    cfg = v.config
+    assert t_idle - t_engage <= cfg.px4_prestream_s + cfg.ack_timeout_s * (cfg.command_retries + 1) + 0.2
+    assert app.state.mode is Mode.IDLE and rig.velocity is None
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_the_link_counts_only_mode_changes_the_application_did_not_ask_for(personality):
+    rig = LinkRig(personality)
+    assert rig.take_off()  # its own GUIDED / AUTO.TAKEOFF -> AUTO.LOITER are not counted
+    assert rig.vehicle.mode_changes_by_others == 0
+    rig.autopilot.pilot.switch_mode(PILOT_MODE[personality], at_s=rig.t + 0.1)
+    rig.run(1.0)
+    assert rig.vehicle.mode_changes_by_others == 1

@@ -330,3 +330,70 @@ def test_target_back_after_any_loss_is_followed_again_unless_handed_over(loss_s,
         assert loss_s >= P.coast_timeout_s + P.hold_timeout_s - tick
     else:
         assert s.mode is Mode.FOLLOW and a.output is Output.FOLLOW
+
+
+# The link's inputs: mode changes by others, the link's own release ---------------------------
+
+LIVE = {"telemetry_age_s": 0.05, "airborne": True, "track_confidence": 0.9}
+
+
+def _confirming(changes: int = 2) -> MachineState:
+    s, _ = transition(MachineState(), Inputs(0.0, UserCommand.SELECT, external_mode_changes=changes, **LIVE), P)
+    assert s.mode is Mode.CONFIRM and s.mode_changes_at_select == changes
+    return s
+
+
+def test_a_mode_change_by_someone_else_while_confirming_cancels_and_never_requests_the_follow_mode():
+    s = _confirming()
+    s, a = transition(s, Inputs(0.1, external_mode_changes=2, **LIVE), P)
+    assert s.mode is Mode.CONFIRM
+    s, a = transition(s, Inputs(0.2, external_mode_changes=3, **LIVE), P)  # the pilot's switch
+    assert s.mode is Mode.PILOT_OVERRIDE and not a.request_follow_mode and a.output is Output.NONE
+    assert "mode changed" in a.reason and a.statustext
+    for k in range(40):  # healthy frames go on: nothing is requested until the user engages
+        s, a = transition(s, Inputs(0.3 + 0.05 * k, external_mode_changes=3, **LIVE), P)
+        assert s.mode is Mode.PILOT_OVERRIDE and not a.request_follow_mode
+    s, a = transition(s, Inputs(3.0, UserCommand.ENGAGE, external_mode_changes=3, **LIVE), P)
+    assert s.mode is Mode.CONFIRM and s.mode_changes_at_select == 3  # counted from the new start
+
+
+def test_a_mode_change_by_someone_else_in_engage_releases():
+    s = MachineState(Mode.ENGAGE, 1.0, stream_since_s=1.0, requested_s=1.0, mode_changes_at_select=0)
+    s, a = transition(s, Inputs(1.1, external_mode_changes=1, **LIVE), P)
+    assert s.mode is Mode.PILOT_OVERRIDE and a.release and not a.request_follow_mode
+
+
+def test_an_unknown_count_is_not_checked_and_a_late_known_one_becomes_the_reference():
+    s = _confirming(changes=-1)
+    s, _ = transition(s, Inputs(0.1, **LIVE), P)
+    assert s.mode is Mode.CONFIRM
+    s, _ = transition(s, Inputs(0.2, external_mode_changes=5, **LIVE), P)
+    assert s.mode is Mode.CONFIRM and s.mode_changes_at_select == 5
+    s, _ = transition(s, Inputs(0.3, external_mode_changes=6, **LIVE), P)
+    assert s.mode is Mode.PILOT_OVERRIDE
+
+
+@pytest.mark.parametrize("reason, expected", [("link_lost", Mode.LINK_LOST), ("pilot_override", Mode.PILOT_OVERRIDE),
+                                              ("disarmed", Mode.PILOT_OVERRIDE), ("engage_failed", Mode.IDLE)])
+def test_engage_reacts_at_once_when_the_link_released(reason, expected):
+    s = MachineState(Mode.ENGAGE, 1.0, stream_since_s=1.0, requested_s=1.0)
+    s, a = transition(s, Inputs(1.05, link_release_reason=reason, **LIVE), P)
+    assert s.mode is expected and a.release and a.output is Output.NONE and not a.request_follow_mode
+
+
+def test_a_release_reason_left_from_before_the_request_is_not_acted_on():
+    """With engage_stream_s > 0 the request comes later: the link's reason until then is from
+    an earlier engagement; and on the request's own tick the link has not been asked yet."""
+    params = replace(P, engage_stream_s=1.0)
+    s = MachineState(Mode.ENGAGE, 1.0, stream_since_s=1.0)
+    s, a = transition(s, Inputs(1.5, link_release_reason="pilot_override", **LIVE), params)
+    assert s.mode is Mode.ENGAGE and a.output is Output.HOVER
+    s, a = transition(s, Inputs(2.0, link_release_reason="pilot_override", **LIVE), params)
+    assert s.mode is Mode.ENGAGE and a.request_follow_mode
+
+
+@pytest.mark.parametrize("reason, expected", [("link_lost", Mode.LINK_LOST), ("pilot_override", Mode.PILOT_OVERRIDE)])
+def test_following_reacts_at_once_when_the_link_released(reason, expected):
+    s, a = transition(MachineState(Mode.FOLLOW, 1.0),
+                      Inputs(2.0, follow_mode_active=True, link_release_reason=reason, **LIVE), P)
+    assert s.mode is expected and a.release and a.output is Output.NONE
