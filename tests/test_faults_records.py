@@ -115,3 +115,25 @@ def test_pymavlink_reads_a_tlog_whose_only_record_is_torn(tmp_path):
     path.write_bytes(tlog_bytes[:20])  # timestamp + part of the first packet
     assert list(TlogReader(path)) == []  # ours: nothing complete, no error
     assert _pymavlink_modes(path) == []
+
+
+def test_project_code_reads_tlogs_with_link_tlog_never_with_pymavlinks_readers():
+    """pymavlink's tlog readers fail on a torn first record (the xfail above); the project's
+    code (replay included, once it exists) must read logs with ``link.tlog.TlogReader``, which
+    reads any cut-off log as its complete prefix. This walks every module outside the tests."""
+    import ast
+
+    root = Path(__file__).resolve().parent.parent
+    banned = {"pymavlink.mavutil", "pymavlink.mavmmaplog", "pymavlink.DFReader"}
+    offenders = []
+    for package in ("follow", "link", "sim", "tracker", "scripts", "benchmarks"):
+        for path in sorted((root / package).rglob("*.py")):
+            tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+            for node in ast.walk(tree):
+                names = []
+                if isinstance(node, ast.Import):
+                    names = [a.name for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+                offenders += [f"{path.relative_to(root)}:{node.lineno} {n}" for n in names if n in banned]
+    assert offenders == []
