@@ -327,10 +327,12 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                 return replace(state, healthy_frames=n), Actions(reason="confirmed; waiting for telemetry")
             if params.engage_stream_s <= 0.0:
                 # The link streams first itself (Vehicle.request_follow_mode): ask at once.
-                return _fresh(Mode.ENGAGE, now, stream_since_s=now, requested_s=now), Actions(
+                return _fresh(Mode.ENGAGE, now, stream_since_s=now, requested_s=now,
+                              mode_changes_at_select=state.mode_changes_at_select), Actions(
                     output=Output.HOVER, request_follow_mode=True, reset_controller=True,
                     reason=f"tracker healthy for {n} frames: requesting the follow mode")
-            return _fresh(Mode.ENGAGE, now, stream_since_s=now), Actions(
+            return _fresh(Mode.ENGAGE, now, stream_since_s=now,
+                          mode_changes_at_select=state.mode_changes_at_select), Actions(
                 output=Output.HOVER, reset_controller=True, reason=f"tracker healthy for {n} frames: engaging")
         return replace(state, healthy_frames=n), Actions(reason=f"confirming ({n}/{needed})")
 

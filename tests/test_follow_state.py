@@ -397,3 +397,13 @@ def test_following_reacts_at_once_when_the_link_released(reason, expected):
     s, a = transition(MachineState(Mode.FOLLOW, 1.0),
                       Inputs(2.0, follow_mode_active=True, link_release_reason=reason, **LIVE), P)
     assert s.mode is expected and a.release and a.output is Output.NONE
+
+
+def test_the_reference_count_carries_from_confirm_into_engage():
+    s = _confirming(changes=4)
+    for k in range(P.confirm_frames):
+        s, a = transition(s, Inputs(0.1 + 0.05 * k, external_mode_changes=4, **LIVE), P)
+    assert s.mode is Mode.ENGAGE and s.mode_changes_at_select == 4
+    s, a = transition(s, Inputs(1.0, external_mode_changes=5, **LIVE), P)
+    assert s.mode is Mode.PILOT_OVERRIDE
+
