@@ -49,6 +49,7 @@ from follow.state import (
     Mode,
     Output,
     UserCommand,
+    link_inputs,
     tracking_status,
     transition,
 )
@@ -310,6 +311,17 @@ class FollowApp:
             timings["track"] = 1000.0 * (self._perf() - t0)
         return TrackStage(frame, command, box_sel, result, timings)
 
+    def _link_inputs(self) -> dict[str, object]:
+        """Mode changes by others and the link's own release, for the state machine.
+
+        A stand-in vehicle without the link's counters (a replay, a test double) leaves the
+        state machine's defaults, which turn those two checks off.
+        """
+        if not all(hasattr(self.vehicle, a) for a in
+                   ("mode_changes_by_others", "release_reason", "commanding")):
+            return {}
+        return link_inputs(self.vehicle)
+
     def tick(self, now_s: float) -> StatusRecord:
         """A tick without a new frame (the camera stalled or processing is behind): the state
         machine sees the age of the latest frame — beyond ``frame_timeout_s`` the target counts
@@ -394,7 +406,8 @@ class FollowApp:
         inputs = Inputs(now_s=now_s, command=command, track_confidence=conf, near_prediction=near,
                         telemetry_age_s=tel_age, follow_mode_active=follow_active, airborne=airborne,
                         estimate_valid=est_now.valid or not self.estimator.initialised,
-                        new_frame=new_frame, frame_age_s=frame_age)
+                        new_frame=new_frame, frame_age_s=frame_age,
+                        **self._link_inputs())
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
         self.machine, act = transition(self.machine, inputs, cfg.state)

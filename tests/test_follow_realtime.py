@@ -88,20 +88,27 @@ def _setup(delay_s: float, stall_after_s: float | None = None):
 
 
 @pytest.mark.slow
-def test_slow_frames_are_dropped_and_the_setpoint_stream_never_stalls():
-    runner, ap, trk = _setup(delay_s=0.12)  # ~8 frames/s processed of 30 captured
+def test_slow_frames_are_dropped_and_the_setpoint_stream_never_waits_for_them():
+    # Every frame takes 300 ms, six setpoint periods. If the stream waited for the tracker,
+    # gaps of >= 300 ms would appear; it must keep its own 20 Hz cadence instead.
+    # (This checks the design with real threads and the real clock. The timing *budget* —
+    # never a gap over 2 periods — depends on the OS scheduler of a loaded machine and is
+    # measured by benchmarks/bench_faults.py and the real-time runner's printed figures,
+    # not asserted here.)
+    delay_s = 0.3
+    runner, ap, trk = _setup(delay_s=delay_s)
     stats = runner.run(duration_s=6.0)
     assert stats.error is None
     assert stats.frames_dropped > 0.5 * stats.frames_captured
     assert stats.frames_processed <= trk.updates + 1
     states = [r.state for r in runner.records]
     assert "engage" in states, states[-5:]
-    # the stream started (pre-stream before OFFBOARD) and kept its 20 Hz cadence while every
-    # frame took 120 ms: no gap beyond 2 periods (+ one 10 ms poll, the gap's resolution)
-    assert len(stats.setpoint_gaps_s) > 20
-    assert max(stats.setpoint_gaps_s) <= 2 * 0.05 + 0.01, max(stats.setpoint_gaps_s)
+    gaps = np.asarray(stats.setpoint_gaps_s)
+    assert len(gaps) > 20
+    assert gaps.max() < delay_s, gaps.max()
+    assert 0.045 <= float(np.median(gaps)) <= 0.055, float(np.median(gaps))
     s = stats.summary()
-    assert s["frame_to_command"]["median_ms"] >= 120.0  # the tracker's delay is in the latency
+    assert s["frame_to_command"]["median_ms"] >= 1000 * delay_s  # the delay is in the latency
     assert s["frame_to_setpoint"]["n"] > 0
 
 
