@@ -116,6 +116,29 @@ class KaotParams:
     psr_exclude_cells : int
         Half side of the square around the peak excluded from the sidelobe statistics, cells;
         ≥ 1. Default 5 (our choice; about the label's main lobe plus margin).
+    motion_prior_gain : float
+        Our addition (``tracker.kaot.search``): the search window is centred on
+        pos + gain·v, v the smoothed per-frame displacement, px; 0..1.5. Default 0 (off, as
+        the paper).
+    motion_smoothing : float
+        Weight a of the newest displacement in v ← (1−a)v + a·step; 0 < a ≤ 1. Default 0.5.
+    redetect_psr : float
+        Our addition: when the chosen response's PSR is below this, the filter is also run
+        on 8 windows on a ring around the search centre (``tracker.kaot.search``) and the
+        best is taken if it has a higher peak and a higher PSR; 0 switches it off; 0..50.
+        Default 0 (off, as the paper).
+    redetect_radius : float
+        Ring radius relative to the search window side in image px; 0.1..2. Default 0.5.
+    scale_filter : bool
+        Our addition: estimate the scale with a separate 1-D scale filter
+        (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of
+        the ``n_scales`` search. Default False (as the paper).
+    scale_filter_scales : int
+        Scales of the scale filter's pyramid; odd, 3..65. Default 17.
+    scale_filter_step : float
+        Ratio between neighbouring pyramid scales; 1.001..1.2. Default 1.02 (DSST).
+    scale_filter_learning_rate : float
+        Update rate of the scale filter; 0..1. Default 0.025 (DSST).
     """
 
     features: tuple[str, ...] = ("gray", "fhog", "cn")
@@ -149,6 +172,14 @@ class KaotParams:
     confidence_psr_mid: float = 6.3
     confidence_psr_width: float = 1.5
     psr_exclude_cells: int = 5
+    motion_prior_gain: float = 0.0
+    motion_smoothing: float = 0.5
+    redetect_psr: float = 0.0
+    redetect_radius: float = 0.5
+    scale_filter: bool = False
+    scale_filter_scales: int = 17
+    scale_filter_step: float = 1.02
+    scale_filter_learning_rate: float = 0.025
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "features", tuple(self.features))
@@ -206,6 +237,17 @@ class KaotParams:
         _check_range(self, "confidence_psr_mid", -100.0, 100.0)
         _check_range(self, "confidence_psr_width", 1e-3, 100.0)
         _check_int(self, "psr_exclude_cells", 1, 50)
+        _check_range(self, "motion_prior_gain", 0.0, 1.5)
+        _check_range(self, "motion_smoothing", 1e-3, 1.0)
+        _check_range(self, "redetect_psr", 0.0, 50.0)
+        _check_range(self, "redetect_radius", 0.1, 2.0)
+        if not isinstance(self.scale_filter, bool):
+            raise BadParamError(f"scale_filter must be True or False, got {self.scale_filter!r}")
+        _check_int(self, "scale_filter_scales", 3, 65)
+        if self.scale_filter_scales % 2 == 0:
+            raise BadParamError(f"scale_filter_scales must be odd, got {self.scale_filter_scales}")
+        _check_range(self, "scale_filter_step", 1.001, 1.2)
+        _check_range(self, "scale_filter_learning_rate", 0.0, 1.0)
 
     # ----------------------------------------------------------------------------- presets
     @classmethod

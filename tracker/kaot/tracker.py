@@ -17,7 +17,7 @@ from tracker.base import (
     check_init_box,
 )
 from tracker.kaot.admm import admm_train, rfft2
-from tracker.kaot.detection import detect, peak_to_sidelobe
+from tracker.kaot.detection import Detection, detect, peak_to_sidelobe
 from tracker.kaot.geometry import (
     Geometry,
     context_centres,
@@ -33,6 +33,8 @@ from tracker.kaot.geometry import (
 )
 from tracker.kaot.params import KaotParams
 from tracker.kaot.sampling import extract_patches
+from tracker.kaot.scale_filter import ScaleFilter
+from tracker.kaot.search import predicted_centre, ring_offsets, smoothed_velocity
 
 __all__ = ["KaotTracker", "FeatureFn", "NotInitialisedError", "FeatureError"]
 
@@ -147,8 +149,18 @@ class KaotTracker:
         self._g_f: np.ndarray | None = None
         self._keyfilter: np.ndarray | None = None
         self._context_store: dict[int, np.ndarray] = {}
+        self._velocity = np.zeros(2)
+        self._scale_filter: ScaleFilter | None = None
+        if p.scale_filter:
+            self._scale_filter = ScaleFilter(
+                self._feature_fn, kinds, p.scale_filter_scales, p.scale_filter_step,
+                cell=geom.cell, learning_rate=p.scale_filter_learning_rate,
+            )
         self._initialised = True
-        self._train(self._prepare(frame))
+        img = self._prepare(frame)
+        self._train(img)
+        if self._scale_filter is not None:
+            self._scale_filter.train(img, self._pos, self._target_side_px())
         log.debug(
             "KAOT init: box %s, S=%d F=%d m=%s csf=%.4f gray=%s gamma=%.3g",
             b, geom.window_px, f, geom.support, self._csf, self._gray, self._gamma,
@@ -170,20 +182,30 @@ class KaotTracker:
         img = self._prepare(frame)
         p, geom = self.params, self._geom
         self._k += 1
-        q = round_half_up(self._pos).astype(np.float64)
+        prev_pos = self._pos.copy()
+        q = round_half_up(predicted_centre(self._pos, self._velocity, p.motion_prior_gain))
+        q = q.astype(np.float64)
         sides = round_half_up(geom.window_px * self._csf * self._scales)
         centres = np.repeat(q[None], len(self._scales), axis=0)
         z_f = self._spectra(extract_patches(img, centres, sides, geom.window_px, self._area))
         det = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
+        psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
+        sf = float(self._scales[det.scale_index])
+        if p.redetect_psr > 0.0 and psr < p.redetect_psr and math.isfinite(det.value):
+            q_new, det, psr = self._redetect(img, q, int(sides[det.scale_index]), det, psr)
+            if not np.array_equal(q_new, q):
+                z_f, q = None, q_new  # the detection samples are no longer at q
         shift = np.array(det.shift_cells, dtype=np.float64)
         if math.isfinite(det.value) and np.all(np.isfinite(shift)):
-            sf = float(self._scales[det.scale_index])
             step = shift * geom.cell * self._csf * sf
             if p.integer_positions:  # BACF: whole-pixel translation, MATLAB rounding
                 step = np.sign(step) * np.floor(np.abs(step) + 0.5)
             self._pos = q + step
             self._csf = min(max(self._csf * sf, self._csf_min), self._csf_max)
-            psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
+            if self._scale_filter is not None:
+                rel = self._scale_filter.estimate(img, self._pos, self._target_side_px())
+                self._csf = min(max(self._csf * rel, self._csf_min), self._csf_max)
+            self._velocity = smoothed_velocity(self._velocity, self._pos - prev_pos, p.motion_smoothing)
             self._last_psr = psr
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
         else:  # pragma: no cover - guarded against, not reachable with finite features
@@ -193,7 +215,7 @@ class KaotTracker:
         # The training sample is the detection sample of the same (centre, side) when the
         # rounded position did not move: reuse its spectrum (identical patch, exact shortcut).
         reuse = None
-        if self._reuse_detection_sample and np.array_equal(
+        if self._reuse_detection_sample and z_f is not None and np.array_equal(
             round_half_up(self._pos), q.astype(np.int64)
         ):
             side = round_half_up(geom.window_px * self._csf)
@@ -201,6 +223,8 @@ class KaotTracker:
             if same.size:
                 reuse = z_f[same[0]]
         self._train(img, reuse)
+        if self._scale_filter is not None:
+            self._scale_filter.train(img, self._pos, self._target_side_px())
         return TrackResult(self.box, float(confidence), float(det.value))
 
     # ------------------------------------------------------------------ read-only state
@@ -253,6 +277,29 @@ class KaotTracker:
         return int(sum(a.nbytes for a in arrays if a is not None))
 
     # ------------------------------------------------------------------ internals
+    def _target_side_px(self) -> float:
+        """√(w·h) of the current box, image px (the scale filter's sample side)."""
+        return math.sqrt(self._geom.base_sz[0] * self._geom.base_sz[1]) * self._csf
+
+    def _redetect(self, img, q, side, det, psr):
+        """Run the filter on 8 windows around ``q`` at the chosen side (``tracker.kaot.search``).
+
+        Returns the (centre, detection, PSR) to use: a ring window's when both its refined
+        peak and its PSR beat the original's, else the original.
+        """
+        p, geom = self.params, self._geom
+        ring = q[None] + ring_offsets(p.redetect_radius * side)
+        ring = round_half_up(ring).astype(np.float64)
+        z_f = self._spectra(extract_patches(img, ring, np.full(8, side), geom.window_px, self._area))
+        alt = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
+        alt_psr = peak_to_sidelobe(alt.response, p.psr_exclude_cells)
+        if math.isfinite(alt.value) and alt.value > det.value and alt_psr > psr:
+            log.debug("KAOT frame %d: re-detected at %s (PSR %.2f -> %.2f)", self._k,
+                      ring[alt.scale_index], psr, alt_psr)
+            found = Detection(det.scale_index, alt.shift_cells, alt.value, alt.response)
+            return ring[alt.scale_index], found, alt_psr
+        return q, det, psr
+
     def _prepare(self, frame: np.ndarray) -> np.ndarray:
         """The image the features see: the frame, or its channel 0 for gray sequences."""
         if self._gray:
