@@ -166,3 +166,44 @@ def test_motion_prior_keeps_up_with_an_accelerating_fast_target():
     err_mp, _ = _track(frames, gts, motion_prior_gain=1.0)
     assert err_plain[-1] > 100.0
     assert err_mp.max() < 3.0
+
+
+# ---------------------------------------------------------------------------- update gate
+def test_low_confidence_frames_are_not_learned_with_the_update_gate():
+    from kaot_synth import gray_cells, moving_blob_sequence
+
+    frames, gt = moving_blob_sequence(26, seed=2, occlude=range(18, 26))
+    spectra = {}
+    for gate in (0.0, 0.5):
+        t = tracker.create("kaot_paper", update_min_confidence=gate, feature_fn=gray_cells)
+        t.init(frames[0], Box(*gt[0]))
+        out = []
+        for f in frames[1:]:
+            r = t.update(f)
+            out.append((r.confidence, t.filter_spectrum))
+        spectra[gate] = out
+    # frames 19.. (index 18..) are hidden: confidence < 0.5 there (see the confidence test)
+    hidden = [i for i in range(18, 25) if spectra[0.5][i][0] < 0.5]
+    assert len(hidden) >= 5
+    for i in hidden:
+        np.testing.assert_array_equal(spectra[0.5][i][1], spectra[0.5][hidden[0] - 1][1])
+        assert not np.array_equal(spectra[0.0][i][1], spectra[0.0][i - 1][1])
+    # confident frames learn exactly as without the gate
+    for i in range(0, hidden[0] - 1):
+        np.testing.assert_array_equal(spectra[0.5][i][1], spectra[0.0][i][1])
+
+
+# ---------------------------------------------------------------------------- presets
+def test_the_default_preset_keeps_kaot_terms_on_bacf_geometry_and_paper_stays_available():
+    import dataclasses
+
+    paper, measured = KaotParams.paper(), KaotParams.measured()
+    changed = {
+        f.name for f in dataclasses.fields(KaotParams) if getattr(paper, f.name) != getattr(measured, f.name)
+    }
+    assert changed == {"features", "search_area_scale", "size_rule", "admm_beta", "newton_iterations"}
+    assert measured.context and measured.gamma == 20.0 and not measured.integer_positions
+    assert tracker.create("kaot_paper").params == paper
+    assert tracker.create("kaot").params == measured
+    # the paper preset is still exactly the spec's kaot_hc
+    assert paper.features == ("gray", "fhog", "cn") and paper.search_area_scale == 4.5

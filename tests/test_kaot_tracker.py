@@ -42,11 +42,12 @@ def _run(t, frames, gt):
 
 
 def test_registry_creates_kaot_and_bacf_from_their_presets():
-    assert {"kaot", "bacf"} <= set(tracker.available())
-    k = tracker.create("kaot")
+    assert {"kaot", "kaot_paper", "bacf"} <= set(tracker.available())
+    k = tracker.create("kaot_paper")
     b = tracker.create("bacf")
     assert isinstance(k, KaotTracker) and isinstance(b, KaotTracker)
     assert k.params == KaotParams.paper() and b.params == KaotParams.bacf()
+    assert tracker.create("kaot").params == KaotParams.measured()
     assert b.params.gamma == 0.0 and b.params.context is False
 
 
@@ -70,24 +71,24 @@ def test_bacf_iccv17_preset_tracks_with_fhog_only_and_integer_positions():
 
 
 def test_overrides_apply_to_the_preset_and_unknown_keys_are_named():
-    t = tracker.create("kaot", learning_rate=0.006, n_scales=3)
+    t = tracker.create("kaot_paper", learning_rate=0.006, n_scales=3)
     assert t.params.learning_rate == 0.006 and t.params.n_scales == 3
     assert t.params.context is True
     with pytest.raises(UnknownParamError, match="learnig_rate"):
-        tracker.create("kaot", learnig_rate=0.01)
+        tracker.create("kaot_paper", learnig_rate=0.01)
     with pytest.raises(BadParamError, match="n_scales"):
-        tracker.create("kaot", n_scales=4)
+        tracker.create("kaot_paper", n_scales=4)
     with pytest.raises(BadParamError, match="gamma or as kappa"):
-        tracker.create("kaot", gamma=5.0, kappa=0.1)
+        tracker.create("kaot_paper", gamma=5.0, kappa=0.1)
     with pytest.raises(BadParamError, match="kappa"):
-        tracker.create("kaot", kappa=1.0)
+        tracker.create("kaot_paper", kappa=1.0)
     with pytest.raises(BadParamError, match="feature kind"):
-        tracker.create("kaot", features=("hog",))
+        tracker.create("kaot_paper", features=("hog",))
 
 
 def test_kappa_is_resolved_to_gamma_at_init_and_not_written_back():
     frames, gt = moving_blob_sequence(2)
-    t = tracker.create("kaot", kappa=0.05, feature_fn=gray_cells)
+    t = tracker.create("kaot_paper", kappa=0.05, feature_fn=gray_cells)
     t.init(frames[0], Box(*gt[0]))
     n = t.geometry.n_cells
     assert t.gamma == pytest.approx(0.05 * n / 0.95)
@@ -98,7 +99,7 @@ def test_kappa_is_resolved_to_gamma_at_init_and_not_written_back():
 
 def test_kaot_without_keyfilter_and_context_is_bit_identical_to_bacf():
     frames, gt = moving_blob_sequence(20, seed=3)
-    a = _run(tracker.create("kaot", gamma=0.0, context=False, feature_fn=gray_cells), frames, gt)
+    a = _run(tracker.create("kaot_paper", gamma=0.0, context=False, feature_fn=gray_cells), frames, gt)
     b = _run(tracker.create("bacf", feature_fn=gray_cells), frames, gt)
     assert [r.box for r in a] == [r.box for r in b]
     assert [r.score for r in a] == [r.score for r in b]
@@ -106,7 +107,7 @@ def test_kaot_without_keyfilter_and_context_is_bit_identical_to_bacf():
 
 def test_context_and_keyfilter_change_the_filter_of_kaot_relative_to_bacf():
     frames, gt = moving_blob_sequence(17, seed=4)
-    k = tracker.create("kaot", kappa=0.2, feature_fn=gray_cells)
+    k = tracker.create("kaot_paper", kappa=0.2, feature_fn=gray_cells)
     b = tracker.create("bacf", feature_fn=gray_cells)
     _run(k, frames, gt)
     _run(b, frames, gt)
@@ -118,7 +119,7 @@ def test_context_and_keyfilter_change_the_filter_of_kaot_relative_to_bacf():
 # ----------------------------------------------------------------------------- tracking
 
 
-@pytest.mark.parametrize("preset", ["kaot", "bacf"])
+@pytest.mark.parametrize("preset", ["kaot", "kaot_paper", "bacf"])
 def test_tracks_a_moving_textured_blob_with_small_centre_error(preset):
     extract = _features_or_skip()
     frames, gt = moving_blob_sequence(30, seed=0)
@@ -132,14 +133,14 @@ def test_tracks_a_moving_textured_blob_with_small_centre_error(preset):
 
 def test_tracks_with_the_minimal_gray_feature_too():
     frames, gt = moving_blob_sequence(30, seed=1, velocity_px=(-2.0, 2.5), box=(200.0, 40.0, 36.0, 50.0))
-    results = _run(tracker.create("kaot", feature_fn=gray_cells), frames, gt)
+    results = _run(tracker.create("kaot_paper", feature_fn=gray_cells), frames, gt)
     err = _centre_errors([r.box for r in results], gt[1:])
     assert err.mean() < 2.0 and err.max() < 5.0
 
 
 def test_confidence_drops_while_the_target_is_hidden():
     frames, gt = moving_blob_sequence(26, seed=2, occlude=range(18, 26))
-    results = _run(tracker.create("kaot", feature_fn=gray_cells), frames, gt)
+    results = _run(tracker.create("kaot_paper", feature_fn=gray_cells), frames, gt)
     seen = [r.confidence for r in results[:16]]
     hidden = [r.confidence for r in results[18:]]
     assert min(seen) > 0.6
@@ -167,13 +168,13 @@ def test_gray_looking_colour_video_uses_the_32_channel_stack_and_tracks():
     extract = _features_or_skip()
     frames, gt = moving_blob_sequence(12, seed=6)
     gray3 = [np.repeat(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)[:, :, None], 3, axis=2) for f in frames]
-    t = tracker.create("kaot", feature_fn=extract)
+    t = tracker.create("kaot_paper", feature_fn=extract)
     results = _run(t, gray3, gt)
     assert t.feature_kinds == ("gray", "fhog")
     assert t.filter_spectrum.shape[0] == 32
     assert _centre_errors([r.box for r in results], gt[1:]).max() < 4.0
     # true 2-D gray frames give the same track as their R=G=B copies
-    t2 = tracker.create("kaot", feature_fn=extract)
+    t2 = tracker.create("kaot_paper", feature_fn=extract)
     results2 = _run(t2, [f[:, :, 0].copy() for f in gray3], gt)
     assert [r.box for r in results2] == [r.box for r in results]
 
@@ -186,7 +187,7 @@ def test_colour_video_uses_all_requested_kinds():
         seen.append((patches.shape, tuple(kinds), cell))
         return gray_cells(patches, kinds, cell)
 
-    t = tracker.create("kaot", feature_fn=spy)
+    t = tracker.create("kaot_paper", feature_fn=spy)
     t.init(frames[0], Box(*gt[0]))
     t.update(frames[1])
     assert seen[0][1] == ("gray", "fhog", "cn") and seen[0][2] == 4
@@ -204,9 +205,9 @@ def test_reusing_the_detection_sample_for_training_changes_nothing():
         calls.append(patches.shape[0])
         return gray_cells(patches, kinds, cell)
 
-    a = _run(tracker.create("kaot", feature_fn=counting), frames, gt)
+    a = _run(tracker.create("kaot_paper", feature_fn=counting), frames, gt)
     reused = calls.count(5) - calls.count(1)  # detections without a separate training sample
-    b_tracker = tracker.create("kaot", feature_fn=gray_cells)
+    b_tracker = tracker.create("kaot_paper", feature_fn=gray_cells)
     b_tracker._reuse_detection_sample = False
     b = _run(b_tracker, frames, gt)
     assert reused > 0
@@ -216,7 +217,7 @@ def test_reusing_the_detection_sample_for_training_changes_nothing():
 
 def test_state_stays_small():
     frames, gt = moving_blob_sequence(9)
-    t = tracker.create("kaot", feature_fn=gray_cells)
+    t = tracker.create("kaot_paper", feature_fn=gray_cells)
     _run(t, frames, gt)
     assert 0 < t.state_nbytes() < 50e6
 
@@ -226,12 +227,12 @@ def test_state_stays_small():
 
 def test_update_before_init_is_an_error():
     with pytest.raises(NotInitialisedError):
-        tracker.create("kaot", feature_fn=gray_cells).update(np.zeros((240, 320, 3), np.uint8))
+        tracker.create("kaot_paper", feature_fn=gray_cells).update(np.zeros((240, 320, 3), np.uint8))
 
 
 def test_bad_frames_are_rejected_with_clear_errors():
     frames, gt = moving_blob_sequence(2)
-    t = tracker.create("kaot", feature_fn=gray_cells)
+    t = tracker.create("kaot_paper", feature_fn=gray_cells)
     with pytest.raises(BadFrameError, match="uint8"):
         t.init(frames[0].astype(np.float32), Box(*gt[0]))
     t.init(frames[0], Box(*gt[0]))
@@ -251,7 +252,7 @@ def test_bad_frames_are_rejected_with_clear_errors():
 
 def test_bad_boxes_are_rejected():
     frame = textured_background(240, 320, seed=0)
-    t = tracker.create("kaot", feature_fn=gray_cells)
+    t = tracker.create("kaot_paper", feature_fn=gray_cells)
     for box in [(np.nan, 0, 10, 10), (10, 10, 0, 10), (1000, 1000, 20, 20), (1, 2, 3)]:
         with pytest.raises(BadBoxError):
             t.init(frame, box)
@@ -286,7 +287,7 @@ def test_any_valid_box_gives_finite_estimates(x, y, w, h):
     box = Box(x, y, w, h)
     if box.clipped(320, 240).area <= 0:
         return
-    for name in ("kaot", "bacf_iccv17"):
+    for name in ("kaot", "kaot_paper", "bacf_iccv17"):
         t = tracker.create(name, feature_fn=gray_cells, n_scales=3)
         t.init(frame, box)
         _two_finite_updates(t, frame)
@@ -302,7 +303,7 @@ def _two_finite_updates(t, frame):
 @pytest.mark.parametrize("box", [(150.0, 100.0, 3.0, 3.0), (150.0, 10.0, 2.0, 200.0), (0.0, 120.0, 320.0, 2.0)])
 def test_tiny_and_elongated_boxes_initialise_and_track(box):
     frame = textured_background(240, 320, seed=8)
-    t = tracker.create("kaot", feature_fn=gray_cells)
+    t = tracker.create("kaot_paper", feature_fn=gray_cells)
     t.init(frame, box)
     m_r, m_c = t.geometry.support
     assert 1 <= m_r <= t.geometry.grid and 1 <= m_c <= t.geometry.grid
@@ -315,7 +316,7 @@ def test_tiny_and_elongated_boxes_initialise_and_track(box):
 
 def test_a_target_leaving_the_image_never_yields_nan():
     frames, gt = moving_blob_sequence(25, velocity_px=(12.0, 0.0), box=(200.0, 90.0, 40.0, 60.0))
-    results = _run(tracker.create("kaot", feature_fn=gray_cells), frames, gt)
+    results = _run(tracker.create("kaot_paper", feature_fn=gray_cells), frames, gt)
     assert all(r.box.is_finite() and np.isfinite(r.score) for r in results)
 
 
@@ -327,7 +328,7 @@ def test_context_spread_extracts_one_context_sample_per_frame_before_a_context_f
         sizes.append(patches.shape[0])
         return gray_cells(patches, kinds, cell)
 
-    t = tracker.create("kaot", context_spread=True, feature_fn=counting)
+    t = tracker.create("kaot_paper", context_spread=True, feature_fn=counting)
     t._reuse_detection_sample = False  # one training call per frame, easier to count
     results = _run(t, frames, gt)
     train = sizes[2::2]  # init (9), then per frame: detection (5), training (1 + context)
@@ -339,7 +340,7 @@ def test_context_spread_extracts_one_context_sample_per_frame_before_a_context_f
     assert [per_frame[k] for k in range(24, 32)] == [2] * 8 and per_frame[32] == 1
     err = _centre_errors([r.box for r in results], gt[1:])
     assert err.mean() < 2.0
-    plain = tracker.create("kaot", feature_fn=gray_cells)
+    plain = tracker.create("kaot_paper", feature_fn=gray_cells)
     base = _centre_errors([r.box for r in _run(plain, frames, gt)], gt[1:])
     assert abs(err.mean() - base.mean()) < 0.5
 
@@ -355,7 +356,7 @@ def test_a_faulty_feature_extractor_never_puts_nan_into_the_state():
             out[:, 0, 3, 3] = np.nan
         return out
 
-    t = tracker.create("kaot", feature_fn=flaky)
+    t = tracker.create("kaot_paper", feature_fn=flaky)
     t._reuse_detection_sample = False
     results = _run(t, frames, gt)
     assert results[0].confidence == 0.0  # the frame whose response was NaN
@@ -365,12 +366,12 @@ def test_a_faulty_feature_extractor_never_puts_nan_into_the_state():
     def all_nan(patches, kinds, cell):
         return np.full_like(gray_cells(patches, kinds, cell), np.nan)
 
-    bad = tracker.create("kaot", feature_fn=all_nan)
+    bad = tracker.create("kaot_paper", feature_fn=all_nan)
     with pytest.raises(FeatureError, match="non-finite"):
         bad.init(frames[0], Box(*gt[0]))
 
 
 def test_matlab_rank1_context_solver_runs_in_the_tracker():
     frames, gt = moving_blob_sequence(18, seed=12)
-    results = _run(tracker.create("kaot", context_solver="matlab_rank1", feature_fn=gray_cells), frames, gt)
+    results = _run(tracker.create("kaot_paper", context_solver="matlab_rank1", feature_fn=gray_cells), frames, gt)
     assert _centre_errors([r.box for r in results], gt[1:]).mean() < 2.0

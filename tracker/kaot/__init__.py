@@ -2,7 +2,9 @@
 
 Registered names (``tracker.create``):
 
-* ``"kaot"`` — :meth:`KaotParams.paper` (the spec's ``kaot_hc``: gray+FHOG+CN, γ = 20,
+* ``"kaot"`` — :meth:`KaotParams.measured`, the default: KAOT with the settings chosen by
+  measurement on the development sequences (docs/tracker_accuracy.md);
+* ``"kaot_paper"`` — :meth:`KaotParams.paper` (the spec's ``kaot_hc``: gray+FHOG+CN, γ = 20,
   8 context samples every 16 frames);
 * ``"bacf"`` — :meth:`KaotParams.bacf` (γ = 0, no context; the same code);
 * ``"bacf_iccv17"`` — :meth:`KaotParams.bacf_iccv17` (the original BACF configuration).
@@ -25,13 +27,19 @@ __all__ = [
     "FeatureError",
     "NotInitialisedError",
     "create_kaot",
+    "create_kaot_paper",
     "create_bacf",
     "create_bacf_iccv17",
 ]
 
 
 def create_kaot(feature_fn=None, **overrides) -> KaotTracker:
-    """A KAOT tracker: the ``kaot_hc`` preset with ``overrides`` applied."""
+    """The default KAOT tracker (:meth:`KaotParams.measured`) with ``overrides`` applied."""
+    return KaotTracker(KaotParams.measured().with_overrides(**overrides), feature_fn=feature_fn)
+
+
+def create_kaot_paper(feature_fn=None, **overrides) -> KaotTracker:
+    """KAOT as published: the ``kaot_hc`` preset with ``overrides`` applied."""
     return KaotTracker(KaotParams.paper().with_overrides(**overrides), feature_fn=feature_fn)
 
 
@@ -45,6 +53,7 @@ def create_bacf_iccv17(feature_fn=None, **overrides) -> KaotTracker:
     return KaotTracker(KaotParams.bacf_iccv17().with_overrides(**overrides), feature_fn=feature_fn)
 
 
-register("kaot", create_kaot, "KAOT keyfilter-aware correlation filter (gray+FHOG+CN, context)")
+register("kaot", create_kaot, "KAOT keyfilter-aware correlation filter, settings chosen by measurement")
+register("kaot_paper", create_kaot_paper, "KAOT as published (kaot_hc: gray+FHOG+CN, γ=20, context)")
 register("bacf", create_bacf, "BACF background-aware correlation filter (KAOT code, γ=0, no context)")
 register("bacf_iccv17", create_bacf_iccv17, "BACF as in the ICCV 2017 paper (FHOG only, 50² cells)")

@@ -29,26 +29,35 @@ class KaotParams:
     """Every parameter of the KAOT tracker (hand-crafted feature configuration).
 
     Defaults are the spec's ``kaot_hc`` preset (kaot-spec.md §7.2), i.e. the authors' MATLAB
-    run ([M], ``run_KAOT.m``) with the CNN block removed. Each field says its unit, range and
-    source.
+    run ([M], ``run_KAOT.m``) with the CNN block removed (:meth:`paper`, registered as
+    ``kaot_paper``). The registered default ``kaot`` is :meth:`measured`, which changes the
+    fields marked "*kaot*" below, each chosen by measurement (mean precision at 20 px /
+    success AUC over the ten development sequences, docs/tracker_accuracy.md). Each field
+    says its unit, range and source.
 
     Attributes
     ----------
     features : tuple of str
         Feature kinds stacked per cell, from ``("gray", "fhog", "cn")``. "cn" is dropped
         automatically for grayscale sequences (§3.5). Default gray+FHOG+CN, D = 42 (§3.5, [M]).
+        *kaot*: FHOG only (D = 31). On the BACF geometry, adding gray+CN cost 0.874 → 0.742
+        precision and 0.569 → 0.454 AUC, gray alone 0.873 → 0.811 / 0.560 → 0.517 (two
+        sequences lost; CN did win dtb70_Surfing06, 0.53 → 0.98).
     cell_px : int
         Cell size of every feature, pixels; even, 2..8 (the FHOG border compensation is exact
         only for even cells, §3.3.6). Default 4 ([M]).
     search_area_scale : float
         Side of the square search window relative to √(target area); 1.5..8. Default 4.5 ([M]).
+        *kaot*: 5.0 ([B]); 4.5 instead cost 0.878 → 0.740 precision, 0.575 → 0.467 AUC.
     min_sample_area_px2, max_sample_area_px2 : float
         Bounds on the area of the *resampled* search window, px²; the current scale factor csf
         is chosen so the window falls between them (§2.2.3). Defaults 200², 250² ([M]).
     size_rule : str
         How the window size and scale factor follow from the box: "kaot" (§2.2) or
         "bacf_iccv17" (the original BACF rule: area cap in cells, cell-size reduction for
-        small boxes, floored box; §7.2). Default "kaot".
+        small boxes, floored box; §7.2). Default "kaot". *kaot*: "bacf_iccv17" (50² cells,
+        cell 2 for small targets): 0.878 / 0.575 against 0.863 / 0.568 with the 200²..250² px
+        resampling.
     filter_max_area_cells : float
         Cap on the window area in cells for ``size_rule="bacf_iccv17"``; 100..10⁵. Default
         50² ([B]).
@@ -64,6 +73,8 @@ class KaotParams:
         ADMM iterations per frame (§4.5); ≥ 1. Default 2 ([M]); part of the tracker's definition.
     admm_mu0, admm_beta, admm_mu_max : float
         Penalty schedule μ₀ and μ ← min(βμ, μ_max) (§4.5). Defaults 1, 20, 10000 ([M], D13).
+        *kaot*: β = 10 ([B]); with β = 20 and 5 Newton iterations: 0.874 / 0.557 against
+        0.878 / 0.575.
     admm_lambda : float
         Ridge weight λ on the spatial filter (§4.1); ≥ 0. Default 0.01 (BACF; D3).
     gamma : float
@@ -105,7 +116,7 @@ class KaotParams:
         Ratio between neighbouring scales; 1..1.2. Default 1.01 ([M]).
     newton_iterations : int
         Newton iterations of the sub-cell peak refinement (§6.5); 0..100. Default 5 ([M];
-        BACF uses 50).
+        BACF uses 50). *kaot*: 50 (measured together with β, see ``admm_beta``).
     confidence_psr_mid, confidence_psr_width : float
         Logistic map of the peak-to-sidelobe ratio of the chosen response to the 0..1
         confidence, c = 1/(1+exp(−(PSR − mid)/width)); mid any real, width > 0. Defaults 6.3
@@ -122,13 +133,21 @@ class KaotParams:
         the paper).
     motion_smoothing : float
         Weight a of the newest displacement in v ← (1−a)v + a·step; 0 < a ≤ 1. Default 0.5.
+        On frames with confidence < 0.5 the step counts as zero, so v fades while lost.
     redetect_psr : float
         Our addition: when the chosen response's PSR is below this, the filter is also run
         on 8 windows on a ring around the search centre (``tracker.kaot.search``) and the
-        best is taken if it has a higher peak and a higher PSR; 0 switches it off; 0..50.
+        best is taken if it has a higher peak and its PSR reaches the threshold; 0 switches
+        it off; 0..50.
         Default 0 (off, as the paper).
     redetect_radius : float
         Ring radius relative to the search window side in image px; 0.1..2. Default 0.5.
+    update_min_confidence : float
+        Our addition (a sample-weighting scheme in its simplest form): frames whose
+        confidence is below this are not learned (model, filter, keyfilter and scale filter
+        are kept), so an occluder or the background after a loss does not enter the model;
+        0..1, 0 = learn every frame (the paper). Not applied with ``context_spread``.
+        Default 0.
     scale_filter : bool
         Our addition: estimate the scale with a separate 1-D scale filter
         (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of
@@ -176,6 +195,7 @@ class KaotParams:
     motion_smoothing: float = 0.5
     redetect_psr: float = 0.0
     redetect_radius: float = 0.5
+    update_min_confidence: float = 0.0
     scale_filter: bool = False
     scale_filter_scales: int = 17
     scale_filter_step: float = 1.02
@@ -241,6 +261,7 @@ class KaotParams:
         _check_range(self, "motion_smoothing", 1e-3, 1.0)
         _check_range(self, "redetect_psr", 0.0, 50.0)
         _check_range(self, "redetect_radius", 0.1, 2.0)
+        _check_range(self, "update_min_confidence", 0.0, 1.0)
         if not isinstance(self.scale_filter, bool):
             raise BadParamError(f"scale_filter must be True or False, got {self.scale_filter!r}")
         _check_int(self, "scale_filter_scales", 3, 65)
@@ -254,6 +275,17 @@ class KaotParams:
     def paper(cls) -> KaotParams:
         """``kaot_hc``: KAOT as run by the authors, hand-crafted features only (§7.2)."""
         return cls()
+
+    @classmethod
+    def measured(cls) -> KaotParams:
+        """``kaot``, the default: KAOT with the settings chosen by measurement.
+
+        Every value that differs from :meth:`paper` was chosen on the ten development
+        sequences (precision at 20 px / success AUC, OTB protocol, ``scripts/dev_eval.py``)
+        and checked on simulator sequences it was never tuned on; the figures are in
+        ``docs/tracker_accuracy.md`` and in each field's documentation above.
+        """
+        return cls(**_MEASURED)
 
     @classmethod
     def bacf(cls) -> KaotParams:
@@ -317,6 +349,16 @@ class KaotParams:
             return float(self.gamma)
         k = float(self.kappa)
         return k * float(n_cells) / (1.0 - k)
+
+
+#: The fields of :meth:`KaotParams.measured` that differ from the paper (see the docstrings).
+_MEASURED: dict = {
+    "features": ("fhog",),
+    "search_area_scale": 5.0,
+    "size_rule": "bacf_iccv17",
+    "admm_beta": 10.0,
+    "newton_iterations": 50,
+}
 
 
 def _check_range(p: KaotParams, name: str, lo: float, hi: float) -> None:

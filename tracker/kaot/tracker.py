@@ -205,9 +205,12 @@ class KaotTracker:
             if self._scale_filter is not None:
                 rel = self._scale_filter.estimate(img, self._pos, self._target_side_px())
                 self._csf = min(max(self._csf * rel, self._csf_min), self._csf_max)
-            self._velocity = smoothed_velocity(self._velocity, self._pos - prev_pos, p.motion_smoothing)
             self._last_psr = psr
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
+            # Learn the motion only from confident frames; otherwise let it fade (a lost
+            # target's last motion must not carry the window away).
+            moved = self._pos - prev_pos if confidence >= 0.5 else np.zeros(2)
+            self._velocity = smoothed_velocity(self._velocity, moved, p.motion_smoothing)
         else:  # only with a faulty feature extractor (NaN/inf features): keep the state
             log.warning("KAOT: non-finite response on frame %d; position kept", self._k)
             self._last_psr = 0.0
@@ -222,6 +225,10 @@ class KaotTracker:
             same = np.flatnonzero(sides == side)
             if same.size:
                 reuse = z_f[same[0]]
+        if confidence < p.update_min_confidence and not p.context_spread:
+            # Unreliable frame (occlusion, loss): keep the model instead of learning the
+            # occluder. With context_spread the schedule needs every frame's training.
+            return TrackResult(self.box, float(confidence), float(det.value))
         self._train(img, reuse)
         if self._scale_filter is not None:
             self._scale_filter.train(img, self._pos, self._target_side_px())
@@ -284,8 +291,9 @@ class KaotTracker:
     def _redetect(self, img, q, side, det, psr):
         """Run the filter on 8 windows around ``q`` at the chosen side (``tracker.kaot.search``).
 
-        Returns the (centre, detection, PSR) to use: a ring window's when both its refined
-        peak and its PSR beat the original's, else the original.
+        Returns the (centre, detection, PSR) to use: a ring window's when its refined peak
+        beats the original's and its PSR reaches ``redetect_psr`` (a confident detection
+        where the centre window had none), else the original.
         """
         p, geom = self.params, self._geom
         ring = q[None] + ring_offsets(p.redetect_radius * side)
@@ -293,7 +301,7 @@ class KaotTracker:
         z_f = self._spectra(extract_patches(img, ring, np.full(8, side), geom.window_px, self._area))
         alt = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
         alt_psr = peak_to_sidelobe(alt.response, p.psr_exclude_cells)
-        if math.isfinite(alt.value) and alt.value > det.value and alt_psr > psr:
+        if math.isfinite(alt.value) and alt.value > det.value and alt_psr >= p.redetect_psr:
             log.debug("KAOT frame %d: re-detected at %s (PSR %.2f -> %.2f)", self._k,
                       ring[alt.scale_index], psr, alt_psr)
             found = Detection(det.scale_index, alt.shift_cells, alt.value, alt.response)
