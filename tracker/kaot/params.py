@@ -130,7 +130,7 @@ class KaotParams:
     motion_prior_gain : float
         Our addition (``tracker.kaot.search``): the search window is centred on
         pos + gain·v, v the smoothed per-frame displacement, px; 0..1.5. Default 0 (off, as
-        the paper).
+        the paper; measured: gain 1 cost 0.878 → 0.818 precision on the dev sequences).
     motion_smoothing : float
         Weight a of the newest displacement in v ← (1−a)v + a·step; 0 < a ≤ 1. Default 0.5.
         On frames with confidence < 0.5 the step counts as zero, so v fades while lost.
@@ -138,7 +138,8 @@ class KaotParams:
         Our addition: when the chosen response's PSR is below this, the filter is also run
         on 8 windows on a ring around the search centre (``tracker.kaot.search``) and the
         best is taken if it has a higher peak and its PSR reaches the threshold; 0 switches
-        it off; 0..50.
+        it off; 0..50. Measured: 7 with ``scale_step=1.02`` gave the best dev figures
+        (0.874 / 0.608) but jumped to another person in a simulated occlusion, so it is off.
         Default 0 (off, as the paper).
     redetect_radius : float
         Ring radius relative to the search window side in image px; 0.1..2. Default 0.5.
@@ -147,11 +148,11 @@ class KaotParams:
         confidence is below this are not learned (model, filter, keyfilter and scale filter
         are kept), so an occluder or the background after a loss does not enter the model;
         0..1, 0 = learn every frame (the paper). Not applied with ``context_spread``.
-        Default 0.
+        Default 0 (measured: 0.3 and 0.5 were no better than 0).
     scale_filter : bool
         Our addition: estimate the scale with a separate 1-D scale filter
         (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of
-        the ``n_scales`` search. Default False (as the paper).
+        the ``n_scales`` search. Default False (as the paper; measured: 0.878 → 0.844 precision).
     scale_filter_scales : int
         Scales of the scale filter's pyramid; odd, 3..65. Default 17.
     scale_filter_step : float
