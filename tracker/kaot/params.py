@@ -29,26 +29,35 @@ class KaotParams:
     """Every parameter of the KAOT tracker (hand-crafted feature configuration).
 
     Defaults are the spec's ``kaot_hc`` preset (kaot-spec.md §7.2), i.e. the authors' MATLAB
-    run ([M], ``run_KAOT.m``) with the CNN block removed. Each field says its unit, range and
-    source.
+    run ([M], ``run_KAOT.m``) with the CNN block removed (:meth:`paper`, registered as
+    ``kaot_paper``). The registered default ``kaot`` is :meth:`measured`, which changes the
+    fields marked "*kaot*" below, each chosen by measurement (mean precision at 20 px /
+    success AUC over the ten development sequences, docs/tracker_accuracy.md). Each field
+    says its unit, range and source.
 
     Attributes
     ----------
     features : tuple of str
         Feature kinds stacked per cell, from ``("gray", "fhog", "cn")``. "cn" is dropped
         automatically for grayscale sequences (§3.5). Default gray+FHOG+CN, D = 42 (§3.5, [M]).
+        *kaot*: FHOG only (D = 31). On the BACF geometry, adding gray+CN cost 0.874 → 0.742
+        precision and 0.569 → 0.454 AUC, gray alone 0.873 → 0.811 / 0.560 → 0.517 (two
+        sequences lost; CN did win dtb70_Surfing06, 0.53 → 0.98).
     cell_px : int
         Cell size of every feature, pixels; even, 2..8 (the FHOG border compensation is exact
         only for even cells, §3.3.6). Default 4 ([M]).
     search_area_scale : float
         Side of the square search window relative to √(target area); 1.5..8. Default 4.5 ([M]).
+        *kaot*: 5.0 ([B]); 4.5 instead cost 0.878 → 0.740 precision, 0.575 → 0.467 AUC.
     min_sample_area_px2, max_sample_area_px2 : float
         Bounds on the area of the *resampled* search window, px²; the current scale factor csf
         is chosen so the window falls between them (§2.2.3). Defaults 200², 250² ([M]).
     size_rule : str
         How the window size and scale factor follow from the box: "kaot" (§2.2) or
         "bacf_iccv17" (the original BACF rule: area cap in cells, cell-size reduction for
-        small boxes, floored box; §7.2). Default "kaot".
+        small boxes, floored box; §7.2). Default "kaot". *kaot*: "bacf_iccv17" (50² cells,
+        cell 2 for small targets): 0.878 / 0.575 against 0.863 / 0.568 with the 200²..250² px
+        resampling.
     filter_max_area_cells : float
         Cap on the window area in cells for ``size_rule="bacf_iccv17"``; 100..10⁵. Default
         50² ([B]).
@@ -64,6 +73,8 @@ class KaotParams:
         ADMM iterations per frame (§4.5); ≥ 1. Default 2 ([M]); part of the tracker's definition.
     admm_mu0, admm_beta, admm_mu_max : float
         Penalty schedule μ₀ and μ ← min(βμ, μ_max) (§4.5). Defaults 1, 20, 10000 ([M], D13).
+        *kaot*: β = 10 ([B]); with β = 20 and 5 Newton iterations: 0.874 / 0.557 against
+        0.878 / 0.575.
     admm_lambda : float
         Ridge weight λ on the spatial filter (§4.1); ≥ 0. Default 0.01 (BACF; D3).
     gamma : float
@@ -105,7 +116,7 @@ class KaotParams:
         Ratio between neighbouring scales; 1..1.2. Default 1.01 ([M]).
     newton_iterations : int
         Newton iterations of the sub-cell peak refinement (§6.5); 0..100. Default 5 ([M];
-        BACF uses 50).
+        BACF uses 50). *kaot*: 50 (measured together with β, see ``admm_beta``).
     confidence_psr_mid, confidence_psr_width : float
         Logistic map of the peak-to-sidelobe ratio of the chosen response to the 0..1
         confidence, c = 1/(1+exp(−(PSR − mid)/width)); mid any real, width > 0. Defaults 6.3
@@ -116,6 +127,38 @@ class KaotParams:
     psr_exclude_cells : int
         Half side of the square around the peak excluded from the sidelobe statistics, cells;
         ≥ 1. Default 5 (our choice; about the label's main lobe plus margin).
+    motion_prior_gain : float
+        Our addition (``tracker.kaot.search``): the search window is centred on
+        pos + gain·v, v the smoothed per-frame displacement, px; 0..1.5. Default 0 (off, as
+        the paper; measured: gain 1 cost 0.878 → 0.818 precision on the dev sequences).
+    motion_smoothing : float
+        Weight a of the newest displacement in v ← (1−a)v + a·step; 0 < a ≤ 1. Default 0.5.
+        On frames with confidence < 0.5 the step counts as zero, so v fades while lost.
+    redetect_psr : float
+        Our addition: when the chosen response's PSR is below this, the filter is also run
+        on 8 windows on a ring around the search centre (``tracker.kaot.search``) and the
+        best is taken if it has a higher peak and its PSR reaches the threshold; 0 switches
+        it off; 0..50. Measured: 7 with ``scale_step=1.02`` gave the best dev figures
+        (0.874 / 0.608) but jumped to another person in a simulated occlusion, so it is off.
+        Default 0 (off, as the paper).
+    redetect_radius : float
+        Ring radius relative to the search window side in image px; 0.1..2. Default 0.5.
+    update_min_confidence : float
+        Our addition (a sample-weighting scheme in its simplest form): frames whose
+        confidence is below this are not learned (model, filter, keyfilter and scale filter
+        are kept), so an occluder or the background after a loss does not enter the model;
+        0..1, 0 = learn every frame (the paper). Not applied with ``context_spread``.
+        Default 0 (measured: 0.3 and 0.5 were no better than 0).
+    scale_filter : bool
+        Our addition: estimate the scale with a separate 1-D scale filter
+        (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of
+        the ``n_scales`` search. Default False (as the paper; measured: 0.878 → 0.844 precision).
+    scale_filter_scales : int
+        Scales of the scale filter's pyramid; odd, 3..65. Default 17.
+    scale_filter_step : float
+        Ratio between neighbouring pyramid scales; 1.001..1.2. Default 1.02 (DSST).
+    scale_filter_learning_rate : float
+        Update rate of the scale filter; 0..1. Default 0.025 (DSST).
     """
 
     features: tuple[str, ...] = ("gray", "fhog", "cn")
@@ -149,6 +192,15 @@ class KaotParams:
     confidence_psr_mid: float = 6.3
     confidence_psr_width: float = 1.5
     psr_exclude_cells: int = 5
+    motion_prior_gain: float = 0.0
+    motion_smoothing: float = 0.5
+    redetect_psr: float = 0.0
+    redetect_radius: float = 0.5
+    update_min_confidence: float = 0.0
+    scale_filter: bool = False
+    scale_filter_scales: int = 17
+    scale_filter_step: float = 1.02
+    scale_filter_learning_rate: float = 0.025
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "features", tuple(self.features))
@@ -206,12 +258,35 @@ class KaotParams:
         _check_range(self, "confidence_psr_mid", -100.0, 100.0)
         _check_range(self, "confidence_psr_width", 1e-3, 100.0)
         _check_int(self, "psr_exclude_cells", 1, 50)
+        _check_range(self, "motion_prior_gain", 0.0, 1.5)
+        _check_range(self, "motion_smoothing", 1e-3, 1.0)
+        _check_range(self, "redetect_psr", 0.0, 50.0)
+        _check_range(self, "redetect_radius", 0.1, 2.0)
+        _check_range(self, "update_min_confidence", 0.0, 1.0)
+        if not isinstance(self.scale_filter, bool):
+            raise BadParamError(f"scale_filter must be True or False, got {self.scale_filter!r}")
+        _check_int(self, "scale_filter_scales", 3, 65)
+        if self.scale_filter_scales % 2 == 0:
+            raise BadParamError(f"scale_filter_scales must be odd, got {self.scale_filter_scales}")
+        _check_range(self, "scale_filter_step", 1.001, 1.2)
+        _check_range(self, "scale_filter_learning_rate", 0.0, 1.0)
 
     # ----------------------------------------------------------------------------- presets
     @classmethod
     def paper(cls) -> KaotParams:
         """``kaot_hc``: KAOT as run by the authors, hand-crafted features only (§7.2)."""
         return cls()
+
+    @classmethod
+    def measured(cls) -> KaotParams:
+        """``kaot``, the default: KAOT with the settings chosen by measurement.
+
+        Every value that differs from :meth:`paper` was chosen on the ten development
+        sequences (precision at 20 px / success AUC, OTB protocol, ``scripts/dev_eval.py``)
+        and checked on simulator sequences it was never tuned on; the figures are in
+        ``docs/tracker_accuracy.md`` and in each field's documentation above.
+        """
+        return cls(**_MEASURED)
 
     @classmethod
     def bacf(cls) -> KaotParams:
@@ -275,6 +350,16 @@ class KaotParams:
             return float(self.gamma)
         k = float(self.kappa)
         return k * float(n_cells) / (1.0 - k)
+
+
+#: The fields of :meth:`KaotParams.measured` that differ from the paper (see the docstrings).
+_MEASURED: dict = {
+    "features": ("fhog",),
+    "search_area_scale": 5.0,
+    "size_rule": "bacf_iccv17",
+    "admm_beta": 10.0,
+    "newton_iterations": 50,
+}
 
 
 def _check_range(p: KaotParams, name: str, lo: float, hi: float) -> None:
