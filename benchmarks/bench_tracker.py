@@ -171,12 +171,45 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict 
     return out
 
 
+def run_opencv(name: str, res: str, n_frames: int) -> dict:
+    """The same sequence through one of OpenCV's trackers (the baselines a user could pick)."""
+    shape, size_wh = RESOLUTIONS[res]
+    seq = SyntheticSequence(shape, size_wh)
+    t = tracker.create(name)
+    t0 = time.perf_counter()
+    t.init(seq.frame(0), Box(*seq.box(0)))
+    init_ms = (time.perf_counter() - t0) * 1e3
+    times, cpu, errs = [], [], []
+    for k in range(1, n_frames + 1):
+        frame = seq.frame(k)
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        r = t.update(frame)
+        times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        gx, gy, gw, gh = seq.box(k)
+        errs.append(np.hypot(r.box.cx - (gx + (gw - 1) / 2), r.box.cy - (gy + (gh - 1) / 2)))
+    times, cpu = np.array(times), np.array(cpu)
+    return {
+        "median_ms": float(np.median(times)),
+        "p99_ms": float(np.percentile(times, 99)),
+        "mean_ms": float(times.mean()),
+        "init_ms": init_ms,
+        "mean_err_px": float(np.mean(errs)),
+        "cpu_median_ms": float(np.median(cpu)),
+        "cpu_mean_ms": float(cpu.mean()),
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=96, help="frames tracked after init (≥ 64)")
     ap.add_argument("--presets", nargs="+", default=["kaot", "bacf"])
     ap.add_argument("--res", nargs="+", default=list(RESOLUTIONS), choices=list(RESOLUTIONS))
     ap.add_argument("--stages", action="store_true", help="print a per-stage time breakdown")
+    ap.add_argument("--opencv", nargs="*", default=None, metavar="NAME",
+                    help="OpenCV trackers to time on the same sequence (default: csrt, kcf and mil, "
+                         "those the installed cv2 has; CSRT/KCF need opencv-contrib-python-headless)")
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                     help="parameter override for every preset, e.g. resize_interpolation=linear")
     args = ap.parse_args(argv)
@@ -211,9 +244,11 @@ def main(argv=None) -> int:
         f"{'ctx-med':>8} {'other':>7} {'init':>7} {'state':>7} {'err':>6} "
         f"{'cpu-med':>7} {'cpu-mean':>8} {'cpu-ctx':>7}"
     )
+    kaot_means: dict[tuple[str, str], float] = {}
     for preset in args.presets:
         for res in args.res:
             r = run_one(preset, res, args.frames, args.stages, overrides)
+            kaot_means[(preset, res)] = r["mean_ms"]
             print(
                 f"{preset:7} {res:9} {r['S']}/{r['F']}/{r['D']:<4} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
                 f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {r['ctx_median_ms']:8.2f} "
@@ -223,6 +258,25 @@ def main(argv=None) -> int:
             if args.stages:
                 for name, (ms, calls) in sorted(r["stages"].items(), key=lambda kv: -kv[1][0]):
                     print(f"    {name:34} {ms:7.2f} ms/frame  ({calls} calls)")
+    from tracker.opencv_trackers import has_contrib_trackers
+
+    names = args.opencv
+    if names is None:
+        names = (["csrt", "kcf"] if has_contrib_trackers() else []) + ["mil"]
+    opencv_ms = {}
+    for name in names:
+        for res in args.res:
+            r = run_opencv(name, res, args.frames)
+            opencv_ms[(name, res)] = r["mean_ms"]
+            print(
+                f"{name:7} {res:9} {'-':11} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
+                f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {'':8} {'':7} {r['init_ms']:7.1f} "
+                f"{'':7} {r['mean_err_px']:6.2f} {r['cpu_median_ms']:7.2f} {r['cpu_mean_ms']:8.2f}"
+            )
+    for (name, res), ms in opencv_ms.items():
+        for (preset, res2), kms in kaot_means.items():
+            if res2 == res:
+                print(f"ratio {preset}/{name} at {res} (mean ms, amortised): {kms / ms:.2f}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(
         "times in ms per frame (update = detect + train), wall clock; ctx-med: frames k mod 16 = 0;"
