@@ -19,7 +19,19 @@ Our own 11-colour-name table, made from public-domain data only (the classic van
    weighted equally: ``p(c | x) ∝ (1/N_c) Σ_s y_sc·K_s(x − x_s)`` with ``N_c = Σ_s y_sc``,
    ``K_s`` a Gaussian of bandwidth 12 L*a*b* units (:data:`BANDWIDTH`), evaluated in the log
    domain so that far-away colours still get the nearest class.
-4. **Table**: evaluated at the centre of each 32×32×32 RGB bin (value ``8k + 3.5``), row index
+4. **Softening** (:data:`TEMPERATURE`, ``--temperature``): the posteriors are tempered,
+   ``p_c ∝ d_c^(1/T)`` with T = 2, which keeps every colour's top name and ranking. The plain
+   Parzen posteriors (T = 1) are near one-hot over most of colour space (mean top probability
+   0.70 on the pixels of real tracker samples), much sharper than the classic table (≈ 0.43,
+   kaot-spec.md §3.4); as the tracker normalises no feature, that made the 10 colour-name
+   channels carry 1.6× the per-channel energy of FHOG (34 % of all feature energy) and the
+   filter leaned on colour-name edges. See ``tracker/data/README.md`` for the measurements.
+5. **Colour-noise smoothing** (:data:`BLUR_RGB`, ``--blur-rgb``): the probabilities of the
+   32×32×32 bins are averaged under Gaussian sRGB noise of 8 levels per channel (about the
+   chroma noise of JPEG video), i.e. the table gives the expected names of a pixel whose
+   colour is known to ±8 levels. With T = 2 this brings the mean top probability on real
+   tracker pixels to 0.44, the classic table's softness.
+6. **Table**: evaluated at the centre of each 32×32×32 RGB bin (value ``8k + 3.5``), row index
    ``(R >> 3) + 32·(G >> 3) + 1024·(B >> 3)``; the probabilities ``p`` are centred
    (``p − 1/11``) and written in the Helmert basis (``tracker.features.colornames.cn_basis``),
    giving float32 (32768, 10).
@@ -31,6 +43,7 @@ Usage::
 
     python scripts/make_cn_table.py            # write tracker/data/cn_table.npy, print summary
     python scripts/make_cn_table.py --check    # compare with the shipped table, write nothing
+    python scripts/make_cn_table.py --temperature 1 --blur-rgb 0 --out /tmp/sharp.npy  # variant
 """
 
 from __future__ import annotations
@@ -56,6 +69,12 @@ BANDWIDTH = 12.0
 ACHROMATIC_BANDWIDTH = 10.0
 """Kernel bandwidth of the grey-axis samples (narrower than 12: wider lets white and grey
 swallow pastels such as CSS pink)."""
+
+TEMPERATURE = 2.0
+"""Softening temperature T of the posteriors, ``p_c ∝ d_c^(1/T)`` (1: none)."""
+
+BLUR_RGB = 8.0
+"""Standard deviation (sRGB levels) of the Gaussian smoothing of the table over RGB bins."""
 
 SYNONYMS = {
     "gray": "grey", "silver": "grey",
@@ -169,7 +188,9 @@ def achromatic_labels(lightness: np.ndarray) -> np.ndarray:
     return y
 
 
-def training_set() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def training_set(
+    bandwidth: float = BANDWIDTH, achromatic_bandwidth: float = ACHROMATIC_BANDWIDTH
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All samples: Lab (m, 3), soft labels (m, 11), bandwidth (m,)."""
     rgb, cls, _ = xkcd_samples()
     y_survey = np.eye(len(COLOR_NAMES))[cls]
@@ -177,10 +198,10 @@ def training_set() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     grey_rgb = np.repeat(levels[:, None], 3, axis=1)
     lab = np.concatenate([srgb_to_lab(rgb), srgb_to_lab(grey_rgb)])
     y = np.concatenate([y_survey, achromatic_labels(srgb_to_lab(grey_rgb)[:, 0])])
-    bandwidth = np.concatenate(
-        [np.full(len(rgb), BANDWIDTH), np.full(len(levels), ACHROMATIC_BANDWIDTH)]
+    bw = np.concatenate(
+        [np.full(len(rgb), float(bandwidth)), np.full(len(levels), float(achromatic_bandwidth))]
     )
-    return lab, y, bandwidth
+    return lab, y, bw
 
 
 # --------------------------------------------------------------------------------- classifier
@@ -192,10 +213,14 @@ def class_probabilities(
     y: np.ndarray,
     bandwidth: np.ndarray,
     exclude_self: bool = False,
+    temperature: float = 1.0,
 ) -> np.ndarray:
     """Equal-class-weight Gaussian-kernel posteriors at ``query_lab`` (q, 3) → (q, 11).
 
     ``exclude_self`` (query = training set) drops each sample's own kernel (leave-one-out).
+    ``temperature`` T softens the posteriors: ``p_c ∝ d_c^(1/T)`` with ``d_c`` the class
+    densities (T = 1: the plain classifier; T → ∞: uniform). It keeps each colour's ranking
+    of the names, so the top name of every colour is unchanged.
     """
     weight = y / y.sum(axis=0)  # (m, 11): each class sums to 1
     log_norm = -3.0 * np.log(bandwidth)  # Gaussian normalisation in 3-d (constants cancel)
@@ -214,7 +239,7 @@ def class_probabilities(
         with np.errstate(divide="ignore"):
             logd = np.log(dens)
         logd -= logd.max(axis=1, keepdims=True)
-        p = np.exp(logd)
+        p = np.exp(logd / temperature)
         out[start : start + len(q)] = p / p.sum(axis=1, keepdims=True)
     return out
 
@@ -234,10 +259,32 @@ def helmert_basis() -> np.ndarray:
     return np.asarray(cn_basis())
 
 
-def build_table() -> tuple[np.ndarray, np.ndarray]:
+def rgb_blur(probs: np.ndarray, sigma_rgb: float) -> np.ndarray:
+    """Expected probabilities under Gaussian sRGB noise of ``sigma_rgb`` levels per channel.
+
+    ``probs`` (32768, 11) per bin is treated as a 32×32×32 volume and smoothed with a Gaussian
+    of ``sigma_rgb / 8`` bins along R, G and B (edges replicated); rows still sum to 1.
+    """
+    if sigma_rgb <= 0:
+        return probs
+    from scipy.ndimage import gaussian_filter
+
+    vol = probs.reshape(32, 32, 32, -1)  # axes (b, g, r, name): row = r + 32 g + 1024 b
+    out = gaussian_filter(vol, sigma=(sigma_rgb / 8.0,) * 3 + (0.0,), mode="nearest")
+    out = out.reshape(probs.shape)
+    return out / out.sum(axis=1, keepdims=True)
+
+
+def build_table(
+    bandwidth: float = BANDWIDTH,
+    achromatic_bandwidth: float = ACHROMATIC_BANDWIDTH,
+    temperature: float = TEMPERATURE,
+    blur_rgb: float = BLUR_RGB,
+) -> tuple[np.ndarray, np.ndarray]:
     """Return (table float32 (32768, 10), probabilities float64 (32768, 11))."""
-    lab, y, bandwidth = training_set()
-    probs = class_probabilities(srgb_to_lab(bin_centres_rgb()), lab, y, bandwidth)
+    lab, y, bw = training_set(bandwidth, achromatic_bandwidth)
+    probs = class_probabilities(srgb_to_lab(bin_centres_rgb()), lab, y, bw, temperature=temperature)
+    probs = rgb_blur(probs, blur_rgb)
     table = ((probs - 1.0 / len(COLOR_NAMES)) @ helmert_basis()).astype(np.float32)
     return np.ascontiguousarray(table), probs
 
@@ -245,19 +292,21 @@ def build_table() -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------------- summary
 
 
-def css_agreement() -> tuple[int, int, list[str]]:
-    """Held-out check on the CSS4/X11 colour names in matplotlib that contain a basic term."""
+def css_agreement(probs: np.ndarray) -> tuple[int, int, list[str]]:
+    """Held-out check on the CSS4/X11 colour names in matplotlib that contain a basic term.
+
+    Each CSS colour is looked up in the table's probabilities ``probs`` (32768, 11) at its bin.
+    """
     from matplotlib import _color_data
 
-    lab, y, bandwidth = training_set()
     hits, total, misses = 0, 0, []
     for name, hexv in sorted(_color_data.CSS4_COLORS.items()):
         term = basic_term(name)
         if term is None:
             continue
         h = hexv.lstrip("#")
-        rgb = np.array([[int(h[k : k + 2], 16) for k in (0, 2, 4)]], dtype=np.float64)
-        p = class_probabilities(srgb_to_lab(rgb), lab, y, bandwidth)[0]
+        q = np.array([int(h[k : k + 2], 16) for k in (0, 2, 4)]) >> 3
+        p = probs[int(q[0] + 32 * q[1] + 1024 * q[2])]
         total += 1
         if COLOR_NAMES[int(np.argmax(p))] == term:
             hits += 1
@@ -266,18 +315,23 @@ def css_agreement() -> tuple[int, int, list[str]]:
     return hits, total, misses
 
 
-def summary(table: np.ndarray, probs: np.ndarray) -> str:
-    lab, y, bandwidth = training_set()
+def summary(
+    table: np.ndarray,
+    probs: np.ndarray,
+    bandwidth: float = BANDWIDTH,
+    achromatic_bandwidth: float = ACHROMATIC_BANDWIDTH,
+) -> str:
+    lab, y, bw = training_set(bandwidth, achromatic_bandwidth)
     rgb, cls, _ = xkcd_samples()
     lines = [f"training: {len(rgb)} XKCD colours + 256 grey-axis samples"]
     counts = np.bincount(cls, minlength=11)
     lines.append(
         "  per class: " + ", ".join(f"{n} {c}" for n, c in zip(COLOR_NAMES, counts, strict=True))
     )
-    loo = class_probabilities(lab[: len(rgb)], lab, y, bandwidth, exclude_self=True)
+    loo = class_probabilities(lab[: len(rgb)], lab, y, bw, exclude_self=True)
     loo_acc = np.mean(np.argmax(loo, axis=1) == cls)
     lines.append(f"leave-one-out top-name accuracy on the XKCD colours: {100 * loo_acc:.1f} %")
-    hits, total, misses = css_agreement()
+    hits, total, misses = css_agreement(probs)
     lines.append(f"held-out CSS4 names with a basic term: {hits}/{total} top-name agreement")
     lines.append("  misses: " + (", ".join(misses) if misses else "none"))
     top = np.argmax(probs, axis=1)
@@ -317,9 +371,35 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--check", action="store_true", help="compare with the shipped table")
     parser.add_argument("--out", type=pathlib.Path, default=OUT, help="output .npy path")
+    parser.add_argument(
+        "--bandwidth",
+        type=float,
+        default=BANDWIDTH,
+        help="kernel bandwidth of the survey colours, L*a*b* units",
+    )
+    parser.add_argument(
+        "--achromatic-bandwidth",
+        type=float,
+        default=ACHROMATIC_BANDWIDTH,
+        help="kernel bandwidth of the grey-axis samples, L*a*b* units",
+    )
+    parser.add_argument(
+        "--temperature",
+        type=float,
+        default=TEMPERATURE,
+        help="softening temperature T of the posteriors (1: none)",
+    )
+    parser.add_argument(
+        "--blur-rgb",
+        type=float,
+        default=BLUR_RGB,
+        help="Gaussian smoothing of the table over RGB bins, sRGB levels (0: none)",
+    )
     args = parser.parse_args(argv)
-    table, probs = build_table()
-    print(summary(table, probs))
+    table, probs = build_table(
+        args.bandwidth, args.achromatic_bandwidth, args.temperature, args.blur_rgb
+    )
+    print(summary(table, probs, args.bandwidth, args.achromatic_bandwidth))
     if args.check:
         shipped = np.load(args.out, allow_pickle=False)
         diff = float(np.max(np.abs(shipped.astype(np.float64) - table)))

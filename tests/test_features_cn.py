@@ -139,8 +139,20 @@ def test_gray_patches_and_bad_input_are_refused():
 
 
 def test_table_is_reproduced_by_the_script():
-    table, _ = _load_script().build_table()
+    script = _load_script()
+    assert (script.TEMPERATURE, script.BLUR_RGB) == (2.0, 8.0)  # the shipped parameters
+    table, _ = script.build_table()
     assert np.max(np.abs(table.astype(np.float64) - cn_table())) <= 1e-6
+
+
+def test_shipped_table_is_soft_like_the_classic_one():
+    # A near one-hot table (mean top probability 0.73 over the bins, 0.79 on the grey axis)
+    # made the colour names dominate the feature energy and hurt tracking (tracker/data/README).
+    p = cn_table().astype(np.float64) @ cn_basis().T + 1 / 11
+    assert p.max(axis=1).mean() < 0.6
+    grey_axis = np.arange(32) * (1 + 32 + 1024)
+    assert p[grey_axis].max(axis=1).mean() < 0.6
+    assert np.linalg.norm(cn_table(), axis=1).max() < 0.93
 
 
 def test_script_uses_the_same_basis_and_names_as_the_package():
@@ -156,3 +168,29 @@ def test_numba_and_numpy_colour_names_agree(shape):
     a = cn_cells(patches, backend="numpy")
     b = cn_cells(patches, backend="numba")
     assert np.max(np.abs(a - b)) <= 1e-6
+
+
+def test_temperature_softens_the_names_but_keeps_each_colours_top_name():
+    script = _load_script()
+    lab, y, bw = script.training_set()
+    rng = np.random.default_rng(11)
+    query = script.srgb_to_lab(rng.uniform(0, 255, (200, 3)))
+    sharp = script.class_probabilities(query, lab, y, bw, temperature=1.0)
+    soft = script.class_probabilities(query, lab, y, bw, temperature=2.5)
+    np.testing.assert_allclose(soft.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_array_equal(np.argmax(soft, axis=1), np.argmax(sharp, axis=1))
+    assert np.all(soft.max(axis=1) <= sharp.max(axis=1) + 1e-12)
+    assert soft.max(axis=1).mean() < sharp.max(axis=1).mean() - 0.05
+
+
+def test_rgb_smoothing_keeps_probability_rows_and_spreads_a_single_bin():
+    script = _load_script()
+    probs = np.full((32768, 11), 1e-9)
+    probs[:, 3] = 1.0
+    probs[5 + 32 * 6 + 1024 * 7] = np.eye(11)[8]  # one red bin in a grey volume
+    probs /= probs.sum(axis=1, keepdims=True)
+    out = script.rgb_blur(probs, 8.0)
+    np.testing.assert_allclose(out.sum(axis=1), 1.0, atol=1e-12)
+    assert out[5 + 32 * 6 + 1024 * 7, 8] < 0.5  # the spike is spread …
+    assert out[6 + 32 * 6 + 1024 * 7, 8] > 0.01  # … onto its neighbours
+    np.testing.assert_array_equal(script.rgb_blur(probs, 0.0), probs)
