@@ -82,3 +82,14 @@ def test_no_scored_frames_gives_nan_not_zero():
     gt = np.full((3, 4), np.nan)
     s = m.summarize(np.zeros((3, 4)), gt)
     assert np.isnan(s["precision20"]) and np.isnan(s["auc"]) and s["scored_frames"] == 0
+
+
+def test_roc_auc_hand_computed_with_ties():
+    # positives 0.9, 0.5; negatives 0.5, 0.1: pairs (0.9>0.5)=1, (0.9>0.1)=1, (0.5=0.5)=0.5,
+    # (0.5>0.1)=1 → 3.5 / 4.
+    assert m.roc_auc([0.9, 0.5, 0.5, 0.1], [True, True, False, False]) == pytest.approx(0.875)
+    assert m.roc_auc([0.1, 0.2, 0.8, 0.9], [False, False, True, True]) == 1.0
+    assert m.roc_auc([0.9, 0.8, 0.2, 0.1], [False, False, True, True]) == 0.0
+    assert np.isnan(m.roc_auc([0.3, 0.4], [True, True]))
+    with pytest.raises(ValueError, match="finite"):
+        m.roc_auc([np.nan, 0.4], [True, False])

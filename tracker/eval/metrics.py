@@ -23,6 +23,7 @@ __all__ = [
     "success_auc",
     "normalized_precision",
     "summarize",
+    "roc_auc",
 ]
 
 #: Centre-error thresholds of the precision plot: 0, 1, ..., 50 px.
@@ -141,3 +142,36 @@ def summarize(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
         "frames": int(len(np.asarray(gt))),
         "scored_frames": int(err.size),
     }
+
+
+def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for telling ``positive`` frames from the rest.
+
+    The probability that a random positive frame scores higher than a random negative one,
+    ties counting one half (the Mann–Whitney U statistic divided by n_pos·n_neg). For a
+    tracker's confidence, ``positive`` is "tracked" (e.g. centre error ≤ 20 px): 1.0 means a
+    threshold separates tracked from lost frames perfectly, 0.5 means the confidence says
+    nothing. NaN when either class is empty.
+    """
+    s = np.asarray(scores, dtype=np.float64).ravel()
+    y = np.asarray(positive, dtype=bool).ravel()
+    if s.shape != y.shape:
+        raise ValueError(f"scores has {s.size} values but positive has {y.size}")
+    if not np.all(np.isfinite(s)):
+        raise ValueError("scores must be finite")
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    # Average ranks (1-based) so that ties count one half.
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(s.size, dtype=np.float64)
+    sorted_s = s[order]
+    i = 0
+    while i < s.size:
+        j = i
+        while j + 1 < s.size and sorted_s[j + 1] == sorted_s[i]:
+            j += 1
+        ranks[order[i : j + 1]] = (i + j) / 2.0 + 1.0
+        i = j + 1
+    u = ranks[y].sum() - n_pos * (n_pos + 1) / 2.0
+    return float(u / (n_pos * n_neg))
