@@ -314,7 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-gimbal", action="store_true",
                    help="autopilot without a gimbal: the camera simulates it from the "
                         "application's commands (the application then gets no gimbal attitude)")
-    p.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    p.add_argument("--json", default=None,
+                   help="also write the rows (with both summaries) to this JSON file")
     args = p.parse_args(argv)
     for s in args.speedup:
         if not (math.isfinite(s) and 0.1 <= s <= 50):
@@ -341,8 +342,7 @@ def main(argv: list[str] | None = None) -> int:
                           file=sys.stderr)
                     failed.append((personality, s, str(exc)))
     if args.json:
-        slim = [{k: v for k, v in r.items() if k not in ("camera", "follow")} for r in rows]
-        pathlib.Path(args.json).write_text(json.dumps(slim, indent=2) + "\n", encoding="utf-8")
+        pathlib.Path(args.json).write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
     print(format_table(rows))
     for personality, s, why in failed:
         print(f"FAILED {personality} {s:g}x: {why}")

@@ -26,12 +26,16 @@ def _truth(folder: pathlib.Path) -> list[dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("personality,speedup", [("px4", 2.0), ("ardupilot", 2.0)])
+@pytest.mark.parametrize("personality,speedup,app_clock", [
+    ("px4", 1.0, "wall"),             # follow run exactly as a user runs it
+    ("ardupilot", 2.0, "autopilot"),  # SITL at 2x, follow run's clock scaled to match
+])
 def test_follow_run_follows_the_walking_person_through_an_external_autopilot(
-        personality, speedup, tmp_path):
-    duration_s = 12.0
+        personality, speedup, app_clock, tmp_path):
+    duration_s = 10.0
     out = tmp_path / "demo"
     cmd = [sys.executable, str(SCRIPT), "--personality", personality, "--speedup", f"{speedup:g}",
+           "--app-clock", app_clock,
            "--duration-s", f"{duration_s:g}", "--size", "320x240", "--ground-m-per-px", "0.1",
            "--startup-timeout-s", "40", "--out", str(out), "--json", str(tmp_path / "rows.json")]
     res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=150)
@@ -47,7 +51,8 @@ def test_follow_run_follows_the_walking_person_through_an_external_autopilot(
     assert row["follow_final_state"] == "follow"
     assert row["follow"]["realtime"]["frames_processed"] > 20
     gimbal = row["camera"]["gimbal_sources"]
-    assert ("GIMBAL_DEVICE_ATTITUDE_STATUS" in gimbal) if personality == "px4" else ("simulated" in gimbal)
+    assert list(gimbal) == ["GIMBAL_DEVICE_ATTITUDE_STATUS"]  # the autopilot's gimbal, reported
+    assert row["app_clock"] == app_clock
 
     # the loop followed: target in view, at the set distance, within the limits …
     assert row["sim_time_s"] == pytest.approx(duration_s, abs=0.5)
