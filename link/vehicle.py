@@ -34,7 +34,10 @@ Pilot override
     ground station, a failsafe), or a disarm, puts the link in :attr:`FollowState.RELEASED`:
     setpoints and gimbal commands stop at once, pending follow-mode commands are cancelled,
     gimbal control is handed back, and the link never requests the follow mode again by itself
-    (§1.9, §9.4). Losing the vehicle's heartbeat (or its ATTITUDE stream) releases the same way.
+    (§1.9, §9.4). Losing the vehicle (no message at all from its autopilot for
+    ``link_timeout_s``; any valid message is proof of life) or its ATTITUDE stream releases the
+    same way. Heartbeats are taken in the order they were *sent* (MAVLink sequence number): a
+    delayed or reordered one older than the newest is ignored, never read as a mode change.
 Telemetry
     :class:`~link.telemetry.Telemetry`, filled only from the vehicle's own system; messages from
     other systems are ignored (except commands addressed to our camera).
@@ -56,7 +59,7 @@ from typing import Any
 
 from link.camera import CameraComponent, CameraConfig
 from link.commands import CommandSender, PendingCommand
-from link.errors import BadSetpointError, NotConnectedError, NotReadyError
+from link.errors import BadSetpointError, LinkConfigError, NotConnectedError, NotReadyError
 from link.gimbal import GimbalController, GimbalControlState
 from link.mavlink import (
     AUTOPILOT_COMPONENT_ID,
@@ -122,6 +125,14 @@ _GIMBAL_MESSAGES = frozenset(
 _PROVISIONAL_SYSTEM_ID = 1
 
 _COMMANDS = frozenset({dialect.MAVLINK_MSG_ID_COMMAND_LONG, dialect.MAVLINK_MSG_ID_COMMAND_INT})
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -213,7 +224,17 @@ class LinkConfig:
     heartbeat_interval_s : float
         Our HEARTBEAT period (1 s).
     link_timeout_s : float
-        No vehicle heartbeat for this long = link lost (MAVSDK: 3 s).
+        No message at all from the vehicle's autopilot component for this long = link lost.
+        The 3 s of MAVSDK's heartbeat timeout (``mavlink-reference.md`` §5.3), but any valid
+        message from the autopilot (ATTITUDE, positions, ACKs as well as HEARTBEAT) proves the
+        link alive: with heartbeats alone, three 1 Hz heartbeats lost in a row (at 20 % loss
+        about once in two minutes) released a link that was working.
+    sequence_window_s : float
+        MAVLink sequence numbers (8 bit, per sender) of autopilot messages that arrive within
+        this of each other are unwrapped into one count, so that a HEARTBEAT older than the
+        newest one seen (delayed or reordered on the way) is recognised and not acted on.
+        Assumes fewer than 128 messages sent per window (0.25 s: < 512 msg/s); after a longer
+        silence the count restarts and the next heartbeat is taken as new. 0.01..1 s.
     telemetry_timeout_s : float
         While commanding, no ATTITUDE for this long (once it has been streaming) = stale state:
         stop commanding (§9.3: 0.5–1 s).
@@ -247,6 +268,7 @@ class LinkConfig:
     command_retries: int = 3
     heartbeat_interval_s: float = 1.0
     link_timeout_s: float = 3.0
+    sequence_window_s: float = 0.25
     telemetry_timeout_s: float = 1.0
     max_horizontal_speed_mps: float = 10.0
     max_vertical_speed_mps: float = 3.0
@@ -263,16 +285,25 @@ class LinkConfig:
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, expected: str) -> None:
             if not ok:
-                raise ValueError(
+                raise LinkConfigError(
                     f"LinkConfig.{name} must be {expected}, got {getattr(self, name)!r}"
                 )
 
-        check("system_id", self.system_id is None or 1 <= self.system_id <= 255, "None or 1..255")
-        check("component_id", 1 <= self.component_id <= 255, "1..255")
-        check("autopilot_component_id", 1 <= self.autopilot_component_id <= 255, "1..255")
-        check("setpoint_rate_hz", 2.0 <= self.setpoint_rate_hz <= 100.0, "2..100 Hz")
-        check("command_stale_s", 0.05 <= self.command_stale_s <= 2.0, "0.05..2 s")
-        check("px4_prestream_s", 1.0 < self.px4_prestream_s <= 10.0, "> 1 s and ≤ 10 s")
+        def integer(name: str, lo: int, hi: int, optional: bool = False) -> None:
+            v = getattr(self, name)
+            ok = (optional and v is None) or (_is_int(v) and lo <= v <= hi)
+            check(name, ok, ("None or " if optional else "") + f"an integer {lo}..{hi}")
+
+        def number(name: str, ok_range: Callable[[float], bool], expected: str) -> None:
+            v = getattr(self, name)
+            check(name, _is_number(v) and math.isfinite(v) and ok_range(v), expected)
+
+        integer("system_id", 1, 255, optional=True)
+        integer("component_id", 1, 255)
+        integer("autopilot_component_id", 1, 255)
+        number("setpoint_rate_hz", lambda v: 2.0 <= v <= 100.0, "a number 2..100 Hz")
+        number("command_stale_s", lambda v: 0.05 <= v <= 2.0, "a number 0.05..2 s")
+        number("px4_prestream_s", lambda v: 1.0 < v <= 10.0, "a number > 1 s and ≤ 10 s")
         for name in (
             "mode_confirm_timeout_s",
             "ack_timeout_s",
@@ -285,33 +316,88 @@ class LinkConfig:
             "gimbal_rate_hz",
             "legacy_mount_rate_hz",
         ):
-            value = getattr(self, name)
-            check(
-                name, isinstance(value, (int, float)) and math.isfinite(value) and value > 0, "> 0"
-            )
-        check("command_retries", 0 <= self.command_retries <= 10, "0..10")
-        check("history_len", self.history_len >= 2, "≥ 2")
-        check("gimbal_device_id", 0 <= self.gimbal_device_id <= 255, "0..255")
-        for msg_id, rate in self.stream_rates_hz:
-            if msg_id not in dialect.mavlink_map or not (math.isfinite(rate) and rate >= 0):
-                raise ValueError(f"LinkConfig.stream_rates_hz: bad entry ({msg_id}, {rate})")
+            number(name, lambda v: v > 0, "a finite number > 0")
+        number("sequence_window_s", lambda v: 0.01 <= v <= 1.0, "a number 0.01..1 s")
+        integer("command_retries", 0, 10)
+        integer("history_len", 2, 1_000_000)
+        integer("gimbal_device_id", 0, 255)
+        check("request_streams", isinstance(self.request_streams, bool), "true or false")
+        rates = self.stream_rates_hz
+        check("stream_rates_hz", isinstance(rates, tuple), "a tuple of (message id, Hz) pairs")
+        for entry in rates:
+            ok = isinstance(entry, tuple) and len(entry) == 2
+            msg_id, rate = entry if ok else (None, None)
+            if not (
+                ok
+                and _is_int(msg_id)
+                and msg_id in dialect.mavlink_map
+                and _is_number(rate)
+                and math.isfinite(rate)
+                and 0 <= rate <= 1000
+            ):
+                raise LinkConfigError(
+                    f"LinkConfig.stream_rates_hz: bad entry {entry!r} (want (message id in the "
+                    "dialect, 0..1000 Hz))"
+                )
+        check(
+            "camera",
+            self.camera is None or isinstance(self.camera, CameraConfig),
+            "a CameraConfig or None",
+        )
+        check(
+            "signing",
+            self.signing is None or isinstance(self.signing, SigningConfig),
+            "a SigningConfig or None",
+        )
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> LinkConfig:
-        """Build from a TOML table; an unknown key is an error that names it."""
+        """Build from a TOML table (``[link]``).
+
+        ``camera`` is a table of :class:`~link.camera.CameraConfig` settings, or ``false`` for
+        no camera component; ``stream_rates_hz`` a list of ``[message id, Hz]`` pairs.
+        ``signing`` cannot come from a table (it needs the key and the wall-clock time): build a
+        :class:`SigningConfig` (e.g. :meth:`SigningConfig.from_file`) and pass it in code.
+
+        Raises
+        ------
+        LinkConfigError
+            (a ``ValueError``) An unknown key, a wrongly typed value or one outside its range;
+            the message names the key.
+        """
+        if not isinstance(values, Mapping):
+            raise LinkConfigError(f"link settings must be a table, got {values!r}")
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
+        unknown = sorted(str(k) for k in set(values) - known)
         if unknown:
-            raise ValueError(
+            raise LinkConfigError(
                 f"unknown link setting(s): {', '.join(unknown)}; known: {sorted(known)}"
             )
         kwargs = dict(values)
-        if isinstance(kwargs.get("camera"), Mapping):
-            kwargs["camera"] = CameraConfig(**kwargs["camera"])
-        if "stream_rates_hz" in kwargs:
-            kwargs["stream_rates_hz"] = tuple(
-                (int(k), float(v)) for k, v in kwargs["stream_rates_hz"]
+        if "camera" in kwargs:
+            camera = kwargs["camera"]
+            if camera is False or camera is None:
+                kwargs["camera"] = None
+            elif not isinstance(camera, CameraConfig):
+                kwargs["camera"] = CameraConfig.from_mapping(camera)
+        if "signing" in kwargs and not (
+            kwargs["signing"] is None or isinstance(kwargs["signing"], SigningConfig)
+        ):
+            raise LinkConfigError(
+                "signing cannot be given as a settings table (it needs the 32-byte key and the "
+                "wall-clock time); pass SigningConfig.from_file(KEY_FILE, time.time()) in code, "
+                f"got {kwargs['signing']!r:.40}"
             )
+        if "stream_rates_hz" in kwargs:
+            rates = kwargs["stream_rates_hz"]
+            if isinstance(rates, (list, tuple)) and all(
+                isinstance(e, (list, tuple)) for e in rates
+            ):
+                kwargs["stream_rates_hz"] = tuple(tuple(e) for e in rates)
+            else:
+                raise LinkConfigError(
+                    f"stream_rates_hz must be a list of [message id, Hz] pairs, got {rates!r}"
+                )
         return cls(**kwargs)
 
 
@@ -354,6 +440,9 @@ class LinkStats:
         Heartbeats that are not the vehicle's (ground stations, cameras, other autopilots).
     commands_to_companion : int
         Commands addressed to our component (all answered UNSUPPORTED).
+    stale_heartbeats : int
+        Vehicle heartbeats that arrived after a newer one (by sequence number: delayed,
+        reordered or duplicated on the way); ignored for mode and arming decisions.
     """
 
     parser: ParserStats
@@ -362,10 +451,50 @@ class LinkStats:
     ignored_other_system: int = 0
     ignored_heartbeats: int = 0
     commands_to_companion: int = 0
+    stale_heartbeats: int = 0
 
     @property
     def signature_rejected(self) -> int:
         return self.parser.signature_rejected
+
+
+class _SequenceTracker:
+    """Unwrapped MAVLink sequence numbers of one sender, to tell a late heartbeat from a new one.
+
+    The 8-bit ``seq`` counts every message a component sends (one counter for all message
+    types), modulo 256 [devguide serialization.md]. Between two messages that arrive less
+    than ``window_s`` apart the step is taken as the signed difference in −128..127, so a
+    message with a negative step is older than the newest one seen. After a silence longer
+    than ``window_s`` (more than 128 messages may have gone by unseen, or the sender rebooted)
+    the count restarts.
+    """
+
+    def __init__(self, window_s: float) -> None:
+        self._window_s = window_s
+        self._newest: int | None = None  # unwrapped position of the newest message seen
+        self._last_rx_s = -math.inf
+        self._last_heartbeat: int | None = None
+
+    def observe(self, seq: int, now_s: float) -> int:
+        """Record a message's ``seq`` arriving at ``now_s``; its unwrapped position."""
+        if self._newest is None or now_s - self._last_rx_s > self._window_s:
+            self._newest = int(seq)
+            self._last_heartbeat = None
+            position = self._newest
+        else:
+            step = (int(seq) - self._newest + 128) % 256 - 128
+            position = self._newest + step
+            self._newest = max(self._newest, position)
+        self._last_rx_s = now_s
+        return position
+
+    def heartbeat_is_new(self, seq: int, now_s: float) -> bool:
+        """Observe a heartbeat; False when it is not newer than the last heartbeat taken."""
+        position = self.observe(seq, now_s)
+        if self._last_heartbeat is not None and position <= self._last_heartbeat:
+            return False
+        self._last_heartbeat = position
+        return True
 
 
 class VehicleProtocol:
@@ -408,6 +537,10 @@ class VehicleProtocol:
         # follow state
         self.follow_state = FollowState.IDLE
         self.release_reason = ReleaseReason.NONE
+        #: Mode changes the application did not ask for (pilot, ground station, failsafe),
+        #: counted whether or not the link was commanding; the follow-mode change that the
+        #: link's own engagement produces is not one of them.
+        self.mode_changes_by_others = 0
         self.release_detail = ""
         self.engage_error: Exception | None = None
         self._follow_requested = False
@@ -422,6 +555,8 @@ class VehicleProtocol:
         self._last_armed: bool | None = None
         self._next_heartbeat_s = -math.inf
         self._streams_requested = False
+        self._autopilot_seq = _SequenceTracker(cfg.sequence_window_s)
+        self._autopilot_rx_s: float | None = None  # newest valid message from the autopilot
 
     # ------------------------------------------------------------------------------------------
     # sans-I/O surface
@@ -484,9 +619,11 @@ class VehicleProtocol:
         return self._system_id
 
     def connected(self, now_s: float) -> bool:
-        """A vehicle heartbeat arrived within ``link_timeout_s``."""
-        hb = self.telemetry.heartbeat
-        return hb is not None and now_s - hb.t_s <= self.config.link_timeout_s
+        """The vehicle is known (a heartbeat was seen) and some valid message from its
+        autopilot component arrived within ``link_timeout_s``."""
+        if self.telemetry.heartbeat is None or self._autopilot_rx_s is None:
+            return False
+        return now_s - self._autopilot_rx_s <= self.config.link_timeout_s
 
     @property
     def commanding(self) -> bool:
@@ -787,6 +924,9 @@ class VehicleProtocol:
             self.stats.ignored_other_system += 1
             return
         self._observe(msg, now_s)
+        if msg.get_srcComponent() == self.config.autopilot_component_id:
+            self._autopilot_seq.observe(msg.get_seq(), now_s)
+            self._autopilot_rx_s = now_s  # proof of life, whatever the message
         if mid == dialect.MAVLINK_MSG_ID_COMMAND_ACK:
             self._sender.handle_ack(msg, now_s)
             return
@@ -831,6 +971,13 @@ class VehicleProtocol:
             )
             self.stats.ignored_heartbeats += 1
             return
+        self._autopilot_rx_s = now_s
+        if not self._autopilot_seq.heartbeat_is_new(msg.get_seq(), now_s):
+            # Sent before a heartbeat we already acted on: its mode and arming state are old
+            # news (taking them would read as a mode change nobody made).
+            self.stats.stale_heartbeats += 1
+            _log.debug("stale heartbeat (seq %d) from the vehicle ignored", msg.get_seq())
+            return
         state = self.telemetry.record_heartbeat(msg, self.autopilot, now_s)
         previous, self._last_mode = self._last_mode, state.mode
         was_armed, self._last_armed = self._last_armed, state.armed
@@ -845,6 +992,9 @@ class VehicleProtocol:
         _log.info("mode %s -> %s", previous, new)
         expires = self._app_modes.pop(new.custom_mode, None)
         app_asked = expires is not None and now_s <= expires
+        ours = self.follow_state in _COMMANDING and new == self.follow_mode
+        if not app_asked and not ours:
+            self.mode_changes_by_others += 1
         if self.follow_state not in _COMMANDING:
             return
         if new == self.follow_mode:
@@ -888,8 +1038,12 @@ class VehicleProtocol:
         if self.follow_state not in _COMMANDING:
             return
         if not self.connected(now_s):
+            last = self._autopilot_rx_s
+            silent = f"{now_s - last:.2f} s" if last is not None else "ever"
             self._stop_commanding(
-                FollowState.RELEASED, ReleaseReason.LINK_LOST, "no heartbeat from the vehicle"
+                FollowState.RELEASED,
+                ReleaseReason.LINK_LOST,
+                f"no message from the vehicle's autopilot (heartbeat or telemetry) for {silent}",
             )
             return
         att = self.telemetry.attitude
