@@ -140,6 +140,10 @@ class Pilot:
         self._command(v.takeoff(height_m), "take-off", timeout_s, procs)
         self._until(lambda: self.height_m() > 0.9 * height_m, timeout_s,
                     f"the take-off to {height_m:g} m", procs)
+        # PX4 switches from TAKEOFF to LOITER on its own when the take-off ends: let that happen
+        # before the application starts (a mode change it did not ask for reads as the pilot's)
+        self._until(lambda: "TAKEOFF" not in str(v.telemetry.mode), timeout_s,
+                    "the end of the take-off mode", procs)
 
     def _command(self, pending, what: str, timeout_s: float, procs) -> None:
         self._until(lambda: pending.done, timeout_s, f"the {what} command's answer", procs)
