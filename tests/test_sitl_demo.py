@@ -48,7 +48,8 @@ def test_follow_run_follows_the_walking_person_through_an_external_autopilot(
     assert row["camera"]["autopilot_flavour"] == personality.upper()
     assert row["camera"]["stop_reason"] == "scenario over"
     assert row["follow"]["kind"] == "follow run"
-    assert row["follow_final_state"] == "follow"
+    # following most of the time (the last record may be a coast: the stream ends first)
+    assert row["follow_state_share_pct"].get("follow", 0.0) >= 60.0
     assert row["follow"]["realtime"]["frames_processed"] > 20
     gimbal = row["camera"]["gimbal_sources"]
     assert list(gimbal) == ["GIMBAL_DEVICE_ATTITUDE_STATUS"]  # the autopilot's gimbal, reported
