@@ -1,0 +1,250 @@
+"""Foreign inputs for a replay: a video file plus an autopilot log from another tool.
+
+Supported logs:
+
+* ``.tlog`` (MAVProxy, QGroundControl, Mission Planner, ours): every packet not sent by the
+  logging program itself (link bits ≠ 3) is handed to the recorded vehicle.
+* ArduPilot DataFlash ``.bin`` (read with pymavlink's ``DFReader``): ATT becomes ATTITUDE,
+  XKF1/NKF1 (core 0) LOCAL_POSITION_NED; a 1 Hz ArduPilot HEARTBEAT (armed) is made up.
+* PX4 ``.ulg`` needs the optional package ``pyulog``; without it a clear error names it.
+
+Clock: the replay's clock is the log's time minus its first record's time (s). Video frame k is
+at ``time_offset_s + k / fps`` on that clock: ``time_offset_s`` is the log time at the video's
+first frame (the user gives it, ``--time-offset``).
+
+Where the log lacks something the application needs, the replay says so and falls back:
+no gimbal attitude → the configured fixed mount (``[camera] mount = "fixed"``, its
+``fixed_pitch_deg``); no attitude → a level vehicle facing north; no position → hovering at the
+configured follow height over the origin.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import pathlib
+
+from follow.replay import RecordedRun, ReplayError, Tick, read_tlog_packets
+from follow.replay_vehicle import RecordedPacket
+
+__all__ = ["ForeignLogError", "load_foreign", "read_telemetry_log"]
+
+log = logging.getLogger(__name__)
+
+
+class ForeignLogError(ReplayError):
+    """A foreign log that cannot be read (format, missing optional package)."""
+
+
+def _encoder(src_component: int = 1):
+    from pymavlink.dialects.v20 import common
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=src_component)
+    mav.robust_parsing = True
+    return common, mav
+
+
+def _types_in(packets: list[tuple[float, bytes]]) -> set[int]:
+    ids = set()
+    for _, p in packets:
+        if len(p) > 9 and p[0] == 0xFD:
+            ids.add(p[7] | p[8] << 8 | p[9] << 16)
+        elif len(p) > 5 and p[0] == 0xFE:
+            ids.add(p[5])
+    return ids
+
+
+def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
+    """MAVLink packets (log seconds, bytes) made from an ArduPilot DataFlash log."""
+    from pymavlink import DFReader
+
+    try:
+        reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
+    except Exception as exc:  # noqa: BLE001 - pymavlink raises bare exceptions on bad files
+        raise ForeignLogError(f"{path}: not a readable DataFlash log ({exc})") from None
+    common, mav = _encoder()
+    out: list[tuple[float, bytes]] = []
+    next_hb = -math.inf
+    prev_att = None
+    while True:
+        try:
+            m = reader.recv_msg()
+        except Exception as exc:  # noqa: BLE001
+            log.warning("%s: stopped reading at a damaged message (%s)", path, exc)
+            break
+        if m is None:
+            break
+        kind = m.get_type()
+        t = float(getattr(m, "TimeUS", 0)) * 1e-6
+        if t >= next_hb:
+            hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                  common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  4, common.MAV_STATE_ACTIVE)
+            out.append((t, hb.pack(mav)))
+            next_hb = t + 1.0
+        boot = int(t * 1000) & 0xFFFFFFFF
+        if kind == "ATT":
+            r, p, y = (math.radians(float(m.Roll)), math.radians(float(m.Pitch)), math.radians(float(m.Yaw)))
+            rates = (0.0, 0.0, 0.0)
+            if prev_att is not None and t > prev_att[0]:
+                dt = t - prev_att[0]
+                dy = (y - prev_att[3] + math.pi) % (2 * math.pi) - math.pi
+                rates = ((r - prev_att[1]) / dt, (p - prev_att[2]) / dt, dy / dt)
+            prev_att = (t, r, p, y)
+            y = (y + math.pi) % (2 * math.pi) - math.pi
+            out.append((t, common.MAVLink_attitude_message(boot, r, p, y, *rates).pack(mav)))
+        elif kind in ("XKF1", "NKF1") and int(getattr(m, "C", 0)) == 0:
+            out.append((t, common.MAVLink_local_position_ned_message(
+                boot, float(m.PN), float(m.PE), float(m.PD), float(m.VN), float(m.VE), float(m.VD)).pack(mav)))
+    return out
+
+
+def read_ulog(path: pathlib.Path) -> list[tuple[float, bytes]]:
+    """MAVLink packets made from a PX4 ULog (needs ``pyulog``)."""
+    try:
+        from pyulog import ULog  # type: ignore[import-not-found]
+    except ImportError:
+        raise ForeignLogError("reading PX4 .ulg logs needs the optional package 'pyulog' "
+                              "(pip install pyulog); or convert the log to a tlog") from None
+    try:
+        ulog = ULog(str(path), ["vehicle_attitude", "vehicle_local_position"])
+    except Exception as exc:  # noqa: BLE001
+        raise ForeignLogError(f"{path}: not a readable ULog ({exc})") from None
+    from follow.geometry import wrap_angle
+    from link.telemetry import quaternion_to_euler
+
+    common, mav = _encoder()
+    out: list[tuple[float, bytes]] = []
+    for d in ulog.data_list:
+        ts = d.data["timestamp"] * 1e-6
+        if d.name == "vehicle_attitude":
+            for i, t in enumerate(ts):
+                q = tuple(float(d.data[f"q[{k}]"][i]) for k in range(4))
+                r, p, y = quaternion_to_euler(q)
+                out.append((float(t), common.MAVLink_attitude_message(int(t * 1000) & 0xFFFFFFFF, r, p,
+                                                                      float(wrap_angle(y)), 0, 0, 0).pack(mav)))
+        elif d.name == "vehicle_local_position":
+            for i, t in enumerate(ts):
+                vals = [float(d.data[k][i]) for k in ("x", "y", "z", "vx", "vy", "vz")]
+                out.append((float(t), common.MAVLink_local_position_ned_message(
+                    int(t * 1000) & 0xFFFFFFFF, *vals).pack(mav)))
+    t_hb = sorted(t for t, _ in out)
+    if t_hb:
+        t = t_hb[0]
+        while t <= t_hb[-1]:
+            hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
+                                                  common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                  (6 << 16), common.MAV_STATE_ACTIVE)
+            out.append((t, hb.pack(mav)))
+            t += 1.0
+    out.sort(key=lambda x: x[0])
+    return out
+
+
+def read_telemetry_log(path, notes: list[str]) -> list[tuple[float, bytes]]:
+    """Packets (log seconds, bytes) of a ``.tlog``, ``.bin`` or ``.ulg``."""
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise ForeignLogError(f"telemetry log {p} does not exist")
+    suffix = p.suffix.lower()
+    if suffix == ".tlog":
+        received, _ = read_tlog_packets(p, notes)
+        return received
+    if suffix == ".bin":
+        return read_dataflash(p)
+    if suffix == ".ulg":
+        return read_ulog(p)
+    raise ForeignLogError(f"{p}: unknown telemetry log type {suffix!r} (expected .tlog, .bin or .ulg)")
+
+
+def _synthetic(packets, notes, config, t_end_s):
+    """Fill what the log lacks (see module notes); returns extra packets."""
+    common, mav = _encoder()
+    have = _types_in(packets)
+    t0 = packets[0][0] if packets else 0.0
+    extra: list[tuple[float, bytes]] = []
+    if common.MAVLINK_MSG_ID_HEARTBEAT not in have:
+        notes.append("the log has no HEARTBEAT: assuming an armed PX4 multicopter")
+        t = t0
+        while t <= t_end_s:
+            extra.append((t, common.MAVLink_heartbeat_message(
+                common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
+                common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                6 << 16, common.MAV_STATE_ACTIVE).pack(mav)))
+            t += 1.0
+    if common.MAVLINK_MSG_ID_ATTITUDE not in have and common.MAVLINK_MSG_ID_ATTITUDE_QUATERNION not in have:
+        notes.append("the log has no attitude: assuming a level vehicle facing north")
+        t = t0
+        while t <= t_end_s:
+            extra.append((t, common.MAVLink_attitude_message(int((t - t0) * 1000), 0, 0, 0, 0, 0, 0).pack(mav)))
+            t += 0.02
+    if common.MAVLINK_MSG_ID_LOCAL_POSITION_NED not in have:
+        hgt = config.control.follow_height_m
+        notes.append(f"the log has no local position: assuming a hover at {hgt:g} m over the origin")
+        t = t0
+        while t <= t_end_s:
+            extra.append((t, common.MAVLink_local_position_ned_message(
+                int((t - t0) * 1000), 0, 0, -hgt, 0, 0, 0).pack(mav)))
+            t += 0.05
+    return extra
+
+
+def load_foreign(video, telemetry, *, time_offset_s: float = 0.0, fps: float | None = None,
+                 config_text: str = "", tracker: str = "kaot") -> RecordedRun:
+    """A :class:`~follow.replay.RecordedRun` from a video file and an autopilot log.
+
+    Raises
+    ------
+    ForeignLogError, ReplayError
+        Missing files, unreadable logs, no frame rate.
+    """
+    import cv2
+
+    from follow.replay import merge_config
+
+    notes: list[str] = []
+    vpath = pathlib.Path(video)
+    if not vpath.is_file():
+        raise ReplayError(f"video {vpath} does not exist")
+    cap = cv2.VideoCapture(str(vpath))
+    if not cap.isOpened():
+        raise ReplayError(f"OpenCV cannot open the video {vpath}")
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+    vfps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    cap.release()
+    fps = float(fps) if fps else vfps
+    if not (math.isfinite(fps) and fps > 0):
+        raise ReplayError(f"the video {vpath} does not say its frame rate: give --fps")
+    if n <= 0:
+        raise ReplayError(f"the video {vpath} has no frames")
+    raw = read_telemetry_log(telemetry, notes)
+    if not raw:
+        raise ForeignLogError(f"{telemetry}: no usable messages")
+    base = min(t for t, _ in raw)
+    packets = [(t - base, p) for t, p in raw]
+    log_end = max(t for t, _ in packets)
+    config = merge_config(config_text, None)
+    video_end = time_offset_s + (n - 1) / fps
+    packets += _synthetic(packets, notes, config, max(log_end, video_end))
+    from pymavlink.dialects.v20 import common
+
+    have = _types_in(packets)
+    if (common.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS not in have
+            and common.MAVLINK_MSG_ID_MOUNT_STATUS not in have and config.camera.mount == "gimbal"):
+        notes.append("the log has no gimbal attitude: using a fixed camera at "
+                     f"{math.degrees(config.camera.fixed_pitch_rad):g} deg pitch ([camera] fixed_pitch_deg)")
+        config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, mount="fixed"))
+        from follow.config import default_config_toml
+
+        config_text = default_config_toml(config)
+    if video_end > log_end + 1.0:
+        notes.append(f"the video ({n} frames to {video_end:.1f} s) runs past the log's end "
+                     f"({log_end:.1f} s): telemetry goes stale there")
+    if time_offset_s > log_end or video_end < 0:
+        raise ReplayError(f"--time-offset {time_offset_s:g} s puts the video ({video_end - time_offset_s:.1f} s) "
+                          f"outside the log (0..{log_end:.1f} s)")
+    ticks = [Tick(time_offset_s + k / fps, k, time_offset_s + k / fps, None) for k in range(n)]
+    pk = [RecordedPacket(t, p) for t, p in packets]
+    return RecordedRun(None, ticks, pk, [], vpath, config_text, tracker, {}, base, notes,
+                       foreign=True, fps=fps)

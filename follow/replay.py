@@ -1,0 +1,841 @@
+"""Offline replay of a recorded flight: tracker, estimator, controller and state machine again.
+
+A run folder (:mod:`follow.recording`) holds the camera frames (``raw.*``), every MAVLink packet
+(``flight.tlog``) and one status record per tick (``status.jsonl``). :func:`replay` re-runs the
+application on them tick by tick: each recorded tick becomes one :meth:`FollowApp.step` (a tick
+with a frame, at its recorded frame time and time) or :meth:`FollowApp.tick`, and a
+:class:`~follow.replay_vehicle.RecordedVehicle` hands the application the recorded telemetry at
+the recorded times. :func:`compare` then sets the replay's decisions against the flight's, tick
+by tick.
+
+Exactness. With the same frames, configuration and tracker the replay computes the same
+commands as the flight. Two inputs can be lossy: the video (``raw.mp4`` is mp4v; a lossless
+``raw.avi``/``raw.mkv`` is preferred when present) and the tlog's timestamps (4 µs resolution).
+The second is undone where the status log names the exact time (tick times, frame times and the
+ATTITUDE receive times ``t_s − telemetry_age_s``): a tlog time within its quantisation window of
+such a time is replaced by it (:func:`snap_times`).
+
+Foreign logs (a video and an autopilot log from another tool) are replayed through the same loop
+with ticks made from the video's frame times; see :mod:`follow.foreign_logs`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import pathlib
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from follow.config import ConfigError, FollowConfig, config_from_dict, default_config_toml
+from follow.replay_vehicle import RecordedPacket, RecordedVehicle, _setpoints
+from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter, read_status
+
+__all__ = [
+    "Comparison",
+    "RecordedRun",
+    "ReplayError",
+    "ReplayOptions",
+    "ReplayResult",
+    "Tick",
+    "compare",
+    "load_run",
+    "merge_config",
+    "replay",
+    "snap_times",
+    "write_outputs",
+]
+
+log = logging.getLogger(__name__)
+
+#: Video files looked for in a run folder, best first (lossless before mp4v).
+VIDEO_NAMES = ("raw.avi", "raw.mkv", "raw.mp4")
+#: Command differences at or below this count as equal (float noise).
+EXACT_TOL = 1e-9
+_TLOG_QUANTUM_S = 4e-6
+
+
+class ReplayError(ValueError):
+    """Input that cannot be replayed (missing or unreadable files, bad options)."""
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One tick to replay: a frame (``frame_index`` not None) or a tick between frames.
+
+    ``flight`` is the status record of the same tick in flight (None for foreign logs).
+    """
+
+    t_s: float
+    frame_index: int | None
+    frame_time_s: float | None
+    flight: StatusRecord | None = None
+
+
+@dataclass
+class RecordedRun:
+    """Everything a replay needs, read from a run folder (or built from foreign logs).
+
+    Attributes
+    ----------
+    folder : Path or None
+    ticks : list of Tick
+    packets : list of RecordedPacket
+        Received packets, link clock.
+    flight_sent : list
+        (t_s, packet) the link sent in flight (tlog direction 3), link clock.
+    video_path : Path
+    config_text : str
+        The run's configuration as TOML ("" = defaults).
+    tracker : str
+    tracker_params : dict
+    clock_offset_s : float
+        tlog time − link-clock time (s).
+    notes : list of str
+        What was wrong or assumed in the input (shown to the user, kept in the summary).
+    foreign : bool
+        Not a run folder of ours (no flight decisions to compare against).
+    """
+
+    folder: pathlib.Path | None
+    ticks: list[Tick]
+    packets: list[RecordedPacket]
+    flight_sent: list[tuple[float, bytes]]
+    video_path: pathlib.Path
+    config_text: str = ""
+    tracker: str = "kaot"
+    tracker_params: dict = field(default_factory=dict)
+    clock_offset_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+    foreign: bool = False
+    fps: float | None = None
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What-if overrides.
+
+    Attributes
+    ----------
+    tracker : str or None
+        Tracker registry name (None: the run's).
+    config_toml : str or None
+        TOML merged over the run's configuration (only the keys it names change).
+    box : (x, y, w, h) or None
+        Start box (px) on the first replayed frame; the flight's selections are then ignored.
+    frames : (start, stop) or None
+        Frame range, Python slice style (either may be None).
+    """
+
+    tracker: str | None = None
+    config_toml: str | None = None
+    box: tuple[float, float, float, float] | None = None
+    frames: tuple[int | None, int | None] | None = None
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced (in memory)."""
+
+    ticks: list[Tick]
+    records: list[StatusRecord]
+    frames: list[np.ndarray | None]  # annotated frames are made from these (None: tick)
+    config: FollowConfig
+    tracker: str
+    wall_s: float
+    span_s: float
+    notes: list[str]
+    vehicle: RecordedVehicle
+    stopped_early: str | None = None
+
+    @property
+    def speed_factor(self) -> float:
+        """Recorded seconds replayed per wall-clock second."""
+        return self.span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+# ---------------------------------------------------------------------------------------------
+# reading a run folder
+
+
+def merge_config(base_toml: str, override_toml: str | None, source: str = "--config") -> FollowConfig:
+    """The run's configuration with the sections/keys of ``override_toml`` replaced."""
+    from follow.config import _toml_module
+
+    tomllib = _toml_module()
+    try:
+        base = tomllib.loads(base_toml) if base_toml else {}
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"the run's config.toml is not valid TOML: {exc}") from exc
+    if override_toml:
+        try:
+            over = tomllib.loads(override_toml)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+        for section, table in over.items():
+            if isinstance(table, dict) and isinstance(base.get(section), dict):
+                base[section] = {**base[section], **table}
+            else:
+                base[section] = table
+    return config_from_dict(base)
+
+
+def read_tlog_packets(path: pathlib.Path, notes: list[str]):
+    """(received, sent) packets of a tlog as ([(unix_s, bytes)], [(unix_s, bytes)]); what is
+    readable before a cut-off or damaged record, with a note."""
+    from link.errors import TlogFormatError
+    from link.tlog import DIRECTION_SENT, TlogReader
+
+    try:
+        reader = TlogReader(path)
+    except TlogFormatError as exc:
+        raise ReplayError(str(exc)) from None
+    received, sent = [], []
+    try:
+        for rec in reader:
+            (sent if rec.direction == DIRECTION_SENT else received).append((rec.unix_time_s, rec.packet))
+    except TlogFormatError as exc:
+        notes.append(f"tlog damaged: {exc}; using the {len(received) + len(sent)} records before it")
+    if reader.truncated:
+        notes.append(f"tlog {path.name} ends in a cut-off record (the recorder was killed?); "
+                     f"using the {len(received) + len(sent)} complete records")
+    if not received:
+        raise ReplayError(f"{path}: no packets from the vehicle in the tlog; nothing to replay")
+    return received, sent
+
+
+def snap_times(times: Sequence[float], exact: Sequence[float]) -> tuple[list[float], int]:
+    """Replace each tlog time by an exact time from ``exact`` that lies in its quantisation
+    window ``[t − 0.5 µs, t + 4.5 µs)`` (the writer rounds to 1 µs, then clears the two low
+    bits); times without one stay. Returns (times, how many were snapped)."""
+    ex = np.unique(np.asarray([e for e in exact if e is not None and math.isfinite(e)], dtype=np.float64))
+    out = list(times)
+    if ex.size == 0:
+        return out, 0
+    t = np.asarray(times, dtype=np.float64)
+    lo = np.searchsorted(ex, t - 0.5e-6, side="left")
+    n = 0
+    for i in range(len(out)):
+        j = lo[i]
+        if j < ex.size and ex[j] < t[i] + _TLOG_QUANTUM_S + 0.5e-6:
+            out[i] = float(ex[j])
+            n += 1
+    return out, n
+
+
+def _attitude_times(records: Sequence[StatusRecord]) -> list[float]:
+    return [r.t_s - r.telemetry_age_s for r in records
+            if r.telemetry_age_s is not None and math.isfinite(r.telemetry_age_s)]
+
+
+def estimate_clock_offset(records: Sequence[StatusRecord], tlog_attitude_s: Sequence[float]) -> float | None:
+    """tlog time − link-clock time, found by matching the status log's ATTITUDE receive times
+    (``t_s − telemetry_age_s``) with the tlog's ATTITUDE records; None if no offset matches."""
+    a = np.unique(np.asarray(_attitude_times(records)))
+    tl = np.asarray(sorted(tlog_attitude_s))
+    if a.size == 0 or tl.size == 0:
+        return None
+
+    def score(offset: float, sample: np.ndarray) -> int:
+        x = sample + offset
+        j = np.clip(np.searchsorted(tl, x), 1, tl.size - 1)
+        d = np.minimum(np.abs(tl[j] - x), np.abs(tl[j - 1] - x)) if tl.size > 1 else np.abs(tl[0] - x)
+        return int(np.sum(d <= 8e-6))
+
+    sample = a[: min(a.size, 40)]
+    need = max(1, int(0.8 * sample.size))
+    if score(0.0, sample) >= need:
+        return 0.0
+    cands = tl - sample[0]
+    best, best_s = None, -1
+    for c in cands:
+        s = score(float(c), sample)
+        if s > best_s:
+            best, best_s = float(c), s
+    return best if best_s >= need else None
+
+
+def find_video(folder: pathlib.Path) -> pathlib.Path | None:
+    for name in VIDEO_NAMES:
+        p = folder / name
+        if p.is_file():
+            return p
+    return None
+
+
+def load_run(folder, video=None) -> RecordedRun:
+    """Read a run folder: status log, tlog, video, configuration, tracker.
+
+    Raises
+    ------
+    ReplayError
+        The folder, its status log, tlog or video is missing or unusable.
+    """
+    folder = pathlib.Path(folder)
+    if not folder.is_dir():
+        raise ReplayError(f"run folder {folder} does not exist")
+    notes: list[str] = []
+    status_path = folder / "status.jsonl"
+    if not status_path.is_file():
+        raise ReplayError(f"{folder} has no status.jsonl: not a run folder (for a video plus an "
+                          "autopilot log use --video and --telemetry)")
+    try:
+        slog = read_status(status_path)
+    except StatusLogError as exc:
+        raise ReplayError(str(exc)) from None
+    except TypeError as exc:  # a record with fields of another shape
+        raise ReplayError(f"{status_path}: a record does not fit this version's status record: {exc}") from None
+    records = slog.records
+    if slog.torn_tail:
+        notes.append(f"status log ends in a torn line ({slog.torn_bytes} bytes, skipped)")
+    if not records:
+        raise ReplayError(f"{status_path} holds no status records")
+    versions = sorted({r.schema for r in records})
+    if versions != [SCHEMA_VERSION]:
+        notes.append(f"status log schema version {versions} (this version writes {SCHEMA_VERSION}); "
+                     "fields this version does not know are ignored, missing ones take defaults")
+    tlog_path = folder / "flight.tlog"
+    if not tlog_path.is_file():
+        raise ReplayError(f"{folder} has no flight.tlog: the replay needs the recorded telemetry")
+    received, sent = read_tlog_packets(tlog_path, notes)
+    vpath = pathlib.Path(video) if video is not None else find_video(folder)
+    if vpath is None or not vpath.is_file():
+        raise ReplayError(f"no camera video in {folder} (looked for {', '.join(VIDEO_NAMES)}; "
+                          "annotated.mp4 has drawings on it and cannot be tracked); give --video")
+    if vpath.suffix == ".mp4":
+        notes.append(f"video {vpath.name} is lossy (mp4v): the tracker sees slightly different "
+                     "pixels than in flight, so boxes and commands can differ a little")
+
+    summary: dict = {}
+    if (folder / "summary.json").is_file():
+        try:
+            summary = json.loads((folder / "summary.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            notes.append(f"summary.json unreadable ({exc}); tracker and clock offset assumed")
+    opts = summary.get("options", {}) if isinstance(summary.get("options"), dict) else {}
+    tracker = opts.get("tracker") or summary.get("tracker")
+    if not tracker:
+        tracker = "kaot"
+        notes.append("the run does not name its tracker; replaying with kaot")
+    tracker_params = opts.get("tracker_params") or {}
+    config_text = ""
+    if (folder / "config.toml").is_file():
+        config_text = (folder / "config.toml").read_text(encoding="utf-8")
+    else:
+        notes.append("no config.toml in the run folder: replaying with the default configuration")
+
+    # the tlog's clock vs the link clock
+    offset = summary.get("unix_offset_s")
+    if offset is None:
+        from link.mavlink import MavParser
+
+        parser = MavParser()
+        att = []
+        for t, pkt in received:
+            if len(pkt) > 9 and ((pkt[0] == 0xFD and (pkt[7] | pkt[8] << 8 | pkt[9] << 16) == 30)
+                                 or (pkt[0] == 0xFE and pkt[5] == 30)):
+                if parser.feed(pkt, datagram=True):
+                    att.append(t)
+        offset = estimate_clock_offset(records, att)
+        if offset is None:
+            offset = received[0][0] - records[0].t_s
+            notes.append("cannot match the status log's telemetry times to the tlog; clock offset "
+                         f"guessed from the first records ({offset:.3f} s): commands will differ")
+    offset = float(offset)
+    exact = [r.t_s for r in records] + [r.frame_time_s for r in records] + _attitude_times(records)
+    times, n_snapped = snap_times([t - offset for t, _ in received], exact)
+    packets = [RecordedPacket(t, p) for t, (_, p) in zip(times, received, strict=True)]
+    log.info("tlog: %d received packets (%d times exact from the status log), %d sent",
+             len(packets), n_snapped, len(sent))
+    ticks = [Tick(r.t_s, r.frame_index, r.frame_time_s, r) for r in records]
+    return RecordedRun(folder, ticks, packets, [(t - offset, p) for t, p in sent], vpath,
+                       config_text, tracker, dict(tracker_params), offset, notes,
+                       fps=opts.get("fps"))
+
+
+# ---------------------------------------------------------------------------------------------
+# the replay loop
+
+
+def _select_ticks(ticks: list[Tick], frames) -> list[Tick]:
+    if frames is None:
+        return ticks
+    a, b = frames
+    idx = [i for i, t in enumerate(ticks) if t.frame_index is not None
+           and (a is None or t.frame_index >= a) and (b is None or t.frame_index < b)]
+    if not idx:
+        raise ReplayError(f"--frames {a}:{b} selects no frame of the run "
+                          f"({sum(t.frame_index is not None for t in ticks)} frames)")
+    return ticks[idx[0]: idx[-1] + 1]
+
+
+def _is_selection(rec: StatusRecord | None) -> bool:
+    return (rec is not None and rec.frame_index is not None and rec.box is not None
+            and rec.score is None)
+
+
+class _Frames:
+    """Sequential reader of the video, frame n on request (n never decreasing)."""
+
+    def __init__(self, path: pathlib.Path) -> None:
+        import cv2
+
+        self.path = path
+        self._cap = cv2.VideoCapture(str(path))
+        if not self._cap.isOpened():
+            raise ReplayError(f"OpenCV cannot open the video {path}")
+        self.count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        self._pos = 0
+        self._last: np.ndarray | None = None
+
+    def get(self, n: int) -> np.ndarray | None:
+        if n < self._pos - 1:
+            raise ReplayError(f"frame {n} requested after frame {self._pos - 1}")
+        if n == self._pos - 1:
+            return self._last
+        while self._pos <= n:
+            ok, img = self._cap.read()
+            if not ok:
+                return None
+            self._pos += 1
+            self._last = img
+        return self._last
+
+    def first(self) -> np.ndarray | None:
+        return self.get(0)
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
+           progress: Callable[[int, int, StatusRecord], None] | None = None,
+           perf_clock: Callable[[], float] = time.perf_counter) -> ReplayResult:
+    """Re-run the application on a recorded run.
+
+    Parameters
+    ----------
+    run : RecordedRun
+    options : ReplayOptions
+    progress : callable, optional
+        ``progress(done_ticks, total_ticks, record)`` after every tick.
+    perf_clock : callable
+        Wall clock for the stage timings and the speed factor only (inject a fake one for
+        byte-identical outputs).
+
+    Raises
+    ------
+    ReplayError, ConfigError
+        Bad options (unknown tracker, bad box or range, bad configuration).
+    """
+    import cv2
+
+    import tracker as tracker_pkg
+    from follow.app import AppError, FollowApp
+    from link.camera import CameraConfig
+    from link.vehicle import LinkConfig
+    from tracker.base import Box
+
+    cv2.setNumThreads(1)
+    opts = options or ReplayOptions()
+    notes = list(run.notes)
+    config = merge_config(run.config_text, opts.config_toml)
+    ticks = _select_ticks(run.ticks, opts.frames)
+    frames = _Frames(run.video_path)
+    try:
+        first = frames.first()
+        if first is None:
+            raise ReplayError(f"the video {run.video_path} has no readable frame")
+        h, w = first.shape[:2]
+        n_frames_needed = sum(t.frame_index is not None for t in ticks)
+        if frames.count and frames.count < (max((t.frame_index for t in ticks if t.frame_index is not None),
+                                                default=-1) + 1):
+            notes.append(f"the video has {frames.count} frames but the log names "
+                         f"{n_frames_needed} from frame {next((t.frame_index for t in ticks if t.frame_index is not None), 0)}: "
+                         "the replay stops where the video ends")
+        name = opts.tracker or run.tracker
+        params = run.tracker_params if opts.tracker is None or opts.tracker == run.tracker else {}
+        try:
+            trk = tracker_pkg.create(name, **params)
+        except tracker_pkg.TrackerError as exc:
+            raise ReplayError(f"tracker {name!r} cannot be used: {exc}") from None
+        vehicle = RecordedVehicle(run.packets, LinkConfig(camera=CameraConfig(resolution_px=(w, h))),
+                                  assume_follow_mode=run.foreign)
+        app = FollowApp(vehicle, trk, config, (w, h), perf_clock=perf_clock)
+        box = opts.box
+        if box is not None:
+            bx, by, bw, bh = box
+            if bx + bw <= 0 or by + bh <= 0 or bx >= w or by >= h or bw < 2 or bh < 2:
+                raise ReplayError(f"--box {box} lies outside the {w}x{h} video or is under 2x2 px")
+        elif not any(_is_selection(t.flight) for t in ticks):
+            first_frame = next((t for t in ticks if t.frame_index is not None), None)
+            if first_frame is not None and first_frame.flight is not None and first_frame.flight.box:
+                box = first_frame.flight.box
+                notes.append(f"no selection in the replayed range: the tracker starts on the flight's "
+                             f"box at frame {first_frame.frame_index} {tuple(round(v, 1) for v in box)}")
+            else:
+                raise ReplayError("nothing selects the target in the replayed range: give --box x,y,w,h")
+        records: list[StatusRecord] = []
+        kept: list[Tick] = []
+        images: list[np.ndarray | None] = []
+        selected_once = False
+        stopped = None
+        wall0 = perf_clock()
+        for i, tk in enumerate(ticks):
+            vehicle.poll(tk.t_s)
+            if tk.frame_index is not None:
+                img = frames.get(tk.frame_index)
+                if img is None:
+                    stopped = (f"the video ended at frame {frames._pos} (the log goes on to frame "
+                               f"{ticks[-1].frame_index if ticks[-1].frame_index is not None else '?'}); "
+                               "the rest is not replayed")
+                    break
+                if img.shape[:2] != (h, w):
+                    stopped = f"frame {tk.frame_index} is {img.shape[1]}x{img.shape[0]}, not {w}x{h}"
+                    break
+                if box is not None and not selected_once:
+                    app.select(Box(*box))
+                    selected_once = True
+                elif opts.box is None and _is_selection(tk.flight):
+                    app.select(Box(*tk.flight.box))
+                    selected_once = True
+                try:
+                    rec = app.step(img, float(tk.frame_time_s if tk.frame_time_s is not None else tk.t_s),
+                                   tk.t_s)
+                except AppError as exc:
+                    stopped = f"the application refused frame {tk.frame_index}: {exc}"
+                    break
+            else:
+                img = None
+                rec = app.tick(tk.t_s)
+            vehicle.poll(tk.t_s)
+            records.append(rec)
+            kept.append(tk)
+            images.append(img)
+            if progress is not None:
+                progress(i + 1, len(ticks), rec)
+        wall = perf_clock() - wall0
+    finally:
+        frames.close()
+    if stopped:
+        notes.append(stopped)
+        log.warning("%s", stopped)
+    span = 0.0
+    if len(kept) > 1:
+        span = kept[-1].t_s - kept[0].t_s
+        fts = [t.frame_time_s for t in kept if t.frame_time_s is not None]
+        if len(fts) > 1:
+            span += (fts[-1] - fts[0]) / (len(fts) - 1)
+    return ReplayResult(kept, records, images, config, name, wall, span, notes, vehicle, stopped)
+
+
+# ---------------------------------------------------------------------------------------------
+# comparison
+
+CHANNELS = ("vn_mps", "ve_mps", "vd_mps", "yaw_rate_rads", "gimbal_pitch_rad")
+
+
+def _channels(r: StatusRecord) -> dict[str, float | None]:
+    v = r.cmd_vel_ned_mps
+    return {
+        "vn_mps": v[0] if v is not None else None,
+        "ve_mps": v[1] if v is not None else None,
+        "vd_mps": v[2] if v is not None else None,
+        "yaw_rate_rads": r.cmd_yaw_rate_rads,
+        "gimbal_pitch_rad": r.cmd_gimbal_pitch_rad,
+    }
+
+
+def _box_diff(a, b) -> float | None:
+    """Largest absolute difference of the box coordinates (px); inf if only one has a box."""
+    if a is None and b is None:
+        return None
+    if a is None or b is None:
+        return math.inf
+    return float(max(abs(x - y) for x, y in zip(a, b, strict=True)))
+
+
+def _vec_diff(a, b) -> float | None:
+    if a is None and b is None:
+        return None
+    if a is None or b is None:
+        return math.inf
+    return float(max(abs(x - y) for x, y in zip(a, b, strict=True)))
+
+
+@dataclass
+class Comparison:
+    """Flight vs replay, tick by tick (:func:`compare`)."""
+
+    rows: list[dict]
+    summary: dict
+
+
+def compare(flight: Sequence[StatusRecord], replayed: Sequence[StatusRecord], tol: float = EXACT_TOL) -> Comparison:
+    """Per-tick differences and where and why they start.
+
+    ``summary``: ``identical`` (every command channel within ``tol``, same states and presence
+    of commands), ``first_divergence`` (time, tick, the channels that differ and the first stage
+    in pipeline order — tracker box, target fix, estimate, state, command — that differs, with
+    both reasons), per channel the largest difference and its time, state mismatches.
+    """
+    n = min(len(flight), len(replayed))
+    rows: list[dict] = []
+    t0 = flight[0].t_s if n else 0.0
+    max_diff = {c: {"max_abs": 0.0, "at_s": None, "ticks_differ": 0, "presence_differs": 0}
+                for c in CHANNELS}
+    state_mismatch = 0
+    segments: list[dict] = []
+    first = None
+    for i in range(n):
+        f, r = flight[i], replayed[i]
+        cf, cr = _channels(f), _channels(r)
+        row = {"t_s": round(f.t_s - t0, 6), "frame_index": f.frame_index,
+               "flight_state": f.state, "replay_state": r.state}
+        differs = []
+        for c in CHANNELS:
+            a, b = cf[c], cr[c]
+            row[f"flight_{c}"], row[f"replay_{c}"] = a, b
+            if a is None and b is None:
+                row[f"diff_{c}"] = None
+                continue
+            if a is None or b is None:
+                max_diff[c]["presence_differs"] += 1
+                row[f"diff_{c}"] = None
+                differs.append(c)
+                continue
+            d = float(b - a)
+            row[f"diff_{c}"] = d
+            if abs(d) > tol:
+                max_diff[c]["ticks_differ"] += 1
+                differs.append(c)
+            if abs(d) > max_diff[c]["max_abs"]:
+                max_diff[c]["max_abs"], max_diff[c]["at_s"] = abs(d), round(f.t_s - t0, 6)
+        bd = _box_diff(f.box, r.box)
+        row["box_diff_px"] = bd
+        row["flight_confidence"], row["replay_confidence"] = f.confidence, r.confidence
+        if f.state != r.state:
+            state_mismatch += 1
+            differs.append("state")
+            if segments and segments[-1]["to_tick"] == i - 1 and segments[-1]["flight"] == f.state \
+                    and segments[-1]["replay"] == r.state:
+                segments[-1]["to_tick"] = i
+                segments[-1]["to_s"] = round(f.t_s - t0, 6)
+            else:
+                segments.append({"from_tick": i, "to_tick": i, "from_s": round(f.t_s - t0, 6),
+                                 "to_s": round(f.t_s - t0, 6), "flight": f.state, "replay": r.state})
+        if bd is not None and bd > tol:
+            differs.append("box")
+        row["differs"] = " ".join(differs)
+        rows.append(row)
+        if first is None and differs:
+            first = {"tick": i, "t_s": round(f.t_s - t0, 6), "frame_index": f.frame_index,
+                     "differs": differs, "stage": _first_stage(f, r, tol),
+                     "flight_state": f.state, "replay_state": r.state,
+                     "flight_reason": f.reason, "replay_reason": r.reason}
+    identical = first is None and len(flight) == len(replayed)
+    summary = {
+        "ticks_compared": n,
+        "ticks_flight": len(flight),
+        "ticks_replay": len(replayed),
+        "tolerance": tol,
+        "identical": identical,
+        "first_divergence": first,
+        "channels": max_diff,
+        "state_mismatch_ticks": state_mismatch,
+        "state_mismatch_segments": segments[:50],
+        "flight_final_state": flight[n - 1].state if n else None,
+        "replay_final_state": replayed[n - 1].state if n else None,
+    }
+    return Comparison(rows, summary)
+
+
+def _first_stage(f: StatusRecord, r: StatusRecord, tol: float) -> str:
+    bd = _box_diff(f.box, r.box)
+    if bd is not None and bd > tol:
+        return f"tracker: the box differs by up to {bd:.3g} px"
+    if f.confidence is not None and r.confidence is not None and abs(f.confidence - r.confidence) > tol:
+        return f"tracker: confidence {f.confidence:.3f} in flight, {r.confidence:.3f} replayed"
+    fd = _vec_diff(f.fix_pos_ne_m, r.fix_pos_ne_m)
+    if fd is not None and fd > tol:
+        return f"geometry: the target fix differs by up to {fd:.3g} m (telemetry or configuration)"
+    ed = _vec_diff(f.est_pos_ne_m, r.est_pos_ne_m)
+    if ed is not None and ed > tol:
+        return f"estimator: the estimate differs by up to {ed:.3g} m"
+    if f.state != r.state:
+        return f"state machine: {f.state} in flight ({f.reason}), {r.state} replayed ({r.reason})"
+    return "control: same estimate and state, different command (gains or limits)"
+
+
+# ---------------------------------------------------------------------------------------------
+# outputs
+
+
+def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Comparison | None, *,
+                  video: bool = True, plots: bool = True, options: ReplayOptions | None = None) -> dict:
+    """Write the replay folder: ``status.jsonl``, ``annotated.mp4``, ``comparison.csv``,
+    ``comparison.json``, ``commands.png``, ``config.toml`` and ``summary.json``. Returns the
+    summary."""
+    import cv2
+
+    from follow.recording import annotate
+
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with StatusWriter(folder / "status.jsonl") as sw:
+        for rec in result.records:
+            sw.write(rec)
+    files = ["status.jsonl"]
+    if video:
+        writer = None
+        fps = run.fps or _fps_of(result.ticks)
+        last = None
+        for img, rec, tk in zip(result.frames, result.records, result.ticks, strict=True):
+            if img is None:
+                continue
+            if writer is None:
+                writer = cv2.VideoWriter(str(folder / "annotated.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                         fps, (img.shape[1], img.shape[0]))
+                if not writer.isOpened():
+                    raise ReplayError(f"OpenCV cannot write mp4v video in {folder}")
+            out = annotate(img, rec, None, result.config.state.confidence_threshold)
+            if tk.flight is not None and tk.flight.box is not None:
+                x, y, bw, bh = tk.flight.box
+                cv2.rectangle(out, (int(round(x)), int(round(y))), (int(round(x + bw)), int(round(y + bh))),
+                              (255, 0, 255), 1)
+                cv2.putText(out, f"flight: {tk.flight.state}", (4, out.shape[0] - 6),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 0, 255), 1, cv2.LINE_AA)
+            writer.write(out)
+            last = out
+        if writer is not None:
+            writer.release()
+            files.append("annotated.mp4")
+        del last
+    if comparison is not None:
+        _write_csv(folder / "comparison.csv", comparison.rows)
+        (folder / "comparison.json").write_text(json.dumps(_clean(comparison.summary), indent=2) + "\n",
+                                                encoding="utf-8")
+        files += ["comparison.csv", "comparison.json"]
+    if plots and result.records:
+        files.append(write_command_plot(folder / "commands.png", result, run).name)
+    (folder / "config.toml").write_text(default_config_toml(result.config), encoding="utf-8")
+    files.append("config.toml")
+    opts = options or ReplayOptions()
+    summary = {
+        "kind": "follow replay",
+        "source": str(run.folder) if run.folder is not None else None,
+        "video": str(run.video_path),
+        "tracker": result.tracker,
+        "options": _clean(dataclasses.asdict(opts)),
+        "clock_offset_s": run.clock_offset_s,
+        "ticks": len(result.records),
+        "frames": sum(1 for t in result.ticks if t.frame_index is not None),
+        "span_s": round(result.span_s, 6),
+        "wall_s": round(result.wall_s, 3),
+        "speed_factor": round(result.speed_factor, 3) if math.isfinite(result.speed_factor) else None,
+        "notes": result.notes,
+        "final_state": result.records[-1].state if result.records else None,
+        "state_share_pct": _shares([r.state for r in result.records]),
+        "comparison": _clean(comparison.summary) if comparison is not None else None,
+        "files": files + ["summary.json"],
+    }
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary
+
+
+def _shares(states: list[str]) -> dict[str, float]:
+    return {s: round(100.0 * states.count(s) / len(states), 2) for s in dict.fromkeys(states)} if states else {}
+
+
+def _fps_of(ticks: Sequence[Tick]) -> float:
+    ft = [t.frame_time_s for t in ticks if t.frame_time_s is not None]
+    if len(ft) > 1 and ft[-1] > ft[0]:
+        return float((len(ft) - 1) / (ft[-1] - ft[0]))
+    return 30.0
+
+
+def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
+    if not rows:
+        path.write_text("", encoding="utf-8")
+        return
+    with path.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v))
+                        for k, v in row.items()})
+
+
+def _clean(v):
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    return v
+
+
+def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.Path:
+    """Commanded in flight vs replayed, over time: velocities, yaw rate, gimbal pitch, state
+    and confidence (matplotlib Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    path = pathlib.Path(path)
+    t0 = result.ticks[0].t_s
+    t = np.array([tk.t_s - t0 for tk in result.ticks])
+    flights = [tk.flight for tk in result.ticks]
+    have_flight = any(f is not None for f in flights)
+
+    def series(recs, key, scale=1.0):
+        out = []
+        for r in recs:
+            v = None if r is None else _channels(r)[key]
+            out.append(np.nan if v is None else v * scale)
+        return np.array(out)
+
+    fig, axes = plt.subplots(5, 1, figsize=(9, 10), dpi=100, sharex=True)
+    panels = [("vn_mps", "north (m/s)", 1.0), ("ve_mps", "east (m/s)", 1.0), ("vd_mps", "down (m/s)", 1.0),
+              ("yaw_rate_rads", "yaw rate (deg/s)", 180.0 / math.pi)]
+    for ax, (key, label, scale) in zip(axes[:4], panels, strict=True):
+        if have_flight:
+            ax.plot(t, series(flights, key, scale), "-", color="tab:blue", lw=1.2, label="flight")
+        ax.plot(t, series(result.records, key, scale), "--", color="tab:orange", lw=1.2, label="replay")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+    names = ["idle", "confirm", "engage", "follow", "coast", "hold", "reacquire", "lost",
+             "pilot_override", "link_lost"]
+    ax = axes[4]
+    if have_flight:
+        ax.plot(t, [names.index(f.state) if f is not None and f.state in names else np.nan for f in flights],
+                drawstyle="steps-post", color="tab:blue", label="flight state")
+    ax.plot(t, [names.index(r.state) if r.state in names else np.nan for r in result.records],
+            drawstyle="steps-post", color="tab:orange", ls="--", label="replay state")
+    ax.set_yticks(range(len(names)), names, fontsize=7)
+    ax.set_xlabel("time (s)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(f"commands: flight vs replay ({result.tracker})")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def flight_setpoints(run: RecordedRun):
+    """(t, vn, ve, vd, yaw rate) of the setpoints the link sent in flight."""
+    from follow.replay_vehicle import SentPacket
+
+    return _setpoints([SentPacket(t, p, "SET_POSITION_TARGET_LOCAL_NED") for t, p in run.flight_sent
+                       if len(p) > 9 and p[0] == 0xFD and (p[7] | p[8] << 8 | p[9] << 16) == 84])
