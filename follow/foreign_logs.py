@@ -80,7 +80,7 @@ def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
         if t >= next_hb:
             hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                   common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                  4, common.MAV_STATE_ACTIVE)
+                                                  4, common.MAV_STATE_ACTIVE, 3)
             out.append((t, hb.pack(mav)))
             next_hb = t + 1.0
         boot = int(t * 1000) & 0xFFFFFFFF
@@ -135,7 +135,7 @@ def read_ulog(path: pathlib.Path) -> list[tuple[float, bytes]]:
         while t <= t_hb[-1]:
             hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
                                                   common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                                  (6 << 16), common.MAV_STATE_ACTIVE)
+                                                  (6 << 16), common.MAV_STATE_ACTIVE, 3)
             out.append((t, hb.pack(mav)))
             t += 1.0
     out.sort(key=lambda x: x[0])
@@ -171,7 +171,7 @@ def _synthetic(packets, notes, config, t_end_s):
             extra.append((t, common.MAVLink_heartbeat_message(
                 common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
                 common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                6 << 16, common.MAV_STATE_ACTIVE).pack(mav)))
+                6 << 16, common.MAV_STATE_ACTIVE, 3).pack(mav)))
             t += 1.0
     if common.MAVLINK_MSG_ID_ATTITUDE not in have and common.MAVLINK_MSG_ID_ATTITUDE_QUATERNION not in have:
         notes.append("the log has no attitude: assuming a level vehicle facing north")
@@ -231,7 +231,7 @@ def load_foreign(video, telemetry, *, time_offset_s: float = 0.0, fps: float | N
 
     have = _types_in(packets)
     if (common.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS not in have
-            and common.MAVLINK_MSG_ID_MOUNT_STATUS not in have and config.camera.mount == "gimbal"):
+            and 158 not in have and config.camera.mount == "gimbal"):
         notes.append("the log has no gimbal attitude: using a fixed camera at "
                      f"{math.degrees(config.camera.fixed_pitch_rad):g} deg pitch ([camera] fixed_pitch_deg)")
         config = dataclasses.replace(config, camera=dataclasses.replace(config.camera, mount="fixed"))

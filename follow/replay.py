@@ -201,6 +201,8 @@ def read_tlog_packets(path: pathlib.Path, notes: list[str]):
         for rec in reader:
             (sent if rec.direction == DIRECTION_SENT else received).append((rec.unix_time_s, rec.packet))
     except TlogFormatError as exc:
+        if not received and not sent:
+            raise ReplayError(str(exc)) from None
         notes.append(f"tlog damaged: {exc}; using the {len(received) + len(sent)} records before it")
     if reader.truncated:
         notes.append(f"tlog {path.name} ends in a cut-off record (the recorder was killed?); "

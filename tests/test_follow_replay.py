@@ -1,0 +1,376 @@
+"""`follow replay`: a recorded run (made here with the lock-step simulator) replayed offline —
+exact reproduction, determinism, what-if overrides, bad inputs, foreign logs."""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import json
+import pathlib
+import shutil
+import struct
+
+import cv2
+import numpy as np
+import pytest
+
+from follow.cli import main as follow_main
+from follow.config import FollowConfig
+from follow.foreign_logs import ForeignLogError, load_foreign
+from follow.lockstep import LockstepSim, SimOptions
+from follow.recording import RunRecorder, scenario_metrics, write_summary
+from follow.replay import (
+    ReplayError,
+    ReplayOptions,
+    compare,
+    load_run,
+    replay,
+    snap_times,
+    write_outputs,
+)
+from follow.replay_vehicle import RecordedPacket, RecordedVehicle
+from follow.status import read_status
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+FPS = 15.0
+
+
+def _make_run(folder: pathlib.Path, duration_s: float = 4.0) -> pathlib.Path:
+    """A short simulated run folder, with the raw frames also kept losslessly (raw.avi, FFV1)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    opts = SimOptions(scenario="walk", autopilot="px4", duration_s=duration_s, width_px=160,
+                      height_px=120, ground_size_m=80.0, ground_m_per_px=0.1, fps=FPS)
+    recorder = RunRecorder(folder, opts.fps, video=True)
+    frames: list[np.ndarray] = []
+
+    def sink(img, rec, truth):
+        recorder(img, rec, truth)
+        frames.append(img.copy())
+
+    sim = LockstepSim(opts, FollowConfig(), tlog_path=recorder.tlog_path, frame_sink=sink)
+    try:
+        result = sim.run()
+    finally:
+        sim.close()
+        recorder.close()
+    write_summary(folder, result, scenario_metrics(result.records, result.truth, result.config,
+                                                   opts.width_px, opts.height_px))
+    w = cv2.VideoWriter(str(folder / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), FPS, (160, 120))
+    assert w.isOpened()
+    for img in frames:
+        w.write(img)
+    w.release()
+    return folder
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> pathlib.Path:
+    return _make_run(tmp_path_factory.mktemp("run") / "walk")
+
+
+def _copy(run_dir: pathlib.Path, tmp_path: pathlib.Path) -> pathlib.Path:
+    dst = tmp_path / "run"
+    shutil.copytree(run_dir, dst)
+    return dst
+
+
+def _fake_clock():
+    c = itertools.count()
+    return lambda: next(c) * 1e-3
+
+
+def _flight(result):
+    return [t.flight for t in result.ticks]
+
+
+# ---------------------------------------------------------------------------------------------
+# the recorded vehicle
+
+
+def test_the_recorded_vehicle_delivers_packets_at_their_times_and_sends_nothing_anywhere():
+    from pymavlink.dialects.v20 import common
+
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_PX4,
+                                          common.MAV_MODE_FLAG_SAFETY_ARMED, 3 << 16, 4, 3).pack(mav)
+    att = [common.MAVLink_attitude_message(k * 20, 0.01 * k, 0, 0, 0, 0, 0).pack(mav) for k in range(5)]
+    pk = [RecordedPacket(0.0, hb)] + [RecordedPacket(0.1 + 0.02 * k, a) for k, a in enumerate(att)]
+    v = RecordedVehicle(pk)
+    v.poll(0.13)
+    assert v.autopilot is not None and v.telemetry.attitude.t_s == pytest.approx(0.12)
+    assert v.telemetry.attitude.roll_rad == pytest.approx(0.01, abs=1e-6)
+    assert v.packets_left == 3
+    v.poll(1.0)
+    assert v.packets_left == 0 and [a.t_s for a in v.telemetry.attitudes][-1] == pytest.approx(0.18)
+    assert any(s.msg_type == "HEARTBEAT" for s in v.sent)  # the companion's own, kept here
+
+
+def test_tlog_times_are_snapped_back_to_the_exact_times_the_status_log_names():
+    exact = [10.0 + k / 15.0 for k in range(5)]
+    quantised = [(int(round(t * 1e6)) & ~3) * 1e-6 for t in exact] + [11.5]
+    times, n = snap_times(quantised, exact)
+    assert n == 5 and times[:5] == exact and times[5] == 11.5
+
+
+# ---------------------------------------------------------------------------------------------
+# replay of a simulated run
+
+
+@pytest.mark.slow
+def test_a_replay_with_the_same_settings_reproduces_the_flight_commands_exactly(run_dir):
+    run = load_run(run_dir)
+    assert run.video_path.name == "raw.avi" and run.clock_offset_s == 0.0
+    result = replay(run)
+    cmp = compare(_flight(result), result.records)
+    states = {r.state for r in result.records}
+    assert "follow" in states
+    assert sum(r.cmd_vel_ned_mps is not None for r in result.records) > 20
+    assert cmp.summary["identical"], cmp.summary["first_divergence"]
+    assert all(c["max_abs"] == 0.0 and c["presence_differs"] == 0 for c in cmp.summary["channels"].values())
+    assert result.speed_factor > 0
+
+
+@pytest.mark.slow
+def test_the_same_inputs_give_byte_identical_outputs(run_dir, tmp_path):
+    run = load_run(run_dir)
+    outs = []
+    for k in range(2):
+        res = replay(run, ReplayOptions(tracker="bacf"), perf_clock=_fake_clock())
+        out = tmp_path / f"out{k}"
+        write_outputs(out, run, res, compare(_flight(res), res.records), video=True, plots=False)
+        outs.append(out)
+    for name in ("status.jsonl", "comparison.csv", "comparison.json", "config.toml", "summary.json"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    caps = [cv2.VideoCapture(str(o / "annotated.mp4")) for o in outs]
+    n = 0
+    while True:
+        (ok0, a), (ok1, b) = caps[0].read(), caps[1].read()
+        assert ok0 == ok1
+        if not ok0:
+            break
+        assert np.array_equal(a, b)
+        n += 1
+    assert n == len(res.records)
+
+
+@pytest.mark.slow
+def test_another_tracker_shows_where_and_why_the_commands_differ(run_dir, tmp_path):
+    run = load_run(run_dir)
+    res = replay(run, ReplayOptions(tracker="bacf"))
+    cmp = compare(_flight(res), res.records)
+    s = cmp.summary
+    assert not s["identical"]
+    assert s["first_divergence"]["stage"].startswith("tracker")
+    assert max(c["max_abs"] for c in s["channels"].values()) > 1e-6
+    summary = write_outputs(tmp_path / "o", run, res, cmp)
+    for name in ("status.jsonl", "annotated.mp4", "commands.png", "comparison.csv", "comparison.json"):
+        assert (tmp_path / "o" / name).stat().st_size > 0, name
+    assert summary["tracker"] == "bacf" and summary["comparison"]["identical"] is False
+
+
+@pytest.mark.slow
+def test_a_changed_gain_shows_up_as_a_control_difference_with_the_same_boxes(run_dir):
+    run = load_run(run_dir)
+    res = replay(run, ReplayOptions(config_toml="[control]\nyaw_kp = 3.0\n"))
+    assert res.config.control.yaw_kp == 3.0
+    assert res.config.control.follow_distance_m == FollowConfig().control.follow_distance_m
+    s = compare(_flight(res), res.records).summary
+    assert s["first_divergence"]["stage"].startswith("control")
+    assert s["channels"]["yaw_rate_rads"]["max_abs"] > 1e-4
+
+
+@pytest.mark.slow
+def test_a_frame_range_starts_the_tracker_on_the_flights_box(run_dir):
+    run = load_run(run_dir)
+    res = replay(run, ReplayOptions(frames=(20, 40)))
+    assert [t.frame_index for t in res.ticks] == list(range(20, 40))
+    assert any("flight's box at frame 20" in n for n in res.notes)
+
+
+@pytest.mark.slow
+def test_the_command_line_replays_a_run_folder_and_reports_the_speed(run_dir, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert follow_main(["replay", str(run_dir), "--out", str(out), "--frames", "0:30", "--no-video"]) == 0
+    captured = capsys.readouterr()
+    assert "identical" in captured.out and "x real time" in captured.err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 30 and summary["speed_factor"] > 0
+    assert len(read_status(out / "status.jsonl").records) == 30
+
+
+# ---------------------------------------------------------------------------------------------
+# bad or truncated inputs
+
+
+@pytest.mark.slow
+def test_a_tlog_cut_mid_packet_is_said_and_the_rest_replayed(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    data = (d / "flight.tlog").read_bytes()
+    (d / "flight.tlog").write_bytes(data[: int(len(data) * 0.8) + 5])
+    run = load_run(d)
+    assert any("cut-off record" in n for n in run.notes)
+    res = replay(run, ReplayOptions(frames=(0, 10)))
+    assert len(res.records) == 10
+
+
+@pytest.mark.slow
+def test_a_video_shorter_than_the_log_replays_the_frames_it_has(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    cap = cv2.VideoCapture(str(run_dir / "raw.avi"))
+    w = cv2.VideoWriter(str(d / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), FPS, (160, 120))
+    for _ in range(12):
+        w.write(cap.read()[1])
+    w.release()
+    res = replay(load_run(d))
+    assert len(res.records) == 12
+    assert res.stopped_early and "video ended" in res.stopped_early
+    assert any("video has 12 frames" in n for n in res.notes)
+
+
+@pytest.mark.slow
+def test_a_status_log_from_another_version_is_said_and_replayed(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    lines = (d / "status.jsonl").read_text().splitlines()
+    out = []
+    for line in lines[:10]:
+        rec = json.loads(line)
+        rec["schema"] = 99
+        rec["a_field_from_the_future"] = 1
+        out.append(json.dumps(rec))
+    (d / "status.jsonl").write_text("\n".join(out) + "\n" + '{"t_s": 99.0, "fram')  # torn tail
+    run = load_run(d)
+    assert any("schema version [99]" in n for n in run.notes)
+    assert any("torn line" in n for n in run.notes)
+    assert len(replay(run).records) == 10
+
+
+def test_missing_or_unusable_inputs_give_clear_errors(tmp_path, capsys):
+    with pytest.raises(ReplayError, match="does not exist"):
+        load_run(tmp_path / "nope")
+    d = tmp_path / "r"
+    d.mkdir()
+    with pytest.raises(ReplayError, match="no status.jsonl"):
+        load_run(d)
+    (d / "status.jsonl").write_text('{"t_s": 1.0}\nnot json\n{"t_s": 2.0}\n')
+    with pytest.raises(ReplayError, match="line 2 is not a status record"):
+        load_run(d)
+    (d / "status.jsonl").write_text('{"t_s": 1.0, "frame_index": 0, "frame_time_s": 1.0}\n')
+    with pytest.raises(ReplayError, match="no flight.tlog"):
+        load_run(d)
+    (d / "flight.tlog").write_bytes(b"this is not a tlog at all, just text")
+    with pytest.raises(ReplayError, match="not a tlog"):
+        load_run(d)
+    assert follow_main(["replay", str(d)]) == 2
+    assert "not a tlog" in capsys.readouterr().err
+    assert follow_main(["replay"]) == 2
+    assert follow_main(["replay", str(d), "--frames", "5:2"]) == 2
+    assert "A < B" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_run_without_its_video_names_what_it_looked_for(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    (d / "raw.avi").unlink()
+    (d / "raw.mp4").unlink()
+    with pytest.raises(ReplayError, match="raw.avi, raw.mkv, raw.mp4"):
+        load_run(d)
+
+
+# ---------------------------------------------------------------------------------------------
+# foreign logs and the hover demo
+
+
+def _hover_script():
+    spec = importlib.util.spec_from_file_location("make_hover", ROOT / "scripts" / "make_hover_replay_input.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _small_sequence(folder: pathlib.Path, n: int = 30) -> pathlib.Path:
+    """An OTB-layout sequence: a dark person-shaped block walking over seeded texture."""
+    rng = np.random.default_rng(3)
+    bg = cv2.GaussianBlur(rng.integers(60, 200, (120, 160, 3), dtype=np.uint8), (5, 5), 0)
+    (folder / "img").mkdir(parents=True)
+    gt = []
+    for k in range(n):
+        img = bg.copy()
+        x, y = 40 + k, 40 + k // 3
+        img[y:y + 30, x:x + 12] = (30, 30, 160)
+        img[y:y + 8, x + 2:x + 10] = (120, 160, 220)
+        cv2.imwrite(str(folder / "img" / f"{k + 1:04d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        gt.append(f"{x + 1},{y + 1},12,30")
+    (folder / "groundtruth_rect.txt").write_text("\n".join(gt) + "\n")
+    return folder
+
+
+def test_the_hover_demo_input_replays_end_to_end(tmp_path, capsys):
+    seq = _small_sequence(tmp_path / "seq")
+    info = _hover_script().make_hover_input(seq, tmp_path / "hover", fps=15.0, lead_s=1.0)
+    assert info["frames"] == 30 and (tmp_path / "hover" / "flight.tlog").stat().st_size > 1000
+    box = (tmp_path / "hover" / "box.txt").read_text().strip()
+    assert box == "40,40,12,30"
+    out = tmp_path / "out"
+    rc = follow_main(["replay", "--video", str(tmp_path / "hover" / "video.mp4"), "--telemetry",
+                      str(tmp_path / "hover" / "flight.tlog"), "--time-offset", "1.0", "--box", box,
+                      "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "no gimbal attitude" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 30 and summary["comparison"] is None
+    recs = read_status(out / "status.jsonl").records
+    assert recs[0].state == "confirm" and recs[-1].airborne
+    assert all(r.height_agl_m == pytest.approx(10.0, abs=0.2) for r in recs)
+    assert sum(r.fix_valid for r in recs) >= 20  # the fixed-mount fallback places the target
+    # the tracker followed the walking block
+    last = recs[-1].box
+    assert last is not None and abs(last[0] - (40 + 29)) < 4
+
+
+def test_foreign_logs_say_what_is_missing_and_which_package_a_ulog_needs(tmp_path):
+    seq = _small_sequence(tmp_path / "seq", n=5)
+    _hover_script().make_hover_input(seq, tmp_path / "h", fps=15.0)
+    with pytest.raises(ForeignLogError, match="unknown telemetry log type"):
+        load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "h" / "box.txt")
+    ulg = tmp_path / "x.ulg"
+    ulg.write_bytes(b"ULog\x01\x12\x35")
+    try:
+        import pyulog  # noqa: F401
+    except ImportError:
+        with pytest.raises(ForeignLogError, match="pyulog"):
+            load_foreign(tmp_path / "h" / "video.mp4", ulg)
+    with pytest.raises(ReplayError, match="outside the log"):
+        load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "h" / "flight.tlog", time_offset_s=500.0)
+
+
+def _dataflash(path: pathlib.Path, seconds: float = 3.0) -> None:
+    """A minimal ArduPilot DataFlash log: FMT records, then ATT at 25 Hz and XKF1 at 10 Hz."""
+    def fmt(type_id, length, name, form, labels):
+        return (b"\xa3\x95\x80" + struct.pack("<BB4s16s64s", type_id, length, name.encode(),
+                                               form.encode(), labels.encode()))
+
+    out = [fmt(128, 89, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns"),
+           fmt(200, 3 + 8 + 12, "ATT", "Qfff", "TimeUS,Roll,Pitch,Yaw"),
+           fmt(201, 3 + 8 + 1 + 24, "XKF1", "QBffffff", "TimeUS,C,VN,VE,VD,PN,PE,PD")]
+    for k in range(int(seconds * 25)):
+        t = 1_000_000 + k * 40_000
+        out.append(b"\xa3\x95" + bytes([200]) + struct.pack("<Qfff", t, 1.0, -2.0, 90.0))
+        if k % 2 == 0:
+            out.append(b"\xa3\x95" + bytes([201]) + struct.pack("<QBffffff", t, 0, 0, 0, 0, 1.0, 2.0, -8.0))
+    path.write_bytes(b"".join(out))
+
+
+def test_a_dataflash_log_becomes_telemetry(tmp_path):
+    seq = _small_sequence(tmp_path / "seq", n=5)
+    _hover_script().make_hover_input(seq, tmp_path / "h", fps=15.0)
+    _dataflash(tmp_path / "f.bin")
+    run = load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "f.bin", time_offset_s=1.5)
+    res = replay(run, ReplayOptions(box=(40, 40, 12, 30)))
+    tel = res.vehicle.telemetry
+    assert tel.autopilot is not None and tel.autopilot.name == "ARDUPILOT"
+    assert tel.attitude.yaw_rad == pytest.approx(np.pi / 2, abs=1e-5)
+    assert tel.attitude.roll_rad == pytest.approx(np.radians(1.0), abs=1e-6)
+    assert tel.local_position.down_m == pytest.approx(-8.0)
+    assert res.records[-1].height_agl_m == pytest.approx(8.0)
+    assert any("no gimbal attitude" in n for n in run.notes)
