@@ -10,7 +10,8 @@ Supported logs:
 
 Clock: the replay's clock is the log's time minus its first record's time (s). Video frame k is
 at ``time_offset_s + k / fps`` on that clock: ``time_offset_s`` is the log time at the video's
-first frame (the user gives it, ``--time-offset``).
+first frame: the user gives it (``--time-offset``), or :func:`estimate_time_offset` finds it
+from a motion cue (the image's global angular rate cross-correlated with the gyro's).
 
 Where the log lacks something the application needs, the replay says so and falls back:
 no gimbal attitude → the configured fixed mount (``[camera] mount = "fixed"``, its
@@ -25,10 +26,13 @@ import logging
 import math
 import pathlib
 
+import numpy as np
+
 from follow.replay import RecordedRun, ReplayError, Tick, read_tlog_packets
 from follow.replay_vehicle import RecordedPacket
 
-__all__ = ["ForeignLogError", "load_foreign", "read_telemetry_log"]
+__all__ = ["ForeignLogError", "estimate_time_offset", "gyro_rates", "image_rates", "load_foreign",
+           "read_telemetry_log"]
 
 log = logging.getLogger(__name__)
 
@@ -190,7 +194,7 @@ def _synthetic(packets, notes, config, t_end_s):
     return extra
 
 
-def load_foreign(video, telemetry, *, time_offset_s: float = 0.0, fps: float | None = None,
+def load_foreign(video, telemetry, *, time_offset_s: float | None = 0.0, fps: float | None = None,
                  config_text: str = "", tracker: str = "kaot") -> RecordedRun:
     """A :class:`~follow.replay.RecordedRun` from a video file and an autopilot log.
 
@@ -225,6 +229,11 @@ def load_foreign(video, telemetry, *, time_offset_s: float = 0.0, fps: float | N
     packets = [(t - base, p) for t, p in raw]
     log_end = max(t for t, _ in packets)
     config = merge_config(config_text, None)
+    if time_offset_s is None:
+        time_offset_s, quality = estimate_time_offset(vpath, packets, config.camera.hfov_rad, fps)
+        notes.append(f"time offset estimated from the motion cue: {time_offset_s:.3f} s "
+                     f"(image/gyro rate correlation {quality:.2f}"
+                     + (", weak: check it, or give --time-offset)" if quality < 0.5 else ")"))
     video_end = time_offset_s + (n - 1) / fps
     packets += _synthetic(packets, notes, config, max(log_end, video_end))
     from pymavlink.dialects.v20 import common
@@ -248,3 +257,108 @@ def load_foreign(video, telemetry, *, time_offset_s: float = 0.0, fps: float | N
     pk = [RecordedPacket(t, p) for t, p in packets]
     return RecordedRun(None, ticks, pk, [], vpath, config_text, tracker, {}, base, notes,
                        foreign=True, fps=fps)
+
+
+# ---------------------------------------------------------------------------------------------
+# time offset from a motion cue
+
+
+def image_rates(video, hfov_rad: float, fps: float | None = None, width_px: int = 160) -> tuple[np.ndarray, float]:
+    """Angular rate of the image (rad/s) between consecutive frames, from the global shift
+    (phase correlation of downscaled grey frames) × the angle per pixel × the frame rate.
+    Returns (rates of length n − 1, fps)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(video))
+    if not cap.isOpened():
+        raise ReplayError(f"OpenCV cannot open the video {video}")
+    fps = float(fps or cap.get(cv2.CAP_PROP_FPS) or 0.0)
+    if not fps > 0:
+        raise ReplayError(f"the video {video} does not say its frame rate: give --fps")
+    prev = None
+    rates = []
+    win = None
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        h, w = img.shape[:2]
+        scale = width_px / w
+        g = cv2.resize(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (width_px, max(8, int(round(h * scale)))),
+                       interpolation=cv2.INTER_AREA).astype(np.float64)
+        if win is None:
+            win = cv2.createHanningWindow((g.shape[1], g.shape[0]), cv2.CV_64F)
+        if prev is not None:
+            (dx, dy), _ = cv2.phaseCorrelate(prev, g, win)
+            rates.append(math.hypot(dx, dy) * (hfov_rad / width_px) * fps)
+        prev = g
+    cap.release()
+    return np.asarray(rates), fps
+
+
+def gyro_rates(packets: list[tuple[float, bytes]]) -> tuple[np.ndarray, np.ndarray]:
+    """(times, |(pitch rate, yaw rate)|) from the ATTITUDE packets (rad/s); the rates are
+    differentiated from the angles where the log's rate fields are all zero."""
+    from link.mavlink import MavParser
+
+    parser = MavParser()
+    t, rate, ang = [], [], []
+    for ts, p in packets:
+        if len(p) > 9 and p[0] == 0xFD and (p[7] | p[8] << 8 | p[9] << 16) == 30:
+            msgs = parser.feed(p, datagram=True)
+            if msgs:
+                m = msgs[0]
+                t.append(ts)
+                rate.append(math.hypot(m.pitchspeed, m.yawspeed))
+                ang.append((m.pitch, m.yaw))
+    t_arr = np.asarray(t)
+    r = np.asarray(rate)
+    if t_arr.size > 2 and not np.any(r):
+        a = np.asarray(ang)
+        d = np.diff(a, axis=0)
+        d[:, 1] = (d[:, 1] + np.pi) % (2 * np.pi) - np.pi
+        dt = np.maximum(np.diff(t_arr), 1e-6)
+        r = np.concatenate([[0.0], np.hypot(d[:, 0], d[:, 1]) / dt])
+    return t_arr, r
+
+
+def estimate_time_offset(video, packets: list[tuple[float, bytes]], hfov_rad: float,
+                         fps: float | None = None, max_offset_s: float | None = None) -> tuple[float, float]:
+    """The log time (s) of the video's first frame, from the motion cue: the lag that best
+    correlates the image's angular rate with the gyro's (normalised cross-correlation, search
+    step a quarter frame). Returns (offset_s, peak correlation 0..1).
+
+    Needs the vehicle to turn or tilt noticeably at least once while the video runs; a hover
+    gives no cue (low correlation: give --time-offset instead).
+
+    Raises
+    ------
+    ReplayError
+        No ATTITUDE in the log, or the video is longer than the log.
+    """
+    img, fps = image_rates(video, hfov_rad, fps)
+    t, g = gyro_rates(packets)
+    if t.size < 10:
+        raise ReplayError("the log has too little ATTITUDE to estimate the time offset: give --time-offset")
+    if img.size < 10:
+        raise ReplayError("the video is too short to estimate the time offset: give --time-offset")
+    mid = (np.arange(img.size) + 0.5) / fps  # between frame k and k + 1
+    lo, hi = float(t[0]), float(t[-1] - mid[-1])
+    if max_offset_s is not None:
+        hi = min(hi, float(max_offset_s))
+    if hi < lo:
+        raise ReplayError(f"the video ({mid[-1]:.1f} s) is longer than the log's attitude "
+                          f"({t[-1] - t[0]:.1f} s): give --time-offset")
+    a = img - img.mean()
+    na = np.linalg.norm(a)
+    if na == 0:
+        return lo, 0.0
+    best, best_c = lo, -2.0
+    for off in np.arange(lo, hi + 1e-9, 0.25 / fps):
+        b = np.interp(mid + off, t, g)
+        b = b - b.mean()
+        nb = np.linalg.norm(b)
+        c = float(a @ b / (na * nb)) if nb > 0 else -1.0
+        if c > best_c:
+            best, best_c = float(off), c
+    return best, max(best_c, 0.0)

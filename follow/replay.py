@@ -212,21 +212,31 @@ def read_tlog_packets(path: pathlib.Path, notes: list[str]):
     return received, sent
 
 
-def snap_times(times: Sequence[float], exact: Sequence[float]) -> tuple[list[float], int]:
-    """Replace each tlog time by an exact time from ``exact`` that lies in its quantisation
+def snap_times(times: Sequence[float], exact: Sequence[float],
+               slack_s: float = 0.0) -> tuple[list[float], int]:
+    """Replace each tlog time by the nearest exact time from ``exact`` in its quantisation
     window ``[t − 0.5 µs, t + 4.5 µs)`` (the writer rounds to 1 µs, then clears the two low
-    bits); times without one stay. Returns (times, how many were snapped)."""
+    bits), widened by ``slack_s`` on both sides (an estimated clock offset); times without one
+    stay. Returns (times, how many were snapped)."""
     ex = np.unique(np.asarray([e for e in exact if e is not None and math.isfinite(e)], dtype=np.float64))
     out = list(times)
     if ex.size == 0:
         return out, 0
     t = np.asarray(times, dtype=np.float64)
-    lo = np.searchsorted(ex, t - 0.5e-6, side="left")
+    lo_edge = t - 0.5e-6 - slack_s
+    hi_edge = t + _TLOG_QUANTUM_S + 0.5e-6 + slack_s
+    j0 = np.searchsorted(ex, lo_edge, side="left")
     n = 0
     for i in range(len(out)):
-        j = lo[i]
-        if j < ex.size and ex[j] < t[i] + _TLOG_QUANTUM_S + 0.5e-6:
-            out[i] = float(ex[j])
+        best = None
+        j = j0[i]
+        centre = t[i] + 0.5 * _TLOG_QUANTUM_S
+        while j < ex.size and ex[j] < hi_edge[i]:
+            if best is None or abs(ex[j] - centre) < abs(best - centre):
+                best = float(ex[j])
+            j += 1
+        if best is not None:
+            out[i] = best
             n += 1
     return out, n
 
@@ -236,31 +246,45 @@ def _attitude_times(records: Sequence[StatusRecord]) -> list[float]:
             if r.telemetry_age_s is not None and math.isfinite(r.telemetry_age_s)]
 
 
-def estimate_clock_offset(records: Sequence[StatusRecord], tlog_attitude_s: Sequence[float]) -> float | None:
+def estimate_clock_offset(records: Sequence[StatusRecord], tlog_attitude: Sequence[tuple[float, float]]) -> float | None:
     """tlog time − link-clock time, found by matching the status log's ATTITUDE receive times
-    (``t_s − telemetry_age_s``) with the tlog's ATTITUDE records; None if no offset matches."""
-    a = np.unique(np.asarray(_attitude_times(records)))
-    tl = np.asarray(sorted(tlog_attitude_s))
-    if a.size == 0 or tl.size == 0:
+    (``t_s − telemetry_age_s``) with the tlog's ATTITUDE records ``(time, yaw)``. Where a
+    regular stream matches at several offsets, the one whose yaw agrees with the records'
+    ``vehicle_yaw_rad`` wins. None if no offset matches."""
+    recs = [r for r in records if r.telemetry_age_s is not None and math.isfinite(r.telemetry_age_s)]
+    if not recs or not tlog_attitude:
         return None
+    order = np.argsort([t for t, _ in tlog_attitude], kind="stable")
+    tl = np.asarray([tlog_attitude[i][0] for i in order])
+    yaw_tl = np.asarray([tlog_attitude[i][1] for i in order])
+    sample = recs[: min(len(recs), 40)]
+    a = np.asarray([r.t_s - r.telemetry_age_s for r in sample])
+    yaw_rec = np.asarray([r.vehicle_yaw_rad if r.vehicle_yaw_rad is not None else np.nan for r in sample])
 
-    def score(offset: float, sample: np.ndarray) -> int:
-        x = sample + offset
-        j = np.clip(np.searchsorted(tl, x), 1, tl.size - 1)
-        d = np.minimum(np.abs(tl[j] - x), np.abs(tl[j - 1] - x)) if tl.size > 1 else np.abs(tl[0] - x)
-        return int(np.sum(d <= 8e-6))
+    def score(offset: float) -> tuple[int, float]:
+        x = a + offset
+        j = np.clip(np.searchsorted(tl, x), 1, max(tl.size - 1, 1))
+        if tl.size > 1:
+            use_prev = np.abs(tl[j - 1] - x) < np.abs(tl[j] - x)
+            j = np.where(use_prev, j - 1, j)
+        else:
+            j = np.zeros_like(j)
+        d = np.abs(tl[j] - x)
+        hit = d <= 8e-6
+        dy = np.abs((yaw_tl[j] - yaw_rec + np.pi) % (2 * np.pi) - np.pi)
+        dy = dy[hit & np.isfinite(dy)]
+        return int(hit.sum()), float(dy.mean()) if dy.size else math.inf
 
-    sample = a[: min(a.size, 40)]
-    need = max(1, int(0.8 * sample.size))
-    if score(0.0, sample) >= need:
-        return 0.0
-    cands = tl - sample[0]
-    best, best_s = None, -1
-    for c in cands:
-        s = score(float(c), sample)
-        if s > best_s:
-            best, best_s = float(c), s
-    return best if best_s >= need else None
+    need = max(1, int(0.8 * a.size))
+    best, best_key = None, None
+    for c in [0.0, *(tl - a[0])]:
+        hits, yaw_err = score(float(c))
+        if hits < need:
+            continue
+        key = (-hits, yaw_err)
+        if best_key is None or key < best_key:
+            best, best_key = float(c), key
+    return best
 
 
 def find_video(folder: pathlib.Path) -> pathlib.Path | None:
@@ -334,7 +358,9 @@ def load_run(folder, video=None) -> RecordedRun:
 
     # the tlog's clock vs the link clock
     offset = summary.get("unix_offset_s")
+    slack = 0.0
     if offset is None:
+        slack = 5e-6  # an offset matched on 4 µs tlog times is itself good to 4 µs
         from link.mavlink import MavParser
 
         parser = MavParser()
@@ -342,8 +368,9 @@ def load_run(folder, video=None) -> RecordedRun:
         for t, pkt in received:
             if len(pkt) > 9 and ((pkt[0] == 0xFD and (pkt[7] | pkt[8] << 8 | pkt[9] << 16) == 30)
                                  or (pkt[0] == 0xFE and pkt[5] == 30)):
-                if parser.feed(pkt, datagram=True):
-                    att.append(t)
+                msgs = parser.feed(pkt, datagram=True)
+                if msgs:
+                    att.append((t, float(msgs[0].yaw)))
         offset = estimate_clock_offset(records, att)
         if offset is None:
             offset = received[0][0] - records[0].t_s
@@ -351,7 +378,7 @@ def load_run(folder, video=None) -> RecordedRun:
                          f"guessed from the first records ({offset:.3f} s): commands will differ")
     offset = float(offset)
     exact = [r.t_s for r in records] + [r.frame_time_s for r in records] + _attitude_times(records)
-    times, n_snapped = snap_times([t - offset for t, _ in received], exact)
+    times, n_snapped = snap_times([t - offset for t, _ in received], exact, slack)
     packets = [RecordedPacket(t, p) for t, (_, p) in zip(times, received, strict=True)]
     log.info("tlog: %d received packets (%d times exact from the status log), %d sent",
              len(packets), n_snapped, len(sent))

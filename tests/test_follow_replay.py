@@ -374,3 +374,59 @@ def test_a_dataflash_log_becomes_telemetry(tmp_path):
     assert tel.local_position.down_m == pytest.approx(-8.0)
     assert res.records[-1].height_agl_m == pytest.approx(8.0)
     assert any("no gimbal attitude" in n for n in run.notes)
+
+
+def test_the_time_offset_is_found_from_the_image_motion_and_the_gyro(tmp_path):
+    """A camera panning with the vehicle's yaw: the video starts 2.3 s into the log."""
+    from pymavlink.dialects.v20 import common
+
+    from follow.foreign_logs import estimate_time_offset
+    from link.tlog import TlogWriter
+
+    rng = np.random.default_rng(5)
+    fps, hfov, width = 15.0, np.radians(60.0), 160
+    log_s, start_s, video_s = 10.0, 2.3, 5.0
+    # a smooth random yaw rate (rad/s) over the log, at 50 Hz
+    t = np.arange(0.0, log_s, 0.02)
+    knots = rng.uniform(-0.6, 0.6, int(log_s) + 2)
+    rate = np.interp(t, np.arange(knots.size), knots)
+    yaw = np.cumsum(rate) * 0.02
+    mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+    with TlogWriter(tmp_path / "f.tlog", unix_offset_s=1.7e9) as w:
+        for ti, yi, ri in zip(t, yaw, rate, strict=True):
+            w.write(ti, common.MAVLink_attitude_message(int(ti * 1000), 0, 0, yi, 0, 0, ri).pack(mav))
+    pano = cv2.GaussianBlur(rng.integers(0, 255, (120, 4000, 3), dtype=np.uint8), (3, 3), 0)
+    vw = cv2.VideoWriter(str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"FFV1"), fps, (width, 120))
+    px_per_rad = width / hfov
+    for k in range(int(video_s * fps)):
+        x = int(round(1500 + np.interp(start_s + k / fps, t, yaw) * px_per_rad))
+        vw.write(np.ascontiguousarray(pano[:, x:x + width]))
+    vw.release()
+    from follow.replay import read_tlog_packets
+
+    raw, _ = read_tlog_packets(tmp_path / "f.tlog", [])
+    packets = [(ts - raw[0][0], p) for ts, p in raw]
+    off, quality = estimate_time_offset(tmp_path / "v.avi", packets, hfov, fps)
+    assert off == pytest.approx(start_s, abs=1.0 / fps)
+    assert quality > 0.8
+    # and through load_foreign (time_offset_s=None), with the estimate in the notes
+    run = load_foreign(tmp_path / "v.avi", tmp_path / "f.tlog", time_offset_s=None)
+    assert run.ticks[0].t_s == pytest.approx(start_s, abs=1.0 / fps)
+    assert any("estimated from the motion cue" in n for n in run.notes)
+
+
+@pytest.mark.slow
+def test_a_tlog_in_unix_time_is_matched_to_the_link_clock_and_still_reproduces(run_dir, tmp_path):
+    """`follow run` writes the tlog in Unix time and the status log in monotonic time."""
+    from link.tlog import TlogReader, TlogWriter
+
+    d = _copy(run_dir, tmp_path)
+    recs = list(TlogReader(run_dir / "flight.tlog"))
+    with TlogWriter(d / "flight.tlog", unix_offset_s=1_765_000_000.123457) as w:
+        for r in recs:
+            w.write(r.unix_time_s, r.packet, r.direction)
+    run = load_run(d)
+    assert run.clock_offset_s == pytest.approx(1_765_000_000.123457, abs=1e-5)
+    res = replay(run, ReplayOptions(frames=(0, 30)))
+    s = compare(_flight(res), res.records).summary
+    assert s["identical"], s["first_divergence"]

@@ -21,7 +21,8 @@ the vehicle; nothing is sent anywhere.
 A run folder needs status.jsonl, flight.tlog and the camera video (raw.avi / raw.mkv / raw.mp4).
 --config merges its keys over the run's config.toml. A foreign video plus autopilot log (.tlog;
 ArduPilot .bin; PX4 .ulg with pyulog) needs --box; --time-offset is the log time (s after its
-first record) of the video's first frame.
+first record) of the video's first frame, or "auto" (estimated from the image's motion vs
+the gyro: needs a turn or tilt while the video runs).
 
 Writes to RUN_DIR/replay (or --out): status.jsonl, annotated.mp4 (magenta: the flight's box),
 commands.png, comparison.csv and comparison.json (first divergence, largest difference per
@@ -40,8 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", default=None, metavar="A:B", help="frame range (A included, B not)")
     parser.add_argument("--video", default=None, metavar="FILE", help="camera video (default: the run's raw video)")
     parser.add_argument("--telemetry", default=None, metavar="LOG", help="foreign autopilot log (.tlog/.bin/.ulg)")
-    parser.add_argument("--time-offset", type=float, default=0.0, metavar="S",
-                        help="foreign logs: log time (s) at the video's first frame (default 0)")
+    parser.add_argument("--time-offset", default="0", metavar="S|auto",
+                        help="foreign logs: log time (s) at the video's first frame (default 0); "
+                        "auto: estimated from the image motion vs the gyro")
     parser.add_argument("--fps", type=float, default=None, help="foreign video frame rate (default: the file's)")
     parser.add_argument("--no-video", action="store_true", help="do not write annotated.mp4")
     parser.add_argument("--no-plots", action="store_true", help="do not write commands.png")
@@ -87,8 +89,15 @@ def run(args: argparse.Namespace) -> int:
             frames = parse_frames(args.frames)
     except ValueError as exc:
         return _err(str(exc))
-    if not math.isfinite(args.time_offset):
-        return _err("--time-offset must be a finite number of seconds")
+    if args.time_offset.strip().lower() == "auto":
+        offset = None
+    else:
+        try:
+            offset = float(args.time_offset)
+        except ValueError:
+            return _err(f"--time-offset must be seconds or 'auto', got {args.time_offset!r}")
+        if not math.isfinite(offset):
+            return _err("--time-offset must be a finite number of seconds")
     try:
         if args.telemetry is not None:
             from follow.foreign_logs import load_foreign
@@ -97,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
                 return _err("--telemetry needs --video FILE")
             if box is None:
                 return _err("a foreign video needs --box x,y,w,h (the person on the first frame)")
-            rec = load_foreign(args.video, args.telemetry, time_offset_s=args.time_offset, fps=args.fps,
+            rec = load_foreign(args.video, args.telemetry, time_offset_s=offset, fps=args.fps,
                                tracker=args.tracker or "kaot")
         elif args.run_dir is None:
             return _err("give RUN_DIR, or --video FILE --telemetry LOG (see follow replay --help)")
