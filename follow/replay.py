@@ -45,6 +45,7 @@ __all__ = [
     "ReplayResult",
     "Tick",
     "compare",
+    "compare_setpoints",
     "load_run",
     "merge_config",
     "replay",
@@ -773,6 +774,7 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         "final_state": result.records[-1].state if result.records else None,
         "state_share_pct": _shares([r.state for r in result.records]),
         "comparison": _clean(comparison.summary) if comparison is not None else None,
+        "link_setpoints": _clean(compare_setpoints(flight_setpoints(run), result.vehicle.setpoints_sent())),
         "files": files + ["summary.json"],
     }
     (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -860,6 +862,33 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def compare_setpoints(flight, replayed, max_gap_s: float = 0.025) -> dict:
+    """The setpoint streams the link sent (flight: tlog; replay: the recorded vehicle), each
+    replayed setpoint paired with the flight's nearest in time (within ``max_gap_s``).
+
+    The streams run at the link's rate on their own phase (the replay polls at the recorded
+    packet times, not on the flight's poll grid), so a setpoint can carry the command of the
+    tick before: differences here are at most one command update, unlike the per-tick
+    comparison of the application's commands."""
+    out = {"flight": len(flight), "replay": len(replayed), "paired": 0,
+           "max_abs_diff": {"vn_mps": 0.0, "ve_mps": 0.0, "vd_mps": 0.0, "yaw_rate_rads": 0.0}}
+    if not flight or not replayed:
+        return out
+    ft = np.asarray([s[0] for s in flight])
+    fv = np.asarray([s[1:] for s in flight])
+    keys = list(out["max_abs_diff"])
+    for s in replayed:
+        j = int(np.clip(np.searchsorted(ft, s[0]), 1, len(ft) - 1)) if len(ft) > 1 else 0
+        if len(ft) > 1 and abs(ft[j - 1] - s[0]) < abs(ft[j] - s[0]):
+            j -= 1
+        if abs(ft[j] - s[0]) > max_gap_s:
+            continue
+        out["paired"] += 1
+        for k, name in enumerate(keys):
+            out["max_abs_diff"][name] = max(out["max_abs_diff"][name], float(abs(s[1 + k] - fv[j, k])))
+    return out
 
 
 def flight_setpoints(run: RecordedRun):

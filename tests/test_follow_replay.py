@@ -23,6 +23,8 @@ from follow.replay import (
     ReplayError,
     ReplayOptions,
     compare,
+    compare_setpoints,
+    flight_setpoints,
     load_run,
     replay,
     snap_times,
@@ -128,6 +130,10 @@ def test_a_replay_with_the_same_settings_reproduces_the_flight_commands_exactly(
     assert cmp.summary["identical"], cmp.summary["first_divergence"]
     assert all(c["max_abs"] == 0.0 and c["presence_differs"] == 0 for c in cmp.summary["channels"].values())
     assert result.speed_factor > 0
+    # the setpoint stream the replayed link would have sent matches the flight's tlog too
+    sp = compare_setpoints(flight_setpoints(run), result.vehicle.setpoints_sent())
+    assert sp["flight"] > 20 and sp["paired"] == sp["replay"] == sp["flight"]
+    assert all(v == 0.0 for v in sp["max_abs_diff"].values()), sp
 
 
 @pytest.mark.slow
