@@ -228,7 +228,7 @@ def load_foreign(video, telemetry, *, time_offset_s: float | None = 0.0, fps: fl
     base = min(t for t, _ in raw)
     packets = [(t - base, p) for t, p in raw]
     log_end = max(t for t, _ in packets)
-    config = merge_config(config_text, None)
+    config = merge_config("", config_text, source="--config")
     if time_offset_s is None:
         time_offset_s, quality = estimate_time_offset(vpath, packets, config.camera.hfov_rad, fps)
         notes.append(f"time offset estimated from the motion cue: {time_offset_s:.3f} s "

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from follow.cli import main as follow_main
-from follow.config import FollowConfig
+from follow.config import ConfigError, FollowConfig
 from follow.foreign_logs import ForeignLogError, load_foreign
 from follow.lockstep import LockstepSim, SimOptions
 from follow.recording import RunRecorder, scenario_metrics, write_summary
@@ -436,3 +436,16 @@ def test_a_tlog_in_unix_time_is_matched_to_the_link_clock_and_still_reproduces(r
     res = replay(run, ReplayOptions(frames=(0, 30)))
     s = compare(_flight(res), res.records).summary
     assert s["identical"], s["first_divergence"]
+
+
+def test_a_foreign_replay_takes_the_fixed_camera_pitch_from_the_given_configuration(tmp_path):
+    seq = _small_sequence(tmp_path / "seq", n=5)
+    _hover_script().make_hover_input(seq, tmp_path / "h", fps=15.0, lead_s=1.0)
+    run = load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "h" / "flight.tlog", time_offset_s=1.0,
+                       config_text="[camera]\nfixed_pitch_deg = -35.0\n")
+    assert any("-35 deg pitch" in n for n in run.notes)
+    res = replay(run, ReplayOptions(box=(40, 40, 12, 30)))
+    assert res.config.camera.mount == "fixed"
+    assert res.config.camera.fixed_pitch_rad == pytest.approx(np.radians(-35.0))
+    with pytest.raises(ConfigError, match="--config: not valid TOML"):
+        load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "h" / "flight.tlog", config_text="[camera")

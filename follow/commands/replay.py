@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             if box is None:
                 return _err("a foreign video needs --box x,y,w,h (the person on the first frame)")
             rec = load_foreign(args.video, args.telemetry, time_offset_s=offset, fps=args.fps,
-                               tracker=args.tracker or "kaot")
+                               config_text=override or "", tracker=args.tracker or "kaot")
         elif args.run_dir is None:
             return _err("give RUN_DIR, or --video FILE --telemetry LOG (see follow replay --help)")
         else:
