@@ -449,3 +449,16 @@ def test_a_foreign_replay_takes_the_fixed_camera_pitch_from_the_given_configurat
     assert res.config.camera.fixed_pitch_rad == pytest.approx(np.radians(-35.0))
     with pytest.raises(ConfigError, match="--config: not valid TOML"):
         load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "h" / "flight.tlog", config_text="[camera")
+
+
+@pytest.mark.slow
+def test_a_lossy_mp4_video_is_said_and_differs_only_a_little(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    (d / "raw.avi").unlink()
+    run = load_run(d)
+    assert run.video_path.name == "raw.mp4" and any("lossy" in n for n in run.notes)
+    res = replay(run)
+    s = compare(_flight(res), res.records).summary
+    assert s["first_divergence"]["stage"].startswith("tracker")
+    assert s["state_mismatch_ticks"] == 0
+    assert s["channels"]["vn_mps"]["max_abs"] < 0.5  # measured 0.09 m/s; a lost target would be metres/s
