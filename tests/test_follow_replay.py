@@ -462,3 +462,39 @@ def test_a_lossy_mp4_video_is_said_and_differs_only_a_little(run_dir, tmp_path):
     assert s["first_divergence"]["stage"].startswith("tracker")
     assert s["state_mismatch_ticks"] == 0
     assert s["channels"]["vn_mps"]["max_abs"] < 0.5  # measured 0.09 m/s; a lost target would be metres/s
+
+
+def _ulog(path: pathlib.Path, seconds: float = 3.0) -> None:
+    """A minimal PX4 ULog (format version 1): vehicle_attitude at 50 Hz (yaw 90°) and
+    vehicle_local_position at 25 Hz (1, 2, -7 m)."""
+    out = [b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0)]
+
+    def msg(kind: str, payload: bytes) -> None:
+        out.append(struct.pack("<HB", len(payload), ord(kind)) + payload)
+
+    msg("B", bytes(40))  # flag bits: no compatible/incompatible flags, no appended data
+    msg("F", b"vehicle_attitude:uint64_t timestamp;float[4] q;")
+    msg("F", b"vehicle_local_position:uint64_t timestamp;float x;float y;float z;float vx;float vy;float vz;")
+    msg("A", struct.pack("<BH", 0, 0) + b"vehicle_attitude")
+    msg("A", struct.pack("<BH", 0, 1) + b"vehicle_local_position")
+    q = (np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4))
+    for k in range(int(seconds * 50)):
+        t = 1_000_000 + k * 20_000
+        msg("D", struct.pack("<HQ4f", 0, t, *q))
+        if k % 2 == 0:
+            msg("D", struct.pack("<HQ6f", 1, t, 1.0, 2.0, -7.0, 0.0, 0.0, 0.0))
+    path.write_bytes(b"".join(out))
+
+
+def test_a_px4_ulog_becomes_telemetry_when_pyulog_is_installed(tmp_path):
+    pytest.importorskip("pyulog")
+    seq = _small_sequence(tmp_path / "seq", n=5)
+    _hover_script().make_hover_input(seq, tmp_path / "h", fps=15.0)
+    _ulog(tmp_path / "f.ulg")
+    run = load_foreign(tmp_path / "h" / "video.mp4", tmp_path / "f.ulg", time_offset_s=1.5)
+    res = replay(run, ReplayOptions(box=(40, 40, 12, 30)))
+    tel = res.vehicle.telemetry
+    assert tel.autopilot is not None and tel.autopilot.name == "PX4"
+    assert tel.attitude.yaw_rad == pytest.approx(np.pi / 2, abs=1e-5)
+    assert tel.local_position.down_m == pytest.approx(-7.0)
+    assert res.records[-1].height_agl_m == pytest.approx(7.0)
