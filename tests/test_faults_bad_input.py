@@ -86,13 +86,15 @@ def test_follow_track_boxes_outside_the_image_are_bad_input_with_the_line_named(
     assert rc == 2 and "groundtruth_rect.txt:1" in err and "outside the 80×60 image" in err
 
 
-@pytest.mark.xfail(strict=True, raises=OSError,
-                   reason="follow track: --video-fps nan passes the '<= 0' check and ends in an OSError "
-                   "traceback after the evaluation (and --video-fps inf hangs the video writer)")
-def test_follow_track_non_finite_video_fps_is_refused_up_front(seqs, capsys):
+@pytest.mark.parametrize("option, value", [("--video-fps", "nan"), ("--video-fps", "inf"), ("--video-fps", "-inf"),
+                                           ("--video-fps", "1e9"), ("--jobs", "100000")])
+def test_follow_track_non_finite_or_absurd_numbers_are_refused_up_front(seqs, capsys, option, value):
+    """Was: --video-fps nan passed the '<= 0' check and ended in an OSError traceback after the
+    evaluation, and --video-fps inf hung the video writer."""
     rc, err = _track([str(seqs / "seqs"), "--tracker", "mil", "--out", str(seqs / "o"), "--jobs", "0",
-                      "--no-progress", "--video", "s1", "--video-fps", "nan"], capsys)
-    assert rc == 2 and "--video-fps" in err
+                      "--no-progress", "--video", "s1", f"{option}={value}"], capsys)
+    assert rc == 2 and option in err and "Traceback" not in err
+    assert not (seqs / "o").exists()  # refused before any work
 
 
 # ---------------------------------------------------------------------------------------------
@@ -181,16 +183,29 @@ def test_fuzzed_values_of_real_keys_give_an_in_range_config_or_a_config_error(tm
             assert math.isfinite(shown) and lo - 1e-6 <= shown <= hi + 1e-6
 
 
-@pytest.mark.xfail(strict=True, raises=(TypeError, AttributeError),
-                   reason="link.vehicle.LinkConfig.from_mapping: a wrongly typed value is a bare "
-                   "TypeError/AttributeError that does not name the key (reported to the lead)")
-@pytest.mark.parametrize("values", [{"setpoint_rate_hz": "fast"}, {"system_id": "1"},
-                                    {"camera": {"bogus": 1}}, {"camera": "yes"}, {"signing": {"key": "x"}}])
-def test_link_settings_with_wrong_types_are_a_value_error_naming_the_key(values):
+@pytest.mark.parametrize("values", [{"setpoint_rate_hz": "fast"}, {"system_id": "1"}, {"system_id": True},
+                                    {"camera": {"bogus": 1}}, {"camera": "yes"}, {"signing": {"key": "x"}},
+                                    {"command_retries": 2.5}, {"request_streams": "yes"},
+                                    {"link_timeout_s": math.nan}, {"stream_rates_hz": [[30, "fast"]]},
+                                    {"stream_rates_hz": 5}, {"camera": {"resolution_px": [640]}},
+                                    {"camera": {"min_rectangle_side_px": 0.0}}])
+def test_link_settings_with_wrong_types_are_a_link_config_error_naming_the_key(values):
+    """Was: a bare TypeError/AttributeError that did not name the key (or, for
+    command_retries = 2.5, silently accepted)."""
+    from link.errors import LinkConfigError
     from link.vehicle import VehicleProtocol
 
-    with pytest.raises(ValueError, match=next(iter(values))):
+    key = next(iter(values))
+    inner = next(iter(values[key])) if isinstance(values[key], dict) else ""
+    with pytest.raises(LinkConfigError, match=f"{key}.*{inner}" if inner != "bogus" else "camera: unknown"):
         VehicleProtocol(LinkConfig.from_mapping(values)).update(0.0)
+
+
+def test_link_settings_from_a_toml_table_with_camera_and_streams():
+    cfg = LinkConfig.from_mapping({"camera": {"resolution_px": [640, 480]}, "stream_rates_hz": [[30, 10]],
+                                   "command_retries": 2})
+    assert cfg.camera.resolution_px == (640, 480) and cfg.stream_rates_hz == ((30, 10),)
+    assert LinkConfig.from_mapping({"camera": False}).camera is None
 
 
 def test_link_settings_unknown_keys_and_ranges_are_named():
@@ -232,11 +247,12 @@ def test_connections_that_cannot_open_are_a_link_connection_error(conn):
     assert str(exc.value)
 
 
-@pytest.mark.xfail(strict=True, reason="link.transport: 'udpin:0.0.0.0:14550:5' parses as host "
-                   "'0.0.0.0:14550' port 5 (greedy host pattern); the error comes only at open")
-def test_a_connection_string_with_two_ports_is_refused_when_parsed():
-    with pytest.raises(BadConnectionStringError):
-        parse_connection_string("udpin:0.0.0.0:14550:5")
+@pytest.mark.parametrize("conn", ["udpin:0.0.0.0:14550:5", "tcp:127.0.0.1:5760:1"])
+def test_a_connection_string_with_two_ports_is_refused_when_parsed(conn):
+    """Was: 'udpin:0.0.0.0:14550:5' parsed as host '0.0.0.0:14550' port 5 (greedy host
+    pattern), the error came only at open."""
+    with pytest.raises(BadConnectionStringError, match="contains ':'"):
+        parse_connection_string(conn)
 
 
 def test_video_source_that_does_not_open_is_a_sequence_error(seqs):
@@ -329,11 +345,10 @@ def test_fuzzed_ground_station_commands_with_signing_never_crash_and_only_valid_
     assert len(handed) <= len(ok)
 
 
-@pytest.mark.xfail(strict=True, reason="pymavlink 2.4.50 MAVLink.check_signature stores the stream "
-                   "timestamp BEFORE it verifies the signature: one forged packet with the ground "
-                   "station's ids and a later timestamp makes every genuine signed command until "
-                   "then a 'replay' (denial of service); link.mavlink.MavParser inherits it")
 def test_a_forged_packet_cannot_block_the_genuine_ground_station():
+    """Was: pymavlink 2.4.50 MAVLink.check_signature stores the stream timestamp BEFORE it
+    verifies the signature, so one forged packet with the ground station's ids and a later
+    timestamp made every genuine signed command a 'replay'; link.mavlink verifies first."""
     config = LinkConfig(signing=SigningConfig(KEY, UNIX), request_streams=False, system_id=1)
     rig = Rig(ARDUPILOT, config=config, sign_key=KEY).connect()
     forger = mav.MAVLink(None, 255, 190)
@@ -349,14 +364,43 @@ def test_a_forged_packet_cannot_block_the_genuine_ground_station():
     rig.run(0.05)
     assert rig.vehicle.stats.parser.signature_rejected == 1  # only the forgery
     assert len(rig.vehicle.camera.take_requests()) == 1
+    # the replay protection still holds for genuine packets: the same bytes again are refused
+    again = point.pack(genuine)
+    rig.vehicle.transport.inject(again)
+    rig.run(0.05)
+    rig.vehicle.transport.inject(again)
+    rig.run(0.05)
+    assert rig.vehicle.stats.parser.signature_rejected == 2
+    assert len(rig.vehicle.camera.take_requests()) == 1
 
 
-def test_a_tiny_accepted_rectangle_still_reaches_the_tracker_as_a_bad_box():
-    """The protocol accepts any rectangle inside the image, however small; what the app gets
-    from a 1-pixel-wide one is a BadBoxError at tracker.init, which the app must answer (it
-    cannot un-ACK): pinned here so the application's runner handles it."""
+def test_a_tiny_rectangle_is_a_bad_box_for_the_tracker():
+    """What a 1e-4-wide rectangle would give the tracker: a BadBoxError at init, after the
+    camera ACKed it — which is why the camera component now denies it (next test)."""
     r = TrackRectangle(0.5, 0.5, 0.5 + 1e-4, 0.6, 0.0, (255, 190))
     frame = np.zeros((RES[1], RES[0], 3), np.uint8)
     with pytest.raises(BadBoxError, match="too small"):
         check_init_box(r.box_px(RES), frame.shape)
+
+
+@pytest.mark.parametrize("width, accepted", [(1e-4, False), (1.0 / RES[0], False), (2.0 / RES[0], True),
+                                             (0.1, True)])
+def test_rectangles_narrower_than_the_trackers_minimum_are_denied_and_counted(width, accepted):
+    """Was: any rectangle inside the image was ACKed, however small, and then failed the
+    tracker's 2-px minimum after the ground station had been told ACCEPTED."""
+    from link.camera import CameraComponent, CameraConfig
+
+    cam = CameraComponent(CameraConfig(resolution_px=RES), lambda now_s: 0)
+    msg = mav.MAVLink_command_long_message(1, 100, mav.MAV_CMD_CAMERA_TRACK_RECTANGLE, 0,
+                                           0.5, 0.5, 0.5 + width, 0.6, 0, 0, 0)
+    msg.pack(mav.MAVLink(None, 255, 190))  # sets the sender ids
+    ack = cam.handle_command(msg, 0.0)[0]
+    requests = cam.take_requests()
+    if accepted:
+        assert ack.result == mav.MAV_RESULT_ACCEPTED and len(requests) == 1
+        check_init_box(requests[0].box_px(RES), (RES[1], RES[0], 3))  # the tracker takes it
+        assert cam.rectangles_too_small == 0
+    else:
+        assert ack.result == mav.MAV_RESULT_DENIED and requests == []
+        assert cam.rectangles_too_small == 1 and cam.commands_denied == 1
 
