@@ -4,7 +4,8 @@ Supported logs:
 
 * ``.tlog`` (MAVProxy, QGroundControl, Mission Planner, ours): every packet not sent by the
   logging program itself (link bits ≠ 3) is handed to the recorded vehicle.
-* ArduPilot DataFlash ``.bin`` (read with pymavlink's ``DFReader``): ATT becomes ATTITUDE,
+* ArduPilot DataFlash ``.bin`` (read here record by record, FMT-driven; a cut-off log gives its
+  complete prefix): ATT becomes ATTITUDE,
   XKF1/NKF1 (core 0) LOCAL_POSITION_NED; a 1 Hz ArduPilot HEARTBEAT (armed) is made up.
 * PX4 ``.ulg`` needs the optional package ``pyulog``; without it a clear error names it.
 
@@ -59,28 +60,101 @@ def _types_in(packets: list[tuple[float, bytes]]) -> set[int]:
     return ids
 
 
-def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
-    """MAVLink packets (log seconds, bytes) made from an ArduPilot DataFlash log."""
-    from pymavlink import DFReader
+#: DataFlash format characters → (struct code, scale applied to the stored value).
+_DF_TYPES = {
+    "a": ("32h", None), "b": ("b", 1.0), "B": ("B", 1.0), "h": ("h", 1.0), "H": ("H", 1.0),
+    "i": ("i", 1.0), "I": ("I", 1.0), "f": ("f", 1.0), "d": ("d", 1.0), "n": ("4s", None),
+    "N": ("16s", None), "Z": ("64s", None), "c": ("h", 0.01), "C": ("H", 0.01), "e": ("i", 0.01),
+    "E": ("I", 0.01), "L": ("i", 1e-7), "M": ("B", 1.0), "q": ("q", 1.0), "Q": ("Q", 1.0),
+}
+_DF_HEAD = b"\xa3\x95"
 
+
+def _dataflash_messages(data: bytes, path: pathlib.Path):
+    """(name, {column: value}) of each complete DataFlash record; FMT records define the rest.
+    A cut-off or unknown record ends the reading with a warning (the complete prefix is kept)."""
+    import struct
+
+    formats: dict[int, tuple[str, int, struct.Struct, list[str], list, list[str]]] = {
+        128: ("FMT", 89, struct.Struct("<BB4s16s64s"), ["Type", "Length", "Name", "Format", "Columns"],
+              [1.0, 1.0, None, None, None], ["B", "B", "4s", "16s", "64s"]),
+    }
+    off = 0
+    while off + 3 <= len(data):
+        if data[off:off + 2] != _DF_HEAD:
+            nxt = data.find(_DF_HEAD, off + 1)
+            if nxt < 0:
+                break
+            log.warning("%s: skipped %d bytes of garbage at byte %d", path, nxt - off, off)
+            off = nxt
+            continue
+        kind = data[off + 2]
+        fmt = formats.get(kind)
+        if fmt is None:
+            log.warning("%s: record type %d at byte %d has no FMT; stopped there", path, kind, off)
+            return
+        name, length, st, cols, scales, codes = fmt
+        if off + length > len(data):
+            log.warning("%s: last record cut off at byte %d", path, off)
+            return
+        vals = st.unpack_from(data, off + 3)
+        off += length
+        if kind == 128:
+            t_id, t_len, t_name, t_fmt, t_cols = vals
+            codes, sc = [], []
+            fmt_s = t_fmt.rstrip(b"\0").decode("ascii", "replace")
+            try:
+                for ch in fmt_s:
+                    code, scale = _DF_TYPES[ch]
+                    codes.append(code)
+                    sc.append(scale)
+                s2 = struct.Struct("<" + "".join(codes))
+            except (KeyError, struct.error):
+                log.warning("%s: FMT of type %d has an unknown format %r; its records are skipped",
+                            path, t_id, fmt_s)
+                continue
+            if s2.size + 3 != t_len:
+                log.warning("%s: FMT of type %d: format %r is %d bytes, length says %d; skipped",
+                            path, t_id, fmt_s, s2.size + 3, t_len)
+                continue
+            columns = t_cols.rstrip(b"\0").decode("ascii", "replace").split(",")
+            formats[t_id] = (t_name.rstrip(b"\0").decode("ascii", "replace"), t_len, s2, columns, sc, codes)
+            continue
+        flat: list = []
+        i = 0
+        for code, scale in zip(codes, scales, strict=True):
+            if code == "32h":
+                flat.append(vals[i:i + 32])
+                i += 32
+                continue
+            v = vals[i]
+            i += 1
+            flat.append(v.rstrip(b"\0").decode("ascii", "replace") if isinstance(v, bytes)
+                        else (v * scale if scale != 1.0 else v))
+        yield name, dict(zip(cols, flat, strict=False))
+
+
+def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
+    """MAVLink packets (log seconds, bytes) made from an ArduPilot DataFlash log (read here,
+    record by record: a cut-off log gives its complete prefix)."""
     try:
-        reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
-    except Exception as exc:  # noqa: BLE001 - pymavlink raises bare exceptions on bad files
-        raise ForeignLogError(f"{path}: not a readable DataFlash log ({exc})") from None
+        data = pathlib.Path(path).read_bytes()
+    except OSError as exc:
+        raise ForeignLogError(f"cannot read {path}: {exc.strerror}") from None
+    if not data.startswith(_DF_HEAD):
+        raise ForeignLogError(f"{path}: not a DataFlash log (no 0xA3 0x95 record header at the start)")
     common, mav = _encoder()
     out: list[tuple[float, bytes]] = []
     next_hb = -math.inf
     prev_att = None
-    while True:
-        try:
-            m = reader.recv_msg()
-        except Exception as exc:  # noqa: BLE001
-            log.warning("%s: stopped reading at a damaged message (%s)", path, exc)
-            break
-        if m is None:
-            break
-        kind = m.get_type()
-        t = float(getattr(m, "TimeUS", 0)) * 1e-6
+    t0 = None
+    for kind, m in _dataflash_messages(data, path):
+        if "TimeUS" not in m:
+            continue
+        t_abs = float(m["TimeUS"]) * 1e-6
+        if t0 is None:
+            t0 = t_abs
+        t = t_abs
         if t >= next_hb:
             hb = common.MAVLink_heartbeat_message(common.MAV_TYPE_QUADROTOR, common.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                   common.MAV_MODE_FLAG_SAFETY_ARMED | common.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
@@ -89,7 +163,7 @@ def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
             next_hb = t + 1.0
         boot = int(t * 1000) & 0xFFFFFFFF
         if kind == "ATT":
-            r, p, y = (math.radians(float(m.Roll)), math.radians(float(m.Pitch)), math.radians(float(m.Yaw)))
+            r, p, y = (math.radians(float(m["Roll"])), math.radians(float(m["Pitch"])), math.radians(float(m["Yaw"])))
             rates = (0.0, 0.0, 0.0)
             if prev_att is not None and t > prev_att[0]:
                 dt = t - prev_att[0]
@@ -98,9 +172,12 @@ def read_dataflash(path: pathlib.Path) -> list[tuple[float, bytes]]:
             prev_att = (t, r, p, y)
             y = (y + math.pi) % (2 * math.pi) - math.pi
             out.append((t, common.MAVLink_attitude_message(boot, r, p, y, *rates).pack(mav)))
-        elif kind in ("XKF1", "NKF1") and int(getattr(m, "C", 0)) == 0:
+        elif kind in ("XKF1", "NKF1") and int(m.get("C", 0)) == 0:
             out.append((t, common.MAVLink_local_position_ned_message(
-                boot, float(m.PN), float(m.PE), float(m.PD), float(m.VN), float(m.VE), float(m.VD)).pack(mav)))
+                boot, float(m["PN"]), float(m["PE"]), float(m["PD"]), float(m["VN"]), float(m["VE"]),
+                float(m["VD"])).pack(mav)))
+    if not out:
+        raise ForeignLogError(f"{path}: no timed records in the DataFlash log")
     return out
 
 

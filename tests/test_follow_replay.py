@@ -498,3 +498,17 @@ def test_a_px4_ulog_becomes_telemetry_when_pyulog_is_installed(tmp_path):
     assert tel.attitude.yaw_rad == pytest.approx(np.pi / 2, abs=1e-5)
     assert tel.local_position.down_m == pytest.approx(-7.0)
     assert res.records[-1].height_agl_m == pytest.approx(7.0)
+
+
+def test_a_dataflash_log_cut_mid_record_gives_its_complete_prefix(tmp_path):
+    from follow.foreign_logs import read_dataflash
+
+    _dataflash(tmp_path / "f.bin", seconds=2.0)
+    full = read_dataflash(tmp_path / "f.bin")
+    data = (tmp_path / "f.bin").read_bytes()
+    (tmp_path / "cut.bin").write_bytes(data[: len(data) - 7])
+    cut = read_dataflash(tmp_path / "cut.bin")
+    assert 0 < len(full) - len(cut) <= 2 and cut == full[: len(cut)]
+    (tmp_path / "bad.bin").write_bytes(b"not a dataflash log")
+    with pytest.raises(ForeignLogError, match="not a DataFlash log"):
+        read_dataflash(tmp_path / "bad.bin")
