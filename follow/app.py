@@ -55,10 +55,30 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["AppError", "FollowApp", "TrackStage", "VehicleSnapshot", "ground_size_disagreement",
-           "vehicle_snapshot"]
+__all__ = ["APP_TRACKER_PARAMS", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
+           "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
+
+#: Tracker parameters the follow application sets on top of a tracker's defaults, by registry
+#: name. KAOT: freeze the model update (learning rate 0) when a frame's confidence falls below
+#: 0.5 — the state machine's "tracked" threshold — and keep it frozen until a frame reaches 0.8,
+#: so that an occluder (a tree crown over a walking person) is not learned and the filter keeps
+#: looking for the person; when the person reappears near the search window the unchanged model
+#: finds them again. The tracker's own default learns every frame (the paper; the measured dev
+#: figures, docs/tracker_accuracy.md); these options are measured in the closed-loop
+#: ``occlusion`` scenario (issue 6).
+APP_TRACKER_PARAMS: dict[str, dict] = {
+    "kaot": {"update_min_confidence": 0.5, "update_resume_confidence": 0.8},
+}
+
+
+def app_tracker_params(name: str, overrides: dict | None = None) -> dict:
+    """The keyword parameters for ``tracker.create(name, **params)`` in the follow application:
+    :data:`APP_TRACKER_PARAMS` for ``name`` (none for other trackers), then ``overrides``."""
+    params = dict(APP_TRACKER_PARAMS.get(name, {}))
+    params.update(overrides or {})
+    return params
 
 
 class AppError(ValueError):

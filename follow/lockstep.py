@@ -31,7 +31,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from follow.app import FollowApp
+from follow.app import FollowApp, app_tracker_params
 from follow.config import FollowConfig
 from follow.status import StatusRecord
 
@@ -269,7 +269,7 @@ class LockstepSim:
         self.vehicle = Vehicle(self._counting, LinkConfig(
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
-            trk = tracker_pkg.create(options.tracker, **options.tracker_params)
+            trk = tracker_pkg.create(options.tracker, **app_tracker_params(options.tracker, options.tracker_params))
         except Exception:
             if tlog is not None:
                 tlog.close()

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import tracker
+from follow.app import app_tracker_params
 from follow.config import FollowConfig, StateParams
 from follow.faults import FaultInjector, fault_scenario
 from follow.state import Inputs, MachineState, Output, UserCommand, transition
@@ -44,7 +45,10 @@ def run_loop(sequence, name: str) -> tuple[list[StatusRecord], FaultInjector]:
     injector = FaultInjector(fault_scenario(name), frames=ff)
     frames_in = iter(ff)
     pending = next(frames_in, None)
-    trk = tracker.create("kaot")
+    # The tracker as the follow application creates it: with the app's KAOT options the model
+    # is frozen while the target is hidden (it would otherwise learn the painted-over patch,
+    # climb back to confidence 0.99 and never let the machine reach HOLD; issue 6).
+    trk = tracker.create("kaot", **app_tracker_params("kaot"))
     state, command = MachineState(), UserCommand.SELECT
     in_mode = False
     last_frame_s, last_bytes, conf = math.nan, None, math.nan
@@ -88,18 +92,8 @@ def run_loop(sequence, name: str) -> tuple[list[StatusRecord], FaultInjector]:
     return records, injector
 
 
-# With kaot_paper's geometry and the softer colour-name table this case passes (HOLD at 2.1 s
-# of the 3 s occlusion, little margin); with the measured default geometry (FHOG only) KAOT
-# still re-learns the occluder, so it stays pinned here.
-OCCLUSION_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="KAOT learns what replaces the hidden target: confidence 0.28-0.48 for 0.5 s, then back "
-    "to >= 0.58 and 0.99 within 2.5 s while the target is still invisible, so on confidence alone "
-    "(this stand-in has no estimator gate) the machine goes back to FOLLOW and never reaches HOLD")
-
-
 @pytest.mark.parametrize("name", ["frames-stall-1s", "black-frames", "corrupt-frames", "frames-freeze",
-                                  pytest.param("occlusion-3s", marks=OCCLUSION_XFAIL)])
+                                  "occlusion-3s"])
 def test_frame_fault_scenario_passes_with_the_real_tracker_and_state_machine(sequence, name):
     records, injector = run_loop(sequence, name)
     assert injector.plan is not None, "never reached follow"

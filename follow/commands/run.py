@@ -88,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
     from follow.app import AppError, FollowApp
 
     cv2.setNumThreads(1)  # performance-notes.md: OpenCV's threads only fight the tracker's
+    from follow.app import app_tracker_params
     from follow.realtime import FrameSourceError, LatestFrame, RealtimeRunner, open_video
     from follow.recording import RecordingError, annotate, new_run_dir
     from follow.status import StatusWriter
@@ -96,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from link.vehicle import LinkConfig, Vehicle
 
     try:
-        trk = tracker_pkg.create(args.tracker)
+        trk = tracker_pkg.create(args.tracker, **app_tracker_params(args.tracker))
     except tracker_pkg.TrackerError as exc:
         return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
     try:

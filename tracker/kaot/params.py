@@ -149,6 +149,18 @@ class KaotParams:
         are kept), so an occluder or the background after a loss does not enter the model;
         0..1, 0 = learn every frame (the paper). Not applied with ``context_spread``.
         Default 0 (measured: 0.3 and 0.5 were no better than 0).
+    update_resume_confidence : float
+        Our addition, hysteresis for ``update_min_confidence``: once a frame falls below
+        ``update_min_confidence`` learning stays frozen (learning rate 0: model, filter,
+        keyfilter and scale filter kept) until a frame's confidence reaches this value, so
+        the weakly matching frames of an occlusion (confidence between the two thresholds)
+        cannot pull the filter onto the occluder one small step at a time; 0..1, 0 = no
+        hysteresis (resume as soon as a frame reaches ``update_min_confidence``); values
+        below ``update_min_confidence`` act as it. While frozen the reported confidence is
+        re-based on this threshold: its odds c/(1−c) are divided by the odds of this value, so
+        a frame at this value reports 0.5 (a loss lowers the prior that the best peak is the
+        target; a weak background match must not read as tracked). Default 0. The follow application turns
+        it on (``follow.lockstep``, see ``docs/tracker_accuracy.md``).
     scale_filter : bool
         Our addition: estimate the scale with a separate 1-D scale filter
         (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of
@@ -197,6 +209,7 @@ class KaotParams:
     redetect_psr: float = 0.0
     redetect_radius: float = 0.5
     update_min_confidence: float = 0.0
+    update_resume_confidence: float = 0.0
     scale_filter: bool = False
     scale_filter_scales: int = 17
     scale_filter_step: float = 1.02
@@ -263,6 +276,7 @@ class KaotParams:
         _check_range(self, "redetect_psr", 0.0, 50.0)
         _check_range(self, "redetect_radius", 0.1, 2.0)
         _check_range(self, "update_min_confidence", 0.0, 1.0)
+        _check_range(self, "update_resume_confidence", 0.0, 1.0)
         if not isinstance(self.scale_filter, bool):
             raise BadParamError(f"scale_filter must be True or False, got {self.scale_filter!r}")
         _check_int(self, "scale_filter_scales", 3, 65)

@@ -150,6 +150,7 @@ class KaotTracker:
         self._keyfilter: np.ndarray | None = None
         self._context_store: dict[int, np.ndarray] = {}
         self._velocity = np.zeros(2)
+        self._frozen = False  # learning suspended (update_min/resume_confidence hysteresis)
         self._scale_filter: ScaleFilter | None = None
         if p.scale_filter:
             self._scale_filter = ScaleFilter(
@@ -182,7 +183,7 @@ class KaotTracker:
         img = self._prepare(frame)
         p, geom = self.params, self._geom
         self._k += 1
-        prev_pos = self._pos.copy()
+        prev_pos, prev_csf = self._pos.copy(), self._csf
         q = round_half_up(predicted_centre(self._pos, self._velocity, p.motion_prior_gain))
         q = q.astype(np.float64)
         sides = round_half_up(geom.window_px * self._csf * self._scales)
@@ -191,8 +192,15 @@ class KaotTracker:
         det = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
         psr = peak_to_sidelobe(det.response, p.psr_exclude_cells)
         sf = float(self._scales[det.scale_index])
-        if p.redetect_psr > 0.0 and psr < p.redetect_psr and math.isfinite(det.value):
-            q_new, det, psr = self._redetect(img, q, int(sides[det.scale_index]), det, psr)
+        searching = self._frozen and p.update_resume_confidence > p.update_min_confidence
+        if searching:
+            # After a loss the target may come back anywhere near where it was last seen:
+            # also look on the ring of windows, and accept only a peak that ends the freeze.
+            need = p.confidence_psr_mid + p.confidence_psr_width * _logit(p.update_resume_confidence)
+        else:
+            need = p.redetect_psr
+        if need > 0.0 and psr < need and (searching or p.redetect_psr > 0.0) and math.isfinite(det.value):
+            q_new, det, psr = self._redetect(img, q, int(sides[det.scale_index]), det, psr, need)
             if not np.array_equal(q_new, q):
                 z_f, q = None, q_new  # the detection samples are no longer at q
         shift = np.array(det.shift_cells, dtype=np.float64)
@@ -207,6 +215,13 @@ class KaotTracker:
                 self._csf = min(max(self._csf * rel, self._csf_min), self._csf_max)
             self._last_psr = psr
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
+            frozen = self._learning_frozen(confidence)
+            if frozen and p.update_resume_confidence > p.update_min_confidence:
+                # Searching after a loss: report the re-based confidence and keep the box
+                # where the target was last seen (a weak peak on the background must not
+                # carry the search window away from where the target will reappear).
+                confidence = _lost_confidence(confidence, p.update_resume_confidence)
+                self._pos, self._csf = prev_pos, prev_csf
             # Learn the motion only from confident frames; otherwise let it fade (a lost
             # target's last motion must not carry the window away).
             moved = self._pos - prev_pos if confidence >= 0.5 else np.zeros(2)
@@ -225,7 +240,7 @@ class KaotTracker:
             same = np.flatnonzero(sides == side)
             if same.size:
                 reuse = z_f[same[0]]
-        if confidence < p.update_min_confidence and not p.context_spread:
+        if frozen:
             # Unreliable frame (occlusion, loss): keep the model instead of learning the
             # occluder. With context_spread the schedule needs every frame's training.
             return TrackResult(self.box, float(confidence), float(det.value))
@@ -246,6 +261,12 @@ class KaotTracker:
                 float(self._pos[1]) - math.floor(w / 2.0), float(self._pos[0]) - math.floor(h / 2.0), w, h
             )
         return Box.from_center(float(self._pos[1]), float(self._pos[0]), w, h)
+
+    @property
+    def learning_frozen(self) -> bool:
+        """True while the model update is suspended (``update_min_confidence`` with the
+        ``update_resume_confidence`` hysteresis); the last frame was not learned."""
+        return self._frozen
 
     @property
     def frame_index(self) -> int:
@@ -288,11 +309,24 @@ class KaotTracker:
         """√(w·h) of the current box, image px (the scale filter's sample side)."""
         return math.sqrt(self._geom.base_sz[0] * self._geom.base_sz[1]) * self._csf
 
-    def _redetect(self, img, q, side, det, psr):
+    def _learning_frozen(self, confidence: float) -> bool:
+        """Whether this frame is not learned: confidence below ``update_min_confidence``
+        freezes learning; it resumes on a frame reaching ``max(update_min_confidence,
+        update_resume_confidence)`` (hysteresis)."""
+        p = self.params
+        if p.context_spread or p.update_min_confidence <= 0.0:
+            return False
+        if confidence < p.update_min_confidence:
+            self._frozen = True
+        elif confidence >= max(p.update_min_confidence, p.update_resume_confidence):
+            self._frozen = False
+        return self._frozen
+
+    def _redetect(self, img, q, side, det, psr, need):
         """Run the filter on 8 windows around ``q`` at the chosen side (``tracker.kaot.search``).
 
         Returns the (centre, detection, PSR) to use: a ring window's when its refined peak
-        beats the original's and its PSR reaches ``redetect_psr`` (a confident detection
+        beats the original's and its PSR reaches ``need`` (a confident detection
         where the centre window had none), else the original.
         """
         p, geom = self.params, self._geom
@@ -301,7 +335,7 @@ class KaotTracker:
         z_f = self._spectra(extract_patches(img, ring, np.full(8, side), geom.window_px, self._area))
         alt = detect(self._g_f, z_f, geom.grid, p.newton_iterations)
         alt_psr = peak_to_sidelobe(alt.response, p.psr_exclude_cells)
-        if math.isfinite(alt.value) and alt.value > det.value and alt_psr >= p.redetect_psr:
+        if math.isfinite(alt.value) and alt.value > det.value and alt_psr >= need:
             log.debug("KAOT frame %d: re-detected at %s (PSR %.2f -> %.2f)", self._k,
                       ring[alt.scale_index], psr, alt_psr)
             found = Detection(det.scale_index, alt.shift_cells, alt.value, alt.response)
@@ -427,6 +461,23 @@ class KaotTracker:
         next_context = (k // period + 1) * period
         j = k - (next_context - 8)
         return [j] if 0 <= j < 8 else []
+
+
+def _lost_confidence(c: float, resume: float) -> float:
+    """The confidence reported while learning is frozen after a loss: the odds c/(1−c) of
+    the calibrated map divided by the odds of ``resume``, so that a frame reaching ``resume``
+    (which ends the freeze) reports 0.5.
+
+    The PSR calibration was fitted on frames of running tracks; after a loss the prior odds
+    that the best peak is the target are lower, and a weak match on the background (≈ 0.6
+    in the simulated tree-avenue occlusion) must not count as tracked.
+    """
+    return _logistic(_logit(c) - _logit(resume))
+
+
+def _logit(c: float) -> float:
+    c = min(max(c, 1e-12), 1.0 - 1e-12)
+    return math.log(c / (1.0 - c))
 
 
 def _logistic(t: float) -> float:
