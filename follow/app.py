@@ -62,12 +62,13 @@ log = logging.getLogger(__name__)
 
 #: Tracker parameters the follow application sets on top of a tracker's defaults, by registry
 #: name. KAOT: freeze the model update (learning rate 0) when a frame's confidence falls below
-#: 0.5 — the state machine's "tracked" threshold — and keep it frozen until a frame reaches 0.8,
-#: so that an occluder (a tree crown over a walking person) is not learned and the filter keeps
-#: looking for the person; when the person reappears near the search window the unchanged model
-#: finds them again. The tracker's own default learns every frame (the paper; the measured dev
-#: figures, docs/tracker_accuracy.md); these options are measured in the closed-loop
-#: ``occlusion`` scenario (issue 6).
+#: 0.5 — the state machine's "tracked" threshold — and keep it frozen until a frame reaches 0.8;
+#: while frozen the tracker reports a confidence re-based on 0.8 and also searches a ring of
+#: windows (``update_resume_confidence``). An occluder (a tree crown over a walking person) is
+#: then not learned, the app coasts/holds, and the unchanged filter finds the person again.
+#: Measured (issue 6, docs/tracker_accuracy.md): closed-loop ``occlusion`` 68.6 % → 100 % in
+#: image, ±2 m 19 % → 92 %; on the ten dev sequences it costs 0.878 / 0.575 → 0.831 / 0.550, so
+#: it is the app's setting, not the tracker's default.
 APP_TRACKER_PARAMS: dict[str, dict] = {
     "kaot": {"update_min_confidence": 0.5, "update_resume_confidence": 0.8},
 }

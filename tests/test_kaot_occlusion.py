@@ -17,7 +17,7 @@ N_FRAMES = 70
 BOX = (40.0, 70.0, 30.0, 44.0)
 VELOCITY = (2.0, 0.3)
 BAND_X = (100, 160)  # the occluder's columns; the target (30 px wide) is fully hidden inside
-APP = {"update_min_confidence": 0.5, "update_resume_confidence": 0.8}
+APP = {"update_min_confidence": 0.5, "update_resume_confidence": 0.8}  # follow.app's setting
 
 
 def _occluded_sequence():
@@ -66,7 +66,8 @@ def test_model_is_not_updated_while_the_target_is_hidden(app_run):
     assert hidden_rows
     assert all(r[1].confidence < 0.8 for r in hidden_rows)
     # Every hidden frame after the first low-confidence one is not learned.
-    first = next(i for i, r in enumerate(hidden_rows) if r[1].confidence < 0.5)
+    first = next(i for i, r in enumerate(hidden_rows) if r[3])
+    assert first <= 1  # frozen from (about) the first hidden frame
     assert all(r[3] and not r[2] for r in hidden_rows[first:])
 
 

@@ -159,8 +159,11 @@ class KaotParams:
         below ``update_min_confidence`` act as it. While frozen the reported confidence is
         re-based on this threshold: its odds c/(1−c) are divided by the odds of this value, so
         a frame at this value reports 0.5 (a loss lowers the prior that the best peak is the
-        target; a weak background match must not read as tracked). Default 0. The follow application turns
-        it on (``follow.lockstep``, see ``docs/tracker_accuracy.md``).
+        target; a weak background match must not read as tracked), and the 8 ring windows
+        of ``redetect_psr`` are searched too, accepting only a peak that reaches this value.
+        Default 0. The follow application uses 0.5 / 0.8 (measured: the closed-loop occlusion
+        scenario is fixed, dev set 0.878 / 0.575 → 0.831 / 0.550; 0.3 / 0.8 costs only
+        0.869 / 0.572 but never triggers in that scenario; ``docs/tracker_accuracy.md``).
     scale_filter : bool
         Our addition: estimate the scale with a separate 1-D scale filter
         (``tracker.kaot.scale_filter``, the DSST idea) after the translation step, on top of

@@ -183,7 +183,7 @@ class KaotTracker:
         img = self._prepare(frame)
         p, geom = self.params, self._geom
         self._k += 1
-        prev_pos, prev_csf = self._pos.copy(), self._csf
+        prev_pos = self._pos.copy()
         q = round_half_up(predicted_centre(self._pos, self._velocity, p.motion_prior_gain))
         q = q.astype(np.float64)
         sides = round_half_up(geom.window_px * self._csf * self._scales)
@@ -217,11 +217,10 @@ class KaotTracker:
             confidence = _logistic((psr - p.confidence_psr_mid) / p.confidence_psr_width)
             frozen = self._learning_frozen(confidence)
             if frozen and p.update_resume_confidence > p.update_min_confidence:
-                # Searching after a loss: report the re-based confidence and keep the box
-                # where the target was last seen (a weak peak on the background must not
-                # carry the search window away from where the target will reappear).
+                # Searching after a loss: a weak match on the background must not read as
+                # tracked (measured: holding the box here instead cost 0.83 -> 0.76 on the
+                # dev set, fast targets are lost, and was no better in the simulator).
                 confidence = _lost_confidence(confidence, p.update_resume_confidence)
-                self._pos, self._csf = prev_pos, prev_csf
             # Learn the motion only from confident frames; otherwise let it fade (a lost
             # target's last motion must not carry the window away).
             moved = self._pos - prev_pos if confidence >= 0.5 else np.zeros(2)
