@@ -55,10 +55,31 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["AppError", "FollowApp", "TrackStage", "VehicleSnapshot", "ground_size_disagreement",
-           "vehicle_snapshot"]
+__all__ = ["APP_TRACKER_PARAMS", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
+           "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
+
+#: Tracker parameters the follow application sets on top of a tracker's defaults, by registry
+#: name. KAOT: freeze the model update (learning rate 0) when a frame's confidence falls below
+#: 0.5 — the state machine's "tracked" threshold — and keep it frozen until a frame reaches 0.8;
+#: while frozen the tracker reports a confidence re-based on 0.8 and also searches a ring of
+#: windows (``update_resume_confidence``). An occluder (a tree crown over a walking person) is
+#: then not learned, the app coasts/holds, and the unchanged filter finds the person again.
+#: Measured (issue 6, docs/tracker_accuracy.md): closed-loop ``occlusion`` 68.6 % → 100 % in
+#: image, ±2 m 19 % → 92 %; on the ten dev sequences it costs 0.878 / 0.575 → 0.831 / 0.550, so
+#: it is the app's setting, not the tracker's default.
+APP_TRACKER_PARAMS: dict[str, dict] = {
+    "kaot": {"update_min_confidence": 0.5, "update_resume_confidence": 0.8},
+}
+
+
+def app_tracker_params(name: str, overrides: dict | None = None) -> dict:
+    """The keyword parameters for ``tracker.create(name, **params)`` in the follow application:
+    :data:`APP_TRACKER_PARAMS` for ``name`` (none for other trackers), then ``overrides``."""
+    params = dict(APP_TRACKER_PARAMS.get(name, {}))
+    params.update(overrides or {})
+    return params
 
 
 class AppError(ValueError):
