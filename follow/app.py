@@ -80,6 +80,8 @@ class VehicleSnapshot:
         otherwise the height above home (flat ground assumed).
     gimbal_pitch_rad, gimbal_yaw_rad : float
         Gimbal pitch (relative to the horizon) and yaw relative to the vehicle heading (rad).
+    vel_ned_mps : tuple of 3 float
+        Local NED velocity (m/s) from LOCAL_POSITION_NED; NaN where unknown.
     """
 
     pos_ned_m: tuple[float, float, float]
@@ -89,6 +91,16 @@ class VehicleSnapshot:
     height_agl_m: float
     gimbal_pitch_rad: float
     gimbal_yaw_rad: float
+    vel_ned_mps: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+
+    def horizontal_pos_after(self, dt_s: float) -> tuple[float, float, float]:
+        """Position predicted ``dt_s`` ahead at the current horizontal velocity (the vertical
+        component and an unknown velocity are left as they are)."""
+        vn, ve = self.vel_ned_mps[0], self.vel_ned_mps[1]
+        pn, pe, pd = self.pos_ned_m
+        if not (math.isfinite(vn) and math.isfinite(ve) and math.isfinite(dt_s)):
+            return self.pos_ned_m
+        return (pn + vn * dt_s, pe + ve * dt_s, pd)
 
     @property
     def attitude(self) -> Attitude:
@@ -144,12 +156,14 @@ def vehicle_snapshot(telemetry, t_s: float, max_gap_s: float = 0.25) -> VehicleS
     nan = math.nan
     att = telemetry.attitude_at(t_s, max_gap_s)
     roll, pitch, yaw = (att.roll_rad, att.pitch_rad, att.yaw_rad) if att is not None else (nan,) * 3
-    pos = (nan, nan, nan)
+    pos = vel = (nan, nan, nan)
     s = _lerp_sample(telemetry.local_positions, t_s, max_gap_s)
     if s is not None:
         b, a_, w = s
         pos = tuple(float(getattr(b, k) + w * (getattr(a_, k) - getattr(b, k)))
                     for k in ("north_m", "east_m", "down_m"))
+        vel = tuple(float(getattr(b, k) + w * (getattr(a_, k) - getattr(b, k)))
+                    for k in ("vn_mps", "ve_mps", "vd_mps"))
     height = nan
     hs = _lerp_sample(telemetry.heights, t_s, max_gap_s)
     if hs is not None:
@@ -166,7 +180,7 @@ def vehicle_snapshot(telemetry, t_s: float, max_gap_s: float = 0.25) -> VehicleS
         g_yaw = float(b.yaw_rad + w * float(wrap_angle(a_.yaw_rad - b.yaw_rad)))
         if b.yaw_in_earth_frame:
             g_yaw = float(wrap_angle(g_yaw - yaw)) if math.isfinite(yaw) else nan
-    return VehicleSnapshot(pos, roll, pitch, yaw, height, g_pitch, g_yaw)
+    return VehicleSnapshot(pos, roll, pitch, yaw, height, g_pitch, g_yaw, vel)
 
 
 def ground_size_disagreement(fix: TargetFix) -> float:
@@ -445,10 +459,15 @@ class FollowApp:
         self._last_step_s = now_s
         if self.home_ne_m is None and tel.home is not None:
             self.home_ne_m = (tel.home.north_m, tel.home.east_m)
-        vstate = VehicleState(now_snap.pos_ned_m, now_snap.yaw_rad, now_snap.height_agl_m,
-                              self.home_ne_m or (0.0, 0.0), now_snap.gimbal_pitch_rad)
+        # Target and vehicle are both taken at the time the command takes effect: predicting
+        # only the target by the latency would leave the vehicle v·latency too close at any
+        # steady speed (and the relative-velocity part damps the distance loop).
+        latency_s = cfg.estimator.command_latency_s
+        vstate = VehicleState(now_snap.horizontal_pos_after(latency_s), now_snap.yaw_rad,
+                              now_snap.height_agl_m, self.home_ne_m or (0.0, 0.0),
+                              now_snap.gimbal_pitch_rad)
         cmd: FollowCommand | None = None
-        est_cmd = self.estimator.predicted(now_s + cfg.estimator.command_latency_s)
+        est_cmd = self.estimator.predicted(now_s + latency_s)
         if act.output in (Output.FOLLOW, Output.COAST) and self.estimator.initialised and est_cmd.valid:
             seen = act.output is Output.FOLLOW and fix is not None and fix.valid
             scale = 1.0

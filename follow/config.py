@@ -202,8 +202,11 @@ class EstimatorParams(_Validated):
     _section = "estimator"
 
     accel_std_mps2: float = _param(
-        1.5, "white-acceleration process noise of the person (standard deviation)",
-        unit="m/s^2", lo=0.01, hi=20.0, source="walking/jogging starts and turns; our estimate",
+        2.0, "white-acceleration process noise of the person (standard deviation)",
+        unit="m/s^2", lo=0.01, hi=20.0,
+        source="tuned in the simulator: sigma_a about the largest acceleration of a person "
+        "starting or stopping (simulator 2 m/s^2; Bar-Shalom's 0.5-1 x a_max); 1.5 lagged "
+        "behind starts, 4.0 lets a 3 s prediction accept a detection 40 m away",
     )
     init_vel_std_mps: float = _param(
         2.0, "standard deviation of the velocity at a (re)start of the filter",
@@ -230,9 +233,12 @@ class EstimatorParams(_Validated):
         unit="frames", lo=1, hi=1000,
     )
     command_latency_s: float = _param(
-        0.15, "time from the frame to the setpoint taking effect: the estimate is predicted "
-        "this far past the frame", unit="s", lo=0.0, hi=2.0,
-        source="autopilot velocity-loop lag plus link; measure on your vehicle",
+        0.6, "time from the frame to the setpoint taking effect: the target estimate and the "
+        "vehicle position (at its velocity) are both predicted this far ahead; the relative "
+        "velocity times this is the distance loop's damping", unit="s", lo=0.0, hi=2.0,
+        source="tuned in the simulator: PX4 velocity loop tau 0.56 s (MPC_XY_VEL_P_ACC 1.8) "
+        "plus a frame; with distance_kp 2 it gives damping ratio (1 + kp*L)/(2*sqrt(kp*tau)) "
+        "~ 1.0; measure on your vehicle",
     )
     max_predict_s: float = _param(
         10.0, "the estimate is invalid after this long without an accepted measurement",
@@ -258,7 +264,11 @@ class ControlParams(_Validated):
     yaw_ki: float = _param(0.05, "integral gain of the yaw loop", unit="1/s^2", lo=0.0, hi=20.0)
     yaw_kd: float = _param(0.05, "derivative gain of the yaw loop (on the heading)", unit="1", lo=0.0, hi=5.0)
     distance_kp: float = _param(
-        0.6, "speed toward the person per metre of distance error", unit="1/s", lo=0.0, hi=10.0,
+        2.0, "speed toward the person per metre of distance error", unit="1/s", lo=0.0, hi=10.0,
+        source="tuned in the simulator ('run' 30 s within +-2 m 67 % -> 98 %, 'stop-and-go' "
+        "76 % -> 95 %): a person accelerating at a against the estimate's velocity lag T "
+        "leaves about a*T/kp behind; 0.6 let starts fall > 2 m behind. Critically damped "
+        "with command_latency_s 0.6 and the 0.56 s velocity loop",
     )
     distance_ki: float = _param(0.02, "integral gain of the distance loop", unit="1/s^2", lo=0.0, hi=5.0)
     distance_kd: float = _param(0.0, "derivative gain of the distance loop", unit="1", lo=0.0, hi=5.0)
@@ -296,12 +306,16 @@ class LimitParams(_Validated):
     _section = "limits"
 
     max_horizontal_speed_mps: float = _param(
-        5.0, "largest horizontal speed commanded", unit="m/s", lo=0.0, hi=20.0,
-        source="mavlink-reference 9.1 (3-5 m/s outdoors); PX4 MPC_XY_VEL_MAX 12 m/s ceiling",
+        8.0, "largest horizontal speed commanded", unit="m/s", lo=0.0, hi=20.0,
+        source="above a running person (5 m/s) so that a gap can be closed while they run, "
+        "with margin; well below PX4 MPC_XY_VEL_MAX 12 m/s. mavlink-reference 9.1 suggests "
+        "3-5 m/s outdoors: lower it where no runner is followed",
     )
     max_horizontal_accel_mps2: float = _param(
-        3.0, "largest change of the horizontal velocity command per second",
+        5.0, "largest change of the horizontal velocity command per second",
         unit="m/s^2", lo=0.1, hi=20.0,
+        source="PX4 MPC_ACC_HOR_MAX default 5 m/s^2 (the vehicle cannot follow faster "
+        "changes anyway); 3 cut the catch-up after a person's start",
     )
     max_climb_rate_mps: float = _param(
         1.0, "largest climb rate commanded", unit="m/s", lo=0.0, hi=10.0,
@@ -328,8 +342,10 @@ class LimitParams(_Validated):
         unit="m", lo=1.0, hi=500.0, source="well below the 120 m regulatory ceiling",
     )
     max_radius_m: float = _param(
-        50.0, "no outward horizontal velocity at or beyond this distance from home",
+        100.0, "no outward horizontal velocity at or beyond this distance from home",
         unit="m", lo=1.0, hi=10000.0,
+        source="our choice, below ArduPilot FENCE_RADIUS default 300 m; 50 m stopped the "
+        "vehicle at the fence in the simulator's 'run' loop (about 70 m across)",
     )
     gimbal_min_pitch_rad: float = _param(
         -90.0, "lowest gimbal pitch commanded", unit="deg", lo=-180.0, hi=0.0, deg=True,

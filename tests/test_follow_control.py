@@ -208,11 +208,12 @@ def test_limits_hold_for_any_configured_limit_values(vmax, radius, yaw_deg, clim
 
 
 def test_at_the_radius_outward_velocity_is_removed_but_tangential_kept():
+    lim = LimitParams(max_radius_m=50.0)
     v = VehicleState((50.0, 0.0, -10.0), 0.0, 10.0)  # exactly on the 50 m radius, north of home
-    out = limit_command(FollowCommand(3.0, 2.0, 0.0, 0.0), v, LIM)
+    out = limit_command(FollowCommand(3.0, 2.0, 0.0, 0.0), v, lim)
     assert out.vn_mps == pytest.approx(0.0) and out.ve_mps == pytest.approx(2.0)
     assert "radius" in out.limited
-    inward = limit_command(FollowCommand(-3.0, 0.0, 0.0, 0.0), v, LIM)
+    inward = limit_command(FollowCommand(-3.0, 0.0, 0.0, 0.0), v, lim)
     assert inward.vn_mps == -3.0
 
 

@@ -120,7 +120,8 @@ def test_filter_on_simulated_walk_converges_and_is_consistent():
 
 
 def test_velocity_of_a_steady_walker_is_learned():
-    est, t = converged(vel=(1.2, -0.6), steps=100)
+    # A steady walker's process noise (the default is sized for starts and stops, 2 m/s^2).
+    est, t = converged(EstimatorParams(accel_std_mps2=1.5), vel=(1.2, -0.6), steps=100)
     e = est.predicted(t)
     assert np.allclose(e.vel_ne_mps, [1.2, -0.6], atol=0.25)
 
@@ -163,7 +164,7 @@ def test_prediction_to_the_effect_time_compensates_latency_and_leaves_the_filter
     x_before, p_before = est.kf.x.copy(), est.kf.P.copy()
     now = est.predicted(t)
     later = est.predicted(t + est.params.command_latency_s)
-    assert later.pos_ne_m[0] - now.pos_ne_m[0] == pytest.approx(now.vel_ne_mps[0] * 0.15)
+    assert later.pos_ne_m[0] - now.pos_ne_m[0] == pytest.approx(now.vel_ne_mps[0] * est.params.command_latency_s)
     assert np.trace(later.cov) > np.trace(now.cov)
     assert np.array_equal(est.kf.x, x_before) and np.array_equal(est.kf.P, p_before)
 
