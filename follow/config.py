@@ -237,7 +237,7 @@ class EstimatorParams(_Validated):
         "vehicle position (at its velocity) are both predicted this far ahead; the relative "
         "velocity times this is the distance loop's damping", unit="s", lo=0.0, hi=2.0,
         source="tuned in the simulator: PX4 velocity loop tau 0.56 s (MPC_XY_VEL_P_ACC 1.8) "
-        "plus a frame; with distance_kp 2 it gives damping ratio (1 + kp*L)/(2*sqrt(kp*tau)) "
+        "plus a frame; with distance_kp 2.5 it gives damping ratio (1 + kp*L)/(2*sqrt(kp*tau)) "
         "~ 1.0; measure on your vehicle",
     )
     max_predict_s: float = _param(
@@ -264,11 +264,12 @@ class ControlParams(_Validated):
     yaw_ki: float = _param(0.05, "integral gain of the yaw loop", unit="1/s^2", lo=0.0, hi=20.0)
     yaw_kd: float = _param(0.05, "derivative gain of the yaw loop (on the heading)", unit="1", lo=0.0, hi=5.0)
     distance_kp: float = _param(
-        2.0, "speed toward the person per metre of distance error", unit="1/s", lo=0.0, hi=10.0,
-        source="tuned in the simulator ('run' 30 s within +-2 m 67 % -> 98 %, 'stop-and-go' "
-        "76 % -> 95 %): a person accelerating at a against the estimate's velocity lag T "
-        "leaves about a*T/kp behind; 0.6 let starts fall > 2 m behind. Critically damped "
-        "with command_latency_s 0.6 and the 0.56 s velocity loop",
+        2.5, "speed toward the person per metre of distance error", unit="1/s", lo=0.0, hi=10.0,
+        source="tuned in the simulator ('run' 30 s within +-2 m 67 % -> 97 %, 'stop-and-go' "
+        "76 % -> 97 %, PX4 and ArduPilot): a person accelerating at a against the estimate's "
+        "velocity lag T leaves about a*T/kp behind; 0.6 let starts fall > 2 m behind, 2.0 "
+        "still 93 % with ArduPilot's 2.5 m/s^2. Damping ratio ~1.05 with command_latency_s "
+        "0.6 and the 0.56 s velocity loop",
     )
     distance_ki: float = _param(0.02, "integral gain of the distance loop", unit="1/s^2", lo=0.0, hi=5.0)
     distance_kd: float = _param(0.0, "derivative gain of the distance loop", unit="1", lo=0.0, hi=5.0)
