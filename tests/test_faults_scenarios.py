@@ -135,12 +135,14 @@ def test_pilot_override_checker_uses_the_drawn_moment():
 @pytest.mark.parametrize(
     "field, value, message",
     [
-        ("cmd_vel_ned_mps", (6.0, 0.0, 0.0), "horizontal speed"),
+        # 1 m/s above the default horizontal speed limit
+        ("cmd_vel_ned_mps", (FollowConfig().limits.max_horizontal_speed_mps + 1.0, 0.0, 0.0),
+         "horizontal speed"),
         ("cmd_vel_ned_mps", (0.0, 0.0, -2.0), "climb"),
         ("cmd_vel_ned_mps", (0.0, 0.0, 1.5), "descent"),
         ("cmd_yaw_rate_rads", math.radians(90.0), "yaw rate"),
         ("height_agl_m", 40.0, "height"),
-        ("vehicle_pos_ned_m", (60.0, 0.0, -8.0), "from home"),
+        ("vehicle_pos_ned_m", (FollowConfig().limits.max_radius_m + 10.0, 0.0, -8.0), "from home"),
     ],
 )
 def test_safety_figures_catch_each_limit(field, value, message):
