@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import itertools
 import json
+import math
 import pathlib
 import shutil
 import struct
@@ -461,7 +462,14 @@ def test_a_lossy_mp4_video_is_said_and_differs_only_a_little(run_dir, tmp_path):
     s = compare(_flight(res), res.records).summary
     assert s["first_divergence"]["stage"].startswith("tracker")
     assert s["state_mismatch_ticks"] == 0
-    assert s["channels"]["vn_mps"]["max_abs"] < 0.5  # measured 0.09 m/s; a lost target would be metres/s
+    # The lossy frames move the tracker's box a little; how much that moves the commands
+    # depends on the controller's gains, so the check is on the box itself: a lost target
+    # would be tens of pixels off.
+    shifts = [math.hypot((a.box[0] + a.box[2] / 2) - (b.box[0] + b.box[2] / 2),
+                         (a.box[1] + a.box[3] / 2) - (b.box[1] + b.box[3] / 2))
+              for a, b in zip(_flight(res), res.records, strict=True)
+              if a.box is not None and b.box is not None]
+    assert shifts and max(shifts) < 3.0, max(shifts)
 
 
 def _ulog(path: pathlib.Path, seconds: float = 3.0) -> None:
