@@ -103,6 +103,21 @@ class StageTimer:
         self._undo.clear()
 
 
+def _track(t, seq: SyntheticSequence, n_frames: int) -> tuple[list, list, list]:
+    """Frames 1..n through ``t.update``: wall ms, thread-CPU ms and centre error px per frame."""
+    times, cpu, errs = [], [], []
+    for k in range(1, n_frames + 1):
+        frame = seq.frame(k)
+        c0 = time.thread_time()
+        t0 = time.perf_counter()
+        r = t.update(frame)
+        times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        gx, gy, gw, gh = seq.box(k)
+        errs.append(np.hypot(r.box.cx - (gx + (gw - 1) / 2), r.box.cy - (gy + (gh - 1) / 2)))
+    return times, cpu, errs
+
+
 def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict | None = None) -> dict:
     shape, size_wh = RESOLUTIONS[res]
     seq = SyntheticSequence(shape, size_wh)
@@ -134,16 +149,7 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict 
     t0 = time.perf_counter()
     t.init(seq.frame(0), Box(*seq.box(0)))
     init_ms = (time.perf_counter() - t0) * 1e3
-    times, cpu, errs = [], [], []
-    for k in range(1, n_frames + 1):
-        frame = seq.frame(k)
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
-        r = t.update(frame)
-        times.append((time.perf_counter() - t0) * 1e3)
-        cpu.append((time.thread_time() - c0) * 1e3)
-        gx, gy, gw, gh = seq.box(k)
-        errs.append(np.hypot(r.box.cx - (gx + (gw - 1) / 2), r.box.cy - (gy + (gh - 1) / 2)))
+    times, cpu, errs = _track(t, seq, n_frames)
     timer.restore()
     times = np.array(times)
     cpu = np.array(cpu)
@@ -179,16 +185,7 @@ def run_opencv(name: str, res: str, n_frames: int) -> dict:
     t0 = time.perf_counter()
     t.init(seq.frame(0), Box(*seq.box(0)))
     init_ms = (time.perf_counter() - t0) * 1e3
-    times, cpu, errs = [], [], []
-    for k in range(1, n_frames + 1):
-        frame = seq.frame(k)
-        c0 = time.thread_time()
-        t0 = time.perf_counter()
-        r = t.update(frame)
-        times.append((time.perf_counter() - t0) * 1e3)
-        cpu.append((time.thread_time() - c0) * 1e3)
-        gx, gy, gw, gh = seq.box(k)
-        errs.append(np.hypot(r.box.cx - (gx + (gw - 1) / 2), r.box.cy - (gy + (gh - 1) / 2)))
+    times, cpu, errs = _track(t, seq, n_frames)
     times, cpu = np.array(times), np.array(cpu)
     return {
         "median_ms": float(np.median(times)),
