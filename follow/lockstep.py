@@ -205,6 +205,20 @@ class _CountingTransport:
         self.inner.close()
 
 
+def build_scenario(options: SimOptions):
+    """The simulator scenario that ``options`` name, with its ground overrides applied
+    (shared by the lock-step runner and the real-time simulator server)."""
+    from sim.scenarios import make_scenario
+    from sim.world import GroundParams
+
+    gp = GroundParams()
+    if options.ground_size_m is not None:
+        gp = replace(gp, size_m=float(options.ground_size_m))
+    if options.ground_m_per_px is not None:
+        gp = replace(gp, m_per_px=float(options.ground_m_per_px))
+    return make_scenario(options.scenario, options.seed, gp)
+
+
 class LockstepSim:
     """Set up a scenario, a fake autopilot, the renderer and the app; :meth:`run` it.
 
@@ -233,20 +247,13 @@ class LockstepSim:
         from sim.autopilot import AutopilotConfig, FakeAutopilot
         from sim.camera import PinholeCamera
         from sim.render import Renderer, RenderParams
-        from sim.scenarios import make_scenario
         from sim.vehicle import MulticopterState
-        from sim.world import GroundParams
 
         self.options = options
         self.config = config or FollowConfig()
         self._perf = perf_clock
         t_setup = perf_clock()
-        gp = GroundParams()
-        if options.ground_size_m is not None:
-            gp = replace(gp, size_m=float(options.ground_size_m))
-        if options.ground_m_per_px is not None:
-            gp = replace(gp, m_per_px=float(options.ground_m_per_px))
-        self.scenario = make_scenario(options.scenario, options.seed, gp)
+        self.scenario = build_scenario(options)
         self.duration_s = float(options.duration_s if options.duration_s is not None
                                 else self.scenario.duration_s)
         cam = self.config.camera

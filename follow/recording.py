@@ -39,6 +39,7 @@ __all__ = [
     "write_summary",
     "new_run_dir",
     "OCCLUDED_BELOW",
+    "json_safe",
 ]
 
 log = logging.getLogger(__name__)
@@ -397,7 +398,7 @@ def write_summary(folder, run, metrics: dict) -> pathlib.Path:
             "speed_factor": round(run.speed_factor, 3),
             "setup_wall_s": round(run.setup_wall_s, 3),
         },
-        "metrics": _clean(metrics),
+        "metrics": json_safe(metrics),
         "autopilot_modes": [[round(t - run.t0_s, 3), m, why] for t, m, why in run.autopilot_mode_log],
         "files": ["status.jsonl", "truth.jsonl", "flight.tlog", "raw.mp4", "annotated.mp4",
                   "config.toml", "topdown.png", "timeseries.png"],
@@ -412,13 +413,14 @@ def write_summary(folder, run, metrics: dict) -> pathlib.Path:
     return path
 
 
-def _clean(v):
+def json_safe(v):
+    """``v`` with non-finite floats as None, dicts/lists/tuples cleaned recursively (strict JSON)."""
     if isinstance(v, float):
         return v if math.isfinite(v) else None
     if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
+        return {k: json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
+        return [json_safe(x) for x in v]
     return v
 
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from follow.config import ConfigError, FollowConfig, config_from_dict, default_config_toml
+from follow.recording import json_safe
 from follow.replay_vehicle import RecordedPacket, RecordedVehicle, _setpoints
 from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter, read_status
 
@@ -750,7 +751,7 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         del last
     if comparison is not None:
         _write_csv(folder / "comparison.csv", comparison.rows)
-        (folder / "comparison.json").write_text(json.dumps(_clean(comparison.summary), indent=2) + "\n",
+        (folder / "comparison.json").write_text(json.dumps(json_safe(comparison.summary), indent=2) + "\n",
                                                 encoding="utf-8")
         files += ["comparison.csv", "comparison.json"]
     if plots and result.records:
@@ -763,7 +764,7 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         "source": str(run.folder) if run.folder is not None else None,
         "video": str(run.video_path),
         "tracker": result.tracker,
-        "options": _clean(dataclasses.asdict(opts)),
+        "options": json_safe(dataclasses.asdict(opts)),
         "clock_offset_s": run.clock_offset_s,
         "ticks": len(result.records),
         "frames": sum(1 for t in result.ticks if t.frame_index is not None),
@@ -773,8 +774,8 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         "notes": result.notes,
         "final_state": result.records[-1].state if result.records else None,
         "state_share_pct": _shares([r.state for r in result.records]),
-        "comparison": _clean(comparison.summary) if comparison is not None else None,
-        "link_setpoints": _clean(compare_setpoints(flight_setpoints(run), result.vehicle.setpoints_sent())),
+        "comparison": json_safe(comparison.summary) if comparison is not None else None,
+        "link_setpoints": json_safe(compare_setpoints(flight_setpoints(run), result.vehicle.setpoints_sent())),
         "files": files + ["summary.json"],
     }
     (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -802,16 +803,6 @@ def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
         for row in rows:
             w.writerow({k: ("" if v is None else (repr(v) if isinstance(v, float) else v))
                         for k, v in row.items()})
-
-
-def _clean(v):
-    if isinstance(v, float):
-        return v if math.isfinite(v) else None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    return v
 
 
 def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.Path:

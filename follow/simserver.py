@@ -25,12 +25,11 @@ import logging
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import replace
 
 import numpy as np
 
 from follow.config import FollowConfig
-from follow.lockstep import SimOptions
+from follow.lockstep import SimOptions, build_scenario
 
 __all__ = ["RealtimeSimServer"]
 
@@ -113,18 +112,11 @@ class RealtimeSimServer:
         from sim.autopilot import FakeAutopilot, UdpTransport
         from sim.camera import PinholeCamera
         from sim.render import Renderer, RenderParams
-        from sim.scenarios import make_scenario
         from sim.vehicle import GimbalCommand, GimbalState, MulticopterState
-        from sim.world import GroundParams
 
         self.options, self.config = options, config or FollowConfig()
         self.clock, self.sleep = clock, sleep
-        gp = GroundParams()
-        if options.ground_size_m is not None:
-            gp = replace(gp, size_m=float(options.ground_size_m))
-        if options.ground_m_per_px is not None:
-            gp = replace(gp, m_per_px=float(options.ground_m_per_px))
-        self.scenario = make_scenario(options.scenario, options.seed, gp)
+        self.scenario = build_scenario(options)
         self.camera = PinholeCamera(options.width_px, options.height_px, self.config.camera.hfov_rad)
         self.renderer = Renderer(self.camera, self.scenario.world,
                                  RenderParams(noise_seed=self.scenario.seed))
