@@ -136,6 +136,16 @@ def test_orientation_table_matches_the_atan2_formula():
     assert np.count_nonzero(~away) == 2 * 510  # a_c = 0, a_r ≠ 0 only
 
 
+def test_compiled_orientation_rule_gives_the_table_bin_of_every_gradient():
+    pytest.importorskip("numba")
+    from tracker.features._fhog_numba import orientation_bins
+
+    a = np.arange(-510, 511, dtype=np.int64)
+    ar, ac = np.meshgrid(a, a, indexing="ij")
+    got = orientation_bins(ar.ravel(), ac.ravel())
+    np.testing.assert_array_equal(got, orientation_lut())
+
+
 # ------------------------------------------------------------------------------ known answers
 
 

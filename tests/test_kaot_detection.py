@@ -50,6 +50,22 @@ def test_newton_keeps_the_integer_peak_when_the_refinement_is_worse_or_not_finit
     assert d_r[1] == a[1] and d_c[1] == b[1]
 
 
+@pytest.mark.parametrize("iterations", [1, 5, 50])
+def test_compiled_newton_loop_gives_the_numpy_loop_results(iterations):
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(3)
+    maps = [_periodic_gaussian(50, tuple(rng.uniform(-20, 20, 2)), 1.5) for _ in range(4)]
+    resp = np.stack(maps) + 0.05 * rng.standard_normal((4, 50, 50))
+    resp = np.concatenate([resp, np.zeros((1, 50, 50))])  # flat map: singular Hessian
+    resp = np.concatenate([resp, rng.standard_normal((1, 50, 50))])  # refinement rejected
+    ref = newton_refine(resp, iterations, backend="numpy")
+    got = newton_refine(resp, iterations, backend="numba")
+    for a, b in zip(ref, got, strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9)
+    a, b, _ = integer_peaks(resp)
+    assert got[0][4] == a[4] and got[1][4] == b[4]
+
+
 def test_integer_peak_indices_become_signed_shifts():
     resp = np.zeros((1, 9, 10))
     resp[0, 8, 1] = 1.0

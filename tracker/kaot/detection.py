@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft
 
-from tracker.kaot.admm import irfft2
+from tracker.kaot.admm import context_backend, irfft2
 from tracker.kaot.geometry import signed_fft_index
 
 __all__ = [
@@ -77,7 +77,7 @@ def _series_terms(spec: np.ndarray, u: np.ndarray, v: np.ndarray, rho: np.ndarra
 
 
 def newton_refine(
-    resp: np.ndarray, iterations: int = 5
+    resp: np.ndarray, iterations: int = 5, backend: str = "auto"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-cell peak of each response map by Newton's method on its Fourier series (§6.5–6.6).
 
@@ -90,6 +90,9 @@ def newton_refine(
     ----------
     resp : ndarray, (S, F_r, F_c) real
     iterations : int
+    backend : {"auto", "numba", "numpy"}
+        The compiled loop (``tracker.kaot._newton_numba``) or this module's numpy loop; the
+        same iteration, equal to float64 rounding. "auto" as :func:`~tracker.kaot.admm.context_backend`.
 
     Returns
     -------
@@ -107,6 +110,26 @@ def newton_refine(
     spec = scipy.fft.fft2(resp.astype(np.float64), axes=(-2, -1), workers=1)
     rho = signed_fft_index(f_r)
     kap = signed_fft_index(f_c)
+    if context_backend(backend) == "numba":
+        from tracker.kaot import _newton_numba
+
+        u, v, ok, f_end = _newton_numba.newton_loop(
+            np.ascontiguousarray(spec), u0, v0, rho, kap, int(iterations), _STEP_TOL
+        )
+    else:
+        u, v, ok, f_end = _newton_numpy(spec, u0, v0, rho, kap, iterations)
+    ok &= np.isfinite(f_end) & (f_end >= m0)
+    u = np.where(ok, u, u0)
+    v = np.where(ok, v, v0)
+    value = np.where(ok, f_end, m0)
+    d_r = _wrap(u) * f_r / (2.0 * np.pi)
+    d_c = _wrap(v) * f_c / (2.0 * np.pi)
+    return d_r, d_c, value
+
+
+def _newton_numpy(spec, u0, v0, rho, kap, iterations):
+    """The Newton loop of :func:`newton_refine` in numpy: (u, v, ok, f_end)."""
+    s = spec.shape[0]
     u, v = u0.copy(), v0.copy()
     ok = np.ones(s, dtype=bool)
     with np.errstate(all="ignore"):
@@ -124,13 +147,7 @@ def newton_refine(
             if np.all(~ok | ((np.abs(du) < _STEP_TOL) & (np.abs(dv) < _STEP_TOL))):
                 break
         f_end = _series_terms(spec, u, v, rho, kap)[0]
-    ok &= np.isfinite(f_end) & (f_end >= m0)
-    u = np.where(ok, u, u0)
-    v = np.where(ok, v, v0)
-    value = np.where(ok, f_end, m0)
-    d_r = _wrap(u) * f_r / (2.0 * np.pi)
-    d_c = _wrap(v) * f_c / (2.0 * np.pi)
-    return d_r, d_c, value
+    return u, v, ok, f_end
 
 
 def _wrap(t: np.ndarray) -> np.ndarray:
