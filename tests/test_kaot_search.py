@@ -201,7 +201,10 @@ def test_the_default_preset_keeps_kaot_terms_on_bacf_geometry_and_paper_stays_av
     changed = {
         f.name for f in dataclasses.fields(KaotParams) if getattr(paper, f.name) != getattr(measured, f.name)
     }
-    assert changed == {"features", "search_area_scale", "size_rule", "admm_beta", "newton_iterations"}
+    assert changed == {
+        "features", "search_area_scale", "size_rule", "admm_beta", "newton_iterations",
+        "resize_interpolation",
+    }
     assert measured.context and measured.gamma == 20.0 and not measured.integer_positions
     assert tracker.create("kaot_paper").params == paper
     assert tracker.create("kaot").params == measured

@@ -95,7 +95,8 @@ class KaotParams:
         Extract the 8 context samples one per frame on the 8 frames before each context frame
         (each around that frame's position) instead of all on the context frame; flattens the
         latency spike (§8.3 option, our deviation: the samples are up to 8 frames old). Frame 1
-        always samples all 8. Default False.
+        always samples all 8. Default False (measured on ``kaot``: 0.881 / 0.569 → 0.823 /
+        0.528, uavdt_S0601 is lost; the context frame's extra cost is ≈ 13 ms CPU at 1280×720).
     context_base_score : float
         Constant s of the context weights S_p = s·min(w,h)/|OO_p| (§5.4, [P] eq. 10); ≥ 0.
         Default 0.28 ([M]).
@@ -108,8 +109,10 @@ class KaotParams:
     resize_interpolation : str
         How samples are resampled to the S×S window (§3.1.3): "auto" (INTER_LINEAR when
         enlarging, INTER_AREA when shrinking, as [M]'s MEX resize; pitfall 10) or "linear"
-        (INTER_LINEAR always; ≈5× cheaper for the slight shrinking of the scale search, our
-        speed option). Default "auto".
+        (INTER_LINEAR always; ≈6× cheaper for the slight shrinking of the scale search, our
+        speed option). Default "auto". *kaot*: "linear" — ≈3 ms less per 1280×720 frame (the
+        six samples of a frame shrink ≈1.4×, where INTER_AREA costs ≈0.45 ms each), dev set
+        0.881 / 0.569 against 0.874 / 0.569 with "auto".
     n_scales : int
         Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
     scale_step : float
@@ -376,6 +379,7 @@ _MEASURED: dict = {
     "size_rule": "bacf_iccv17",
     "admm_beta": 10.0,
     "newton_iterations": 50,
+    "resize_interpolation": "linear",
 }
 
 
