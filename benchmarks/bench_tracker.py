@@ -9,8 +9,11 @@ measured and reported separately. ``--stages`` adds a per-stage breakdown.
 Single-threaded on purpose (the tracking process of the application runs that way):
 ``OPENBLAS_NUM_THREADS=1`` etc. are set before numpy is imported, and ``cv2.setNumThreads(1)``.
 
-    python benchmarks/bench_tracker.py                 # both presets, 1280×720 and 640×360
+    python benchmarks/bench_tracker.py                 # every preset, 1280×720 and 640×360
     python benchmarks/bench_tracker.py --frames 64 --presets kaot --stages
+
+Besides registry names, ``--presets`` takes the variants of :data:`VARIANTS` (``kaot+cn``: the
+default with gray and colour names added, the issue's "kaot (colour, 5 scales)").
 """
 
 from __future__ import annotations
@@ -37,6 +40,11 @@ import tracker  # noqa: E402
 from tracker.base import Box  # noqa: E402
 
 cv2.setNumThreads(1)
+
+#: Benchmark-only variants: label → (registry name, parameter overrides).
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "kaot+cn": ("kaot", {"features": ("gray", "fhog", "cn")}),
+}
 
 # 40×80 px person at 1280×720 (ARCHITECTURE.md budget: ~35×85); scaled with the frame.
 RESOLUTIONS = {"1280x720": ((720, 1280), (40.0, 80.0)), "640x360": ((360, 640), (20.0, 40.0))}
@@ -130,7 +138,12 @@ def run_one(preset: str, res: str, n_frames: int, stages: bool, overrides: dict 
         timer.wrap(kt, "admm_train", "ADMM")
         timer.wrap(kt, "detect", "detect (response, irfft, Newton)")
         timer.wrap(kt, "peak_to_sidelobe", "confidence (PSR)")
-    t = tracker.create(preset, **(overrides or {}))
+        import tracker.kaot.detection as kd
+
+        timer.wrap(kd, "responses", "  of which response + irfft2")
+        timer.wrap(kd, "newton_refine", "  of which Newton (fft2 + loop)")
+    name, extra = VARIANTS.get(preset, (preset, {}))
+    t = tracker.create(name, **{**extra, **(overrides or {})})
     if stages:
         inner = t._feature_fn if t._feature_fn is not None else None
         from tracker.kaot.tracker import _default_features
@@ -201,7 +214,8 @@ def run_opencv(name: str, res: str, n_frames: int) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=96, help="frames tracked after init (≥ 64)")
-    ap.add_argument("--presets", nargs="+", default=["kaot", "bacf"])
+    ap.add_argument("--presets", nargs="+", default=["kaot", "kaot+cn", "kaot_paper", "bacf"],
+                    help=f"registry names or benchmark variants ({', '.join(VARIANTS)})")
     ap.add_argument("--res", nargs="+", default=list(RESOLUTIONS), choices=list(RESOLUTIONS))
     ap.add_argument("--stages", action="store_true", help="print a per-stage time breakdown")
     ap.add_argument("--opencv", nargs="*", default=None, metavar="NAME",
@@ -220,6 +234,7 @@ def main(argv=None) -> int:
     if overrides:
         print("overrides:", overrides)
 
+    print(f"load average at the start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     import_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     # Warm-up: first use pays imports, numba JIT or cache load; reported, not counted.
     t0 = time.perf_counter()
@@ -237,17 +252,17 @@ def main(argv=None) -> int:
         backend = "?"
     print(f"warm-up (first tracker use, FHOG backend {backend}): {warm_s:.2f} s")
     print(
-        f"{'preset':7} {'res':9} {'S/F/D':11} {'median':>7} {'p99':>7} {'mean':>7} {'fps':>6} "
+        f"{'preset':10} {'res':9} {'S/F/D':11} {'median':>7} {'p99':>7} {'mean':>7} {'fps':>6} "
         f"{'ctx-med':>8} {'other':>7} {'init':>7} {'state':>7} {'err':>6} "
         f"{'cpu-med':>7} {'cpu-mean':>8} {'cpu-ctx':>7}"
     )
-    kaot_means: dict[tuple[str, str], float] = {}
+    kaot_means: dict[tuple[str, str], tuple[float, float]] = {}
     for preset in args.presets:
         for res in args.res:
             r = run_one(preset, res, args.frames, args.stages, overrides)
-            kaot_means[(preset, res)] = r["mean_ms"]
+            kaot_means[(preset, res)] = (r["median_ms"], r["mean_ms"])
             print(
-                f"{preset:7} {res:9} {r['S']}/{r['F']}/{r['D']:<4} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
+                f"{preset:10} {res:9} {r['S']}/{r['F']}/{r['D']:<4} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
                 f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {r['ctx_median_ms']:8.2f} "
                 f"{r['other_median_ms']:7.2f} {r['init_ms']:7.1f} {r['state_mb']:6.2f}M {r['mean_err_px']:6.2f} "
                 f"{r['cpu_median_ms']:7.2f} {r['cpu_mean_ms']:8.2f} {r['cpu_ctx_median_ms']:7.2f}"
@@ -264,16 +279,16 @@ def main(argv=None) -> int:
     for name in names:
         for res in args.res:
             r = run_opencv(name, res, args.frames)
-            opencv_ms[(name, res)] = r["mean_ms"]
+            opencv_ms[(name, res)] = (r["median_ms"], r["mean_ms"])
             print(
-                f"{name:7} {res:9} {'-':11} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
+                f"{name:10} {res:9} {'-':11} {r['median_ms']:7.2f} {r['p99_ms']:7.2f} "
                 f"{r['mean_ms']:7.2f} {1e3 / r['mean_ms']:6.1f} {'':8} {'':7} {r['init_ms']:7.1f} "
                 f"{'':7} {r['mean_err_px']:6.2f} {r['cpu_median_ms']:7.2f} {r['cpu_mean_ms']:8.2f}"
             )
-    for (name, res), ms in opencv_ms.items():
-        for (preset, res2), kms in kaot_means.items():
+    for (name, res), (med, mean) in opencv_ms.items():
+        for (preset, res2), (kmed, kmean) in kaot_means.items():
             if res2 == res:
-                print(f"ratio {preset}/{name} at {res} (mean ms, amortised): {kms / ms:.2f}")
+                print(f"ratio {preset}/{name} at {res}: median {kmed / med:.2f}, mean (amortised) {kmean / mean:.2f}")
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(
         "times in ms per frame (update = detect + train), wall clock; ctx-med: frames k mod 16 = 0;"

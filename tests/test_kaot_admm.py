@@ -81,11 +81,14 @@ def test_admm_with_fixed_penalty_converges_to_the_dense_least_squares_minimiser(
     assert np.linalg.norm(got - want) / np.linalg.norm(want) < 1e-5  # complex64 arithmetic
 
 
-def test_admm_without_context_or_keyfilter_solves_the_bacf_objective():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_admm_without_context_or_keyfilter_solves_the_bacf_objective(backend):
     xs, y, rows, cols, _ = _problem(p=0, seed=1)
     weights = np.array([1.0])
     want = _dense_minimiser(xs, weights, y, rows, cols, 0.01, 0.0, np.zeros((3, 4, 3)))
-    got = _run_admm(xs, weights, y, rows, cols, 0.01, 0.0, None, beta=1.0, iterations=300).h_block
+    got = _run_admm(
+        xs, weights, y, rows, cols, 0.01, 0.0, None, beta=1.0, iterations=300, backend=backend
+    ).h_block
     assert np.linalg.norm(got - want) / np.linalg.norm(want) < 1e-5
 
 
@@ -293,3 +296,24 @@ def test_compiled_and_numpy_context_solvers_agree_on_a_tracker_sized_problem():
     b = admm_train(x_f[0], y_f, f, slice(22, 41), slice(27, 36), 0.01, 20.0, backend="numpy", **kw)
     assert np.linalg.norm(a.g_f - b.g_f) / np.linalg.norm(b.g_f) < 1e-5
     assert np.linalg.norm(a.h_block - b.h_block) / np.linalg.norm(b.h_block) < 1e-5
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 3])
+@pytest.mark.parametrize("want_h", [False, True])
+def test_compiled_and_numpy_paths_without_context_agree_on_a_tracker_sized_problem(iterations, want_h):
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(14)
+    d, f = 31, 50
+    x_f = rfft2(rng.standard_normal((d, f, f)).astype(np.float32))
+    y_f = rfft2(gaussian_label(f, 0.9)).real.astype(np.float32)
+    htil = rng.standard_normal((d, 14, 26)).astype(np.float32) * 0.01
+    kw = dict(keyfilter_block=htil, beta=10.0, iterations=iterations, want_h=want_h)
+    rows, cols = slice(18, 32), slice(12, 38)
+    a = admm_train(x_f, y_f, f, rows, cols, 0.01, 20.0, backend="numba", **kw)
+    b = admm_train(x_f, y_f, f, rows, cols, 0.01, 20.0, backend="numpy", **kw)
+    assert a.g_f.dtype == b.g_f.dtype == np.complex64 and a.g_f.shape == b.g_f.shape
+    assert np.linalg.norm(a.g_f - b.g_f) / np.linalg.norm(b.g_f) < 1e-6
+    if want_h:
+        assert np.linalg.norm(a.h_block - b.h_block) / np.linalg.norm(b.h_block) < 1e-6
+    else:
+        assert a.h_block is None and b.h_block is None

@@ -66,6 +66,19 @@ def test_compiled_newton_loop_gives_the_numpy_loop_results(iterations):
     assert got[0][4] == a[4] and got[1][4] == b[4]
 
 
+def test_compiled_response_spectra_equal_the_numpy_sum_to_float32_rounding():
+    pytest.importorskip("numba")
+    from tracker.kaot.detection import response_spectra
+
+    rng = np.random.default_rng(5)
+    g_f = rfft2(rng.standard_normal((31, 50, 50)).astype(np.float32))
+    z_f = rfft2(rng.standard_normal((5, 31, 50, 50)).astype(np.float32))
+    a = response_spectra(g_f, z_f, backend="numba")
+    b = response_spectra(g_f, z_f, backend="numpy")
+    assert a.dtype == b.dtype == np.complex64 and a.shape == b.shape == (5, 50, 26)
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-6 * np.abs(b).max())
+
+
 def test_integer_peak_indices_become_signed_shifts():
     resp = np.zeros((1, 9, 10))
     resp[0, 8, 1] = 1.0

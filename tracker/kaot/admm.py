@@ -326,11 +326,16 @@ def admm_train(
     want_h : bool
         Return the last iteration's h on Ω.
     backend : {"auto", "numba", "numpy"}
-        Implementation of the exact context g-step (:func:`context_backend`); same numbers
-        up to float rounding.
+        Implementation of the exact context g-step and, without context, of the element-wise
+        steps (:func:`context_backend`); same numbers up to float rounding.
     """
     n = grid * grid
     use_context = context_f is not None and context_f.shape[0] > 0
+    if not use_context and context_backend(backend) == "numba":
+        return _admm_train_compiled(
+            model_f, label_f, grid, rows, cols, lam, gamma, keyfilter_block, mu0, beta, mu_max,
+            iterations, want_h,
+        )
     yx = model_f * label_f[None].astype(np.float32)
     xx = None if use_context else energy(model_f)
     compiled = False
@@ -395,3 +400,50 @@ def admm_train(
         mu = min(beta * mu, mu_max)
     g_f = g_f.astype(np.complex64, copy=False)
     return AdmmResult(g_f=g_f, h_block=h_block if want_h else None)
+
+
+def _admm_train_compiled(
+    model_f, label_f, grid, rows, cols, lam, gamma, keyfilter_block, mu0, beta, mu_max,
+    iterations, want_h,
+) -> AdmmResult:
+    """:func:`admm_train` without context, the element-wise steps compiled
+    (``tracker.kaot._admm_numba``): the same iteration, equal to float32 rounding."""
+    from tracker.kaot import _admm_numba
+
+    shape = model_f.shape
+    d = shape[0]
+    x = np.ascontiguousarray(model_f, dtype=np.complex64).reshape(d, -1)
+    y = np.ascontiguousarray(label_f, dtype=np.float32).reshape(-1)
+    kk = x.shape[1]
+    n = grid * grid
+    mu = float(mu0)
+    yx = np.empty((d, kk), dtype=np.complex64)
+    xx = np.empty(kk, dtype=np.float32)
+    g = np.empty((d, kk), dtype=np.complex64)
+    _admm_numba.ridge_start(x, y, np.float32(n * mu), yx, xx, g)
+    zeta = None
+    h_block = None
+    hat_h = None  # ĥ of the previous iteration (set before every use)
+    scratch_q = scratch_xq = None
+    for it in range(iterations):
+        last = it == iterations - 1
+        if it > 0:
+            new_mu = min(beta * mu, mu_max)
+            if zeta is None:
+                zeta = np.empty((d, kk), dtype=np.complex64)
+                scratch_q = np.empty((d, kk), dtype=np.complex64)
+                scratch_xq = np.empty(kk, dtype=np.complex64)
+            g_new = np.empty((d, kk), dtype=np.complex64)
+            _admm_numba.sm_iteration(
+                x, yx, xx, g, hat_h.reshape(d, -1), zeta, it == 1, np.float32(mu), np.float32(n),
+                np.float32(n * new_mu), scratch_q, scratch_xq, g_new,
+            )
+            g, mu = g_new, new_mu
+        if last and not want_h:
+            break
+        zeta_f = None if zeta is None else zeta.reshape(shape)
+        h_block = h_step(g.reshape(shape), zeta_f, mu, grid, rows, cols, lam, gamma, keyfilter_block)
+        if last:
+            break
+        hat_h = np.ascontiguousarray(rfft2_block(h_block, grid, rows, cols), dtype=np.complex64)
+    return AdmmResult(g_f=g.reshape(shape), h_block=h_block if want_h else None)

@@ -28,11 +28,28 @@ __all__ = [
 _STEP_TOL = 1e-10
 
 
-def response_spectra(g_f: np.ndarray, z_f: np.ndarray) -> np.ndarray:
+def response_spectra(g_f: np.ndarray, z_f: np.ndarray, backend: str = "auto") -> np.ndarray:
     """R̂_i(k) = Σ_d conj(ĝ_d(k)) ẑ_{i,d}(k) (§6.2; conjugate on the filter, pitfall 2).
 
-    ``g_f`` is (D, F, Fh) and ``z_f`` (S, D, F, Fh); returns (S, F, Fh).
+    ``g_f`` is (D, F, Fh) and ``z_f`` (S, D, F, Fh); returns (S, F, Fh). With the numba
+    backend (:func:`~tracker.kaot.admm.context_backend`) complex64 inputs go through one
+    compiled pass (``tracker.kaot._admm_numba``), equal to float32 rounding.
     """
+    if (
+        g_f.dtype == np.complex64
+        and z_f.dtype == np.complex64
+        and context_backend(backend) == "numba"
+    ):
+        from tracker.kaot import _admm_numba
+
+        s, d = z_f.shape[:2]
+        out = np.empty((s,) + z_f.shape[2:], dtype=np.complex64)
+        _admm_numba.response_spectra_k(
+            np.ascontiguousarray(g_f).reshape(d, -1),
+            np.ascontiguousarray(z_f).reshape(s, d, -1),
+            out.reshape(s, -1),
+        )
+        return out
     return np.sum(np.conj(g_f)[None] * z_f, axis=1)
 
 
