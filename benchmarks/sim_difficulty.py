@@ -1,14 +1,16 @@
-"""How hard the simulator's scenarios are for a tracker: precision per scenario.
+"""How hard the simulator's scenarios are for a tracker: precision and success per scenario.
 
-Renders each scenario from the chase camera, runs a tracker initialised on the first frame's
-ground-truth box, and prints precision at 20 px (centre error) over the frames where the
-target is at least partly visible, with the median centre error and the tracker's speed.
+Renders each scenario from the chase camera, runs each tracker initialised on the first
+frame's ground-truth box, and prints precision at 20 px (centre error) and the success AUC
+(OTB overlap curve) over the frames where the target is at least partly visible, with the
+median centre error and the tracker's speed. The frames are rendered once per scenario and
+shared by the trackers.
 
-    python benchmarks/sim_difficulty.py [--tracker mil] [--scenarios walk,occlusion,crossing]
+    python benchmarks/sim_difficulty.py [--trackers kaot,bacf] [--scenarios walk,occlusion,crossing]
         [--fps 10] [--duration-s 45] [--size 640x480]
 
-``--tracker mil`` uses OpenCV's TrackerMIL directly; any other name goes to the project's
-``tracker.create(name)`` (KAOT, BACF, … where built).
+``mil`` uses OpenCV's TrackerMIL directly; any other name goes to the project's
+``tracker.create(name)`` (KAOT, BACF, …). ``--scenarios all`` runs every registered scenario.
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 
 from sim.camera import PinholeCamera  # noqa: E402
-from sim.scenarios import make_scenario  # noqa: E402
+from sim.scenarios import SCENARIOS, make_scenario  # noqa: E402
 from sim.sequence import iter_frames  # noqa: E402
+from tracker.eval.metrics import center_errors, ious, precision_at, success_auc  # noqa: E402
 
 
 class _OpenCvMil:
@@ -57,9 +60,13 @@ class _Project:
         return (b.x, b.y, b.w, b.h)
 
 
+def _make(name):
+    return _OpenCvMil() if name == "mil" else _Project(name)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tracker", default="mil")
+    ap.add_argument("--trackers", "--tracker", default="kaot,bacf")
     ap.add_argument("--scenarios", default="walk,occlusion,crossing")
     ap.add_argument("--seed", type=int, default=None)
     ap.add_argument("--fps", type=float, default=10.0)
@@ -69,29 +76,43 @@ def main(argv=None) -> int:
     cv2.setNumThreads(1)
     w, h = (int(v) for v in args.size.split("x"))
     cam = PinholeCamera.from_fov_deg(w, h, 80.0)
-    for name in args.scenarios.split(","):
+    names = list(SCENARIOS) if args.scenarios == "all" else args.scenarios.split(",")
+    trackers = args.trackers.split(",")
+    table = []
+    for name in names:
         sc = make_scenario(name, seed=args.seed)
-        trk = _OpenCvMil() if args.tracker == "mil" else _Project(args.tracker)
-        errs, times = [], []
-        for k, fr in enumerate(iter_frames(sc, cam, args.fps, min(args.duration_s, sc.duration_s))):
-            gt = fr.truth.target
-            if k == 0:
-                trk.init(fr.image, tuple(gt.box))
-                continue
-            t0 = time.perf_counter()
-            b = trk.update(fr.image)
-            times.append(time.perf_counter() - t0)
-            if gt is None or gt.box is None or gt.visible_fraction <= 0:
-                continue
-            c = np.array([b[0] + b[2] / 2, b[1] + b[3] / 2])
-            g = np.array([gt.box.x + gt.box.w / 2, gt.box.y + gt.box.h / 2])
-            errs.append(float(np.hypot(*(c - g))))
-        e = np.array(errs)
-        ms = np.array(times) * 1e3
-        print(f"{name:12s} {args.tracker}: precision@20px {np.mean(e <= 20):.3f}  median error "
-              f"{np.median(e):.1f} px  ({len(e)} frames with the target visible)  update median "
-              f"{np.median(ms):.1f} ms p99 {np.percentile(ms, 99):.1f} ms  peak RSS "
-              f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
+        frames = list(iter_frames(sc, cam, args.fps, min(args.duration_s, sc.duration_s)))
+        gt = np.array([tuple(fr.truth.target.box) if (fr.truth.target is not None
+                                                      and fr.truth.target.box is not None
+                                                      and fr.truth.target.visible_fraction > 0)
+                       else (np.nan,) * 4 for fr in frames[1:]], dtype=float)
+        vis = np.array([fr.truth.target.visible_fraction if fr.truth.target is not None else 0.0
+                        for fr in frames[1:]])
+        for tname in trackers:
+            trk = _make(tname)
+            trk.init(frames[0].image, tuple(frames[0].truth.target.box))
+            pred, times = [], []
+            for fr in frames[1:]:
+                t0 = time.perf_counter()
+                pred.append(trk.update(fr.image))
+                times.append(time.perf_counter() - t0)
+            pred = np.array(pred, dtype=float)
+            err = center_errors(pred, gt)
+            p20, auc = precision_at(err, 20.0), success_auc(ious(pred, gt))
+            ms = np.array(times) * 1e3
+            table.append((name, tname, p20, auc))
+            print(f"{name:12s} {tname:6s}: precision@20px {p20:.3f}  AUC {auc:.3f}  median error "
+                  f"{np.median(err):.1f} px  ({len(err)} frames with the target visible, "
+                  f"{np.mean(vis < 0.5):.0%} under half visible)  update median "
+                  f"{np.median(ms):.1f} ms p99 {np.percentile(ms, 99):.1f} ms  peak RSS "
+                  f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB",
+                  flush=True)
+    print("\n| scenario | " + " | ".join(f"{t} P@20 | {t} AUC" for t in trackers) + " |")
+    print("|---|" + "---|---|" * len(trackers))
+    for name in names:
+        row = {t: (p, a) for n, t, p, a in table if n == name}
+        print(f"| `{name}` | " + " | ".join(f"{row[t][0]:.3f} | {row[t][1]:.3f}" for t in trackers)
+              + " |")
     return 0
 
 

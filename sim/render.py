@@ -645,7 +645,8 @@ class Renderer:
     def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
         """Darken the ground under the shadow polygons by 40 % (soft, anti-aliased edges).
 
-        All polygons go into one mask first, so overlapping shadows do not darken twice.
+        Shadows whose boxes overlap go into one mask first, so overlapping shadows do not darken
+        twice; each cluster is processed in its own region of the image.
         """
         if not shadows:
             return
@@ -659,18 +660,22 @@ class Renderer:
         if not np.any(ok):
             return
         uv = q[ok, :, :2] / q[ok, :, 2:3]
-        lo = np.floor(uv.reshape(-1, 2).min(axis=0))
-        hi = np.ceil(uv.reshape(-1, 2).max(axis=0)) + 1
-        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
-        if x1 <= x0 or y1 <= y0:
-            return
-        roi = img[y0:y1, x0:x1]
-        mask = np.zeros(roi.shape[:2], np.uint8)
-        pts = [np.round((p - (x0, y0)) * _ONE).astype(np.int32) for p in uv]
-        cv2.fillPoly(mask, pts, 255, cv2.LINE_AA, _SHIFT)
-        loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
-        cv2.subtract(roi, loss, dst=roi)
+        # one region per cluster of overlapping shadow boxes: only pixels near a shadow are
+        # touched, and a pixel under two shadows is still darkened once (one mask per cluster)
+        lo = np.maximum(np.floor(uv.min(axis=1)) - 2, 0)  # 2 px for the anti-aliased edge
+        hi = np.minimum(np.ceil(uv.max(axis=1)) + 3, (W, H))
+        rects = np.column_stack((lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]))  # x0, x1, y0, y1
+        keep = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
+        for members, (x0, x1, y0, y1) in _clusters(rects[keep], np.flatnonzero(keep)):
+            roi = img[y0:y1, x0:x1]
+            mask = np.zeros(roi.shape[:2], np.uint8)
+            # one convex fill per shadow: a single fillPoly of several polygons would use the
+            # even-odd rule and leave a lit hole where two shadows overlap
+            for i in members:
+                cv2.fillConvexPoly(mask, np.round((uv[i] - (x0, y0)) * _ONE).astype(np.int32),
+                                   255, cv2.LINE_AA, _SHIFT)
+            loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+            cv2.subtract(roi, loss, dst=roi)
 
     def _draw_solids(self, img, prims, person_prims, states, pose):
         cam = self.camera
@@ -812,3 +817,29 @@ def _clip_polygon(poly: np.ndarray, line: np.ndarray, thr: float) -> np.ndarray:
             t = vp / (vp - vq)
             out.append(p + t * (q - p))
     return np.array(out) if out else np.zeros((0, 2))
+
+
+def _clusters(rects: np.ndarray, ids: np.ndarray):
+    """Group rectangles (n, 4) as (x0, x1, y0, y1) into clusters of overlapping ones.
+
+    Returns a list of (member ids, (x0, x1, y0, y1) integer bounding rectangle of the cluster);
+    rectangles of different clusters do not overlap.
+    """
+    groups = [([int(i)], [float(v) for v in r]) for i, r in zip(ids, rects, strict=True)]
+    merged = True
+    while merged and len(groups) > 1:
+        merged = False
+        out: list = []
+        for m, r in groups:
+            for g in out:
+                q = g[1]
+                if r[0] < q[1] and q[0] < r[1] and r[2] < q[3] and q[2] < r[3]:
+                    g[0].extend(m)
+                    q[0], q[1] = min(q[0], r[0]), max(q[1], r[1])
+                    q[2], q[3] = min(q[2], r[2]), max(q[3], r[3])
+                    merged = True
+                    break
+            else:
+                out.append((m, r))
+        groups = out
+    return [(sorted(m), tuple(int(v) for v in r)) for m, r in groups]

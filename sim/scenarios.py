@@ -284,31 +284,100 @@ def _occlusion(seed: int, gp: GroundParams) -> Scenario:
     return _finish("occlusion", seed, world, path.duration_s)
 
 
+def _passing_at(start_ne, segments, via_ne, at_time_s: float) -> WalkPath:
+    """A path through ``segments`` whose person is nearest to ``via_ne`` at ``at_time_s``.
+
+    The path is planned once from ``start_ne``, the moment it comes closest to ``via_ne`` is
+    found (0.02 s steps), and the person's start time is shifted so that moment is
+    ``at_time_s`` — so a look-alike meets the target where and when it is meant to, whatever
+    its speed ramps and turns.
+    """
+    probe = WalkPath(start_ne, segments)
+    ts = np.arange(0.0, probe.duration_s, 0.02)
+    via = np.asarray(via_ne, dtype=np.float64)
+    gaps = [float(np.hypot(*(probe.state_at(float(t)).position_ned_m[:2] - via))) for t in ts]
+    return WalkPath(start_ne, segments, start_time_s=at_time_s - float(ts[int(np.argmin(gaps))]))
+
+
+def _offset(p, heading_rad: float, ahead_m: float, right_m: float) -> tuple[float, float]:
+    """The point ``ahead_m`` forward and ``right_m`` to the right of ``p`` for ``heading_rad``."""
+    c, s = math.cos(heading_rad), math.sin(heading_rad)
+    return (float(p[0] + ahead_m * c - right_m * s), float(p[1] + ahead_m * s + right_m * c))
+
+
 def _crossing(seed: int, gp: GroundParams) -> Scenario:
-    """A look-alike crosses between camera and target; another walks beside it, then leaves."""
+    """Look-alikes cross the target's path on the camera's side, partly hiding it, and leave.
+
+    Three meetings, each planned relative to where the target really is at that moment (the
+    chase camera is behind the target, so a person on the camera's side of the target is drawn
+    over it), from brief to long:
+
+    1. t ≈ 8 s, a walker crosses the target's track 1 m behind it, right to left, slanting
+       towards the camera, and walks on (about 0.6 m from the target at the closest).
+    2. t ≈ 16 s, a jogger (3 m/s) comes up from behind-left, crosses the track 1 m behind the
+       target at 25°, passes it about 1 m to its right and runs off to the right.
+    3. From t ≈ 24 s a companion who joined from behind-right walks 0.8 m to the target's right
+       for ~7 s, then cuts across 1.3 m behind it to the left and walks away at 80° to its track.
+    4. t ≈ 38 s, a brisk walker (1.8 m/s) overtakes from behind-left, crossing the track 0.8 m
+       behind the target at 15°: for about three seconds the two are within 1.2 m and overlap
+       in the image, the overtaker in front; it then bears off 50° to the right.
+    """
     rng = np.random.default_rng([seed, 6])
     path = WalkPath((0.0, 0.0), [Leg((30.0, 0.0), WALK_MPS), Leg((45.0, 12.0), WALK_MPS),
                                  Leg((60.0, 12.0), WALK_MPS)])
-    # crosser 1 passes between the camera and the target at t ≈ 9 s (target at n ≈ 12.6 m)
-    t_cross = 9.0
-    n_cross = path.state_at(t_cross).position_ned_m[0] - 0.9
-    start_e = 12.0
-    cross1 = WalkPath((n_cross, start_e), [Leg((n_cross, -14.0), WALK_MPS)],
-                      start_time_s=t_cross - start_e / WALK_MPS)
-    # crosser 2 jogs across just in front of the target at t ≈ 20 s
-    t2 = 20.0
-    p2 = path.state_at(t2).position_ned_m[:2]
-    cross2 = WalkPath((p2[0] + 1.5, -15.0), [Leg((p2[0] + 1.5, 15.0), JOG_MPS)],
-                      start_time_s=t2 - 15.0 / JOG_MPS)
-    # a look-alike walks alongside 1.5 m to the right for 15 s, then turns away
-    buddy = WalkPath((30.0, 1.8), [Leg((40.0, 12.0), WALK_MPS), Leg((44.0, 14.5), WALK_MPS),
-                                   Leg((52.0, 14.0), WALK_MPS), Leg((60.0, 30.0), WALK_MPS)],
-                     start_time_s=_time_at_north(path, 30.0))
+
+    def at(t):
+        st = path.state_at(t)
+        return st.position_ned_m[:2], st.heading_rad
+
+    # 1: a walker crosses the track 1 m behind the target, right to left at a steep angle
+    t1 = 8.0
+    p, h = at(t1)
+    via = _offset(p, h, -1.0, 0.0)
+    h1 = h - math.radians(110.0)
+    cross = _passing_at(_offset(via, h1, -12.0, 0.0),
+                        [Leg(via, WALK_MPS), Leg(_offset(via, h1, 14.0, 0.0), WALK_MPS)],
+                        via, t1)
+    # 2: a jogger comes up from behind-left, crosses the track 1 m behind the target at 25°,
+    # passes it about 1 m to its right and runs off to the right
+    t2 = 16.0
+    p, h = at(t2)
+    via = _offset(p, h, -1.0, 0.0)
+    h2 = h + math.radians(25.0)
+    bend = _offset(via, h2, 8.0, 0.0)
+    over = _passing_at(_offset(via, h2, -25.0, 0.0),
+                       [Leg(via, JOG_MPS), Leg(bend, JOG_MPS),
+                        Leg(_offset(bend, h2 + math.radians(50.0), 30.0, 0.0), JOG_MPS)],
+                       via, t2)
+    # 3: the companion joins from the right, walks 0.8 m beside the target, cuts behind it
+    t_join, t3 = 24.0, 31.5
+    p, h_join = at(t_join)
+    join = _offset(p, h_join, 0.0, 0.8)
+    beside = [Leg(_offset(*at(t), 0.0, 0.8), WALK_MPS) for t in (26.0, 28.0, 30.0)]
+    p, h = at(t3)
+    cut = _offset(p, h, -1.3, -0.4)
+    companion = _passing_at(_offset(join, h_join + math.radians(135.0), 6.0, 0.0),
+                            [Leg(join, WALK_MPS), *beside, Leg(cut, WALK_MPS),
+                             Leg(_offset(cut, h - math.radians(80.0), 25.0, 0.0), WALK_MPS)],
+                            join, t_join)
+    # 4: a brisk walker (1.8 m/s) overtakes from behind-left, crossing the track 0.8 m behind
+    # the target at 15°: the two overlap in the image for seconds; it then bears off right
+    t4 = 38.0
+    p, h = at(t4)
+    via = _offset(p, h, -0.8, 0.0)
+    h4 = h + math.radians(15.0)
+    bend = _offset(via, h4, 6.0, 0.0)
+    brisk = _passing_at(_offset(via, h4, -14.0, 0.0),
+                        [Leg(via, 1.8), Leg(bend, 1.8),
+                         Leg(_offset(bend, h4 + math.radians(50.0), 25.0, 0.0), 1.8)],
+                        via, t4)
     people = [Person(1, TARGET_APPEARANCE, path, "target"),
-              Person(2, _LOOKALIKE, cross1, "crosser"),
-              Person(3, replace(_LOOKALIKE, height_m=1.78, shirt_bgr=(38, 45, 195)), cross2,
-                     "jogging crosser"),
-              Person(4, replace(_LOOKALIKE, height_m=1.7), buddy, "companion")]
+              Person(2, _LOOKALIKE, cross, "crosser"),
+              Person(3, replace(_LOOKALIKE, height_m=1.78, shirt_bgr=(38, 45, 195)), over,
+                     "jogger"),
+              Person(4, replace(_LOOKALIKE, height_m=1.70), companion, "companion"),
+              Person(5, replace(_LOOKALIKE, height_m=1.74, trousers_bgr=(90, 52, 38)), brisk,
+                     "overtaker")]
     trees = _trees_around(rng, 12, 50.0, _polyline_points(path))
     world = _world(seed, gp, people, trees)
     return _finish("crossing", seed, world, path.duration_s)
