@@ -13,6 +13,7 @@ World frame NED, metres; people stand on the flat ground z = 0 and their height 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -263,22 +264,48 @@ class WalkPath:
         self.duration_s = float(self._t[-1])
 
     # -- queries --------------------------------------------------------------------------------
-    def _point_at(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        if len(self._pts) == 1:
-            return self._pts[0].copy(), np.array([math.cos(self._start_heading),
-                                                  math.sin(self._start_heading)])
-        i = int(np.clip(np.searchsorted(self._cum, s, side="right") - 1, 0, len(self._pts) - 2))
-        seg = self._pts[i + 1] - self._pts[i]
-        seg_len = self._cum[i + 1] - self._cum[i]
-        u = seg / seg_len
-        return self._pts[i] + u * (s - self._cum[i]), u
+    def _tables(self):
+        """The plan as Python lists (built on first use): scalar look-ups without numpy calls."""
+        tab = self.__dict__.get("_lists")
+        if tab is None:
+            tab = (self._t.tolist(), self._s.tolist(), self._v.tolist(), self._phase.tolist(),
+                   self._cum.tolist(), self._pts.tolist())
+            self._lists = tab
+        return tab
+
+    @staticmethod
+    def _interp(x: float, xs: list, ys: list) -> float:
+        """``np.interp(x, xs, ys)`` for one ``x`` inside ``[xs[0], xs[-1]]``, same arithmetic."""
+        j = bisect.bisect_right(xs, x) - 1
+        if j >= len(xs) - 1:
+            return ys[-1]
+        if j < 0:
+            return ys[0]
+        if xs[j] == x:
+            return ys[j]
+        slope = (ys[j + 1] - ys[j]) / (xs[j + 1] - xs[j])
+        return slope * (x - xs[j]) + ys[j]
+
+    def _point_at(self, s: float) -> tuple[tuple[float, float], tuple[float, float]]:
+        """Point at arc length ``s`` and the unit direction of its segment (north, east)."""
+        cum, pts = self._tables()[4:6]
+        if len(pts) == 1:
+            return (pts[0][0], pts[0][1]), (math.cos(self._start_heading),
+                                            math.sin(self._start_heading))
+        i = min(max(bisect.bisect_right(cum, s) - 1, 0), len(pts) - 2)
+        (n0, e0), (n1, e1) = pts[i], pts[i + 1]
+        seg_len = cum[i + 1] - cum[i]
+        un, ue = (n1 - n0) / seg_len, (e1 - e0) / seg_len
+        ds = s - cum[i]
+        return (n0 + un * ds, e0 + ue * ds), (un, ue)
 
     def state_at(self, t_s: float) -> MotionState:
         """The person's state at time ``t_s`` (seconds, same clock as the scenario)."""
-        tau = float(np.clip(t_s - self.start_time_s, 0.0, self.duration_s))
-        s = float(np.interp(tau, self._t, self._s))
-        v = float(np.interp(tau, self._t, self._v))
-        phase = float(np.interp(tau, self._t, self._phase))
+        ts, ss, vs, phases = self._tables()[:4]
+        tau = min(max(float(t_s) - self.start_time_s, 0.0), self.duration_s)
+        s = self._interp(tau, ts, ss)
+        v = self._interp(tau, ts, vs)
+        phase = self._interp(tau, ts, phases)
         p, u = self._point_at(s)
         if s <= 1e-9 and len(self._pts) > 1:
             heading = self._start_heading
@@ -286,12 +313,12 @@ class WalkPath:
             # direction of the segment just walked (keeps the heading through stops)
             _, u = self._point_at(max(s - 1e-6, 0.0))
             heading = math.atan2(u[1], u[0])
-        vel = np.array([u[0] * v, u[1] * v, 0.0]) if self.start_time_s <= t_s else np.zeros(3)
+        moving = self.start_time_s <= t_s
         return MotionState(
             position_ned_m=np.array([p[0], p[1], 0.0]),
-            velocity_ned_mps=vel,
+            velocity_ned_mps=np.array([u[0] * v, u[1] * v, 0.0]) if moving else np.zeros(3),
             heading_rad=heading,
-            speed_mps=v if self.start_time_s <= t_s else 0.0,
+            speed_mps=v if moving else 0.0,
             gait_phase=phase,
             distance_m=s,
         )
@@ -383,49 +410,62 @@ def figure_parts(state: MotionState, height_m: float):
     bend in the swing phase; arms swing against the legs and bend more when running; the torso
     leans forward with speed.
     """
+    # plain-float 3-vectors (these are a few dozen tiny vectors: numpy calls would cost more
+    # than the arithmetic); the operations and their order are those of the vector equations
+    def add(p, q):
+        return (p[0] + q[0], p[1] + q[1], p[2] + q[2])
+
+    def sub(p, q):
+        return (p[0] - q[0], p[1] - q[1], p[2] - q[2])
+
+    def mul(p, x):
+        return (p[0] * x, p[1] * x, p[2] * x)
+
     k = height_m / 1.75
     v = state.speed_mps
-    run = float(np.clip((v - 2.0) / 3.0, 0.0, 1.0))
+    run = min(max((v - 2.0) / 3.0, 0.0), 1.0)
     amp = min(0.12 + 0.18 * v, 0.75) * min(1.0, v / 0.3)
     w = 2.0 * math.pi * state.gait_phase
     sw = math.sin(w)
     c, s = math.cos(state.heading_rad), math.sin(state.heading_rad)
-    fwd = np.array([c, s, 0.0])
-    right = np.array([-s, c, 0.0])
-    up = np.array([0.0, 0.0, -1.0])
-    base = state.position_ned_m
+    fwd = (c, s, 0.0)
+    right = (-s, c, 0.0)
+    up = (0.0, 0.0, -1.0)
+    neg_up = (-0.0, -0.0, 1.0)
+    base = tuple(float(x) for x in state.position_ned_m)
     bounce = (0.015 + 0.04 * run) * abs(math.cos(w)) * min(1.0, v / 0.3)
     hip_h = (0.92 - 0.05 * run) * k + bounce
     lean = 0.04 * v
     thigh_len, shin_len = 0.44 * k, 0.46 * k
     torso_len = 0.52 * k
-    hip_c = base + up * hip_h
-    spine = up * math.cos(lean) + fwd * math.sin(lean)
-    shoulder_c = hip_c + spine * torso_len
-    limbs = np.empty((10, 2, 3))
+    hip_c = add(base, mul(up, hip_h))
+    spine = add(mul(up, math.cos(lean)), mul(fwd, math.sin(lean)))
+    neg_spine = (-spine[0], -spine[1], -spine[2])
+    shoulder_c = add(hip_c, mul(spine, torso_len))
+    limbs = [None] * 10
     for side, sign in ((0, 1.0), (1, -1.0)):  # left (−right), right
-        lat = right * (0.1 * k) * (-1.0 if side == 0 else 1.0)
+        lat = mul(mul(right, 0.1 * k), -1.0 if side == 0 else 1.0)
         th = sign * amp * sw
         knee_bend = (0.15 + 0.9 * run) * max(0.0, math.sin(w * sign + math.pi / 2 + 0.6))
-        hip = hip_c + lat
-        down_th = -up * math.cos(th) + fwd * math.sin(th)
-        knee = hip + down_th * thigh_len
+        hip = add(hip_c, lat)
+        down_th = add(mul(neg_up, math.cos(th)), mul(fwd, math.sin(th)))
+        knee = add(hip, mul(down_th, thigh_len))
         sh_a = th - knee_bend * (0.6 + 0.8 * amp)
-        down_sh = -up * math.cos(sh_a) + fwd * math.sin(sh_a)
-        ankle = knee + down_sh * shin_len
-        foot_tip = ankle + fwd * 0.16 * k - up * 0.0
+        down_sh = add(mul(neg_up, math.cos(sh_a)), mul(fwd, math.sin(sh_a)))
+        ankle = add(knee, mul(down_sh, shin_len))
+        foot_tip = sub(add(ankle, mul(mul(fwd, 0.16), k)), mul(up, 0.0))
         limbs[0 + side] = (ankle, foot_tip)
         limbs[2 + side] = (knee, ankle)
         limbs[4 + side] = (hip, knee)
         # arms swing against the leg of the same side
-        lat_s = right * (0.21 * k) * (-1.0 if side == 0 else 1.0)
-        shoulder = shoulder_c + lat_s - spine * 0.03 * k
+        lat_s = mul(mul(right, 0.21 * k), -1.0 if side == 0 else 1.0)
+        shoulder = sub(add(shoulder_c, lat_s), mul(mul(spine, 0.03), k))
         ua = -sign * amp * 0.9 * sw
-        down_ua = -spine * math.cos(ua) + fwd * math.sin(ua)
-        elbow = shoulder + down_ua * 0.30 * k
+        down_ua = add(mul(neg_spine, math.cos(ua)), mul(fwd, math.sin(ua)))
+        elbow = add(shoulder, mul(mul(down_ua, 0.30), k))
         fa = ua + 0.25 + 1.1 * run
-        down_fa = -spine * math.cos(fa) + fwd * math.sin(fa)
-        wrist = elbow + down_fa * 0.27 * k
+        down_fa = add(mul(neg_spine, math.cos(fa)), mul(fwd, math.sin(fa)))
+        wrist = add(elbow, mul(mul(down_fa, 0.27), k))
         limbs[6 + side] = (shoulder, elbow)
         limbs[8 + side] = (elbow, wrist)
     hw, hd = 0.19 * k, 0.11 * k
@@ -433,8 +473,9 @@ def figure_parts(state: MotionState, height_m: float):
     for end in (hip_c, shoulder_c):
         for a in (-1.0, 1.0):
             for b in (-1.0, 1.0):
-                corners.append(end + right * (a * hw) + fwd * (b * hd))
-    torso = np.array(corners)
+                corners.append(add(add(end, mul(right, a * hw)), mul(fwd, b * hd)))
+    torso = np.array([x for pt in corners for x in pt]).reshape(8, 3)
     head_r = 0.115 * k
-    head_c = shoulder_c + spine * (0.07 * k + head_r)
+    head_c = np.array(add(shoulder_c, mul(spine, 0.07 * k + head_r)))
+    limbs = np.array([x for pair in limbs for pt in pair for x in pt]).reshape(10, 2, 3)
     return limbs, np.array(_LIMB_WIDTH) * k, _LIMB_COLOUR, torso, head_c, head_r

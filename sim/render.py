@@ -230,6 +230,42 @@ class _Prim:
             self.ext = (u - r, v - r, u + r, v + r)
 
 
+def _make_prim(depth, kind, ipts, isize, ext, bgr, oid) -> _Prim:
+    """A :class:`_Prim` from fields already computed (by :func:`_segments` / :func:`_discs`)."""
+    p = object.__new__(_Prim)
+    p.depth, p.kind, p.ipts, p.isize, p.ext, p.bgr, p.oid = depth, kind, ipts, isize, ext, bgr, oid
+    return p
+
+
+def _segments(uv_a: np.ndarray, uv_b: np.ndarray, size_px: np.ndarray):
+    """Fixed-point end points, pixel thickness and extent of thick segments, all at once.
+
+    ``uv_a``, ``uv_b`` (n, 2) end points, ``size_px`` (n,) thickness. Returns Python lists
+    (ipts, isize, ext) with the values :class:`_Prim` computes one by one.
+    """
+    with np.errstate(invalid="ignore"):  # rows behind the camera (NaN) are never drawn
+        t = np.maximum(np.round(size_px), 1.0)
+        r = t / 2.0
+        ia = np.round(uv_a * _ONE).astype(np.int64).tolist()
+        ib = np.round(uv_b * _ONE).astype(np.int64).tolist()
+        isize = t.astype(np.int64).tolist()
+    lo = np.minimum(uv_a, uv_b) - r[:, None]
+    hi = np.maximum(uv_a, uv_b) + r[:, None]
+    ext = np.column_stack((lo, hi)).tolist()
+    ipts = [((a[0], a[1]), (b[0], b[1])) for a, b in zip(ia, ib, strict=True)]
+    return ipts, isize, [tuple(e) for e in ext]
+
+
+def _discs(uv: np.ndarray, radius_px: np.ndarray):
+    """Fixed-point centres, radii and extents of discs (n, 2), (n,), as :class:`_Prim` does."""
+    r = np.maximum(radius_px, 1.0 / _ONE)
+    with np.errstate(invalid="ignore"):  # rows behind the camera (NaN) are never drawn
+        ic = np.round(uv * _ONE).astype(np.int64).tolist()
+        ir = np.maximum(np.round(r * _ONE), 1.0).astype(np.int64).tolist()
+    ext = np.column_stack((uv - r[:, None], uv + r[:, None])).tolist()
+    return [(c[0], c[1]) for c in ic], ir, [tuple(e) for e in ext]
+
+
 def _draw(img, prim: _Prim, colour, line_type, offset=(0, 0)) -> None:
     """Draw ``prim``; ``offset`` (whole pixels) is subtracted, for drawing into a crop."""
     ox, oy = offset[0] * _ONE, offset[1] * _ONE
@@ -291,6 +327,8 @@ class Renderer:
             self._tree_colours.append([_shade(t.crown_bgr, 0.8 + 0.1 * ((j * 7 + t.seed) % 4))
                                        for j in range(5)])
         self._tree_light = [[_shade(c, 1.18) for c in cs] for cs in self._tree_colours]
+        self._trunk_radii = np.array([t.trunk_radius_m for t in self._trees], float)
+        self._crown_radii = np.array([t.crown_radius_m for t in self._trees], float)
         self._sun_img_dir = (0.25, 0.97)  # highlights sit towards the top of each lump
         tops = np.array([t.trunk_height_m + 2 * t.crown_radius_m for t in self._trees])
         self._tree_mid = self._tree_pts[:, 0] - np.outer(tops / 2, [0, 0, 1.0]) if n_t else None
@@ -301,7 +339,10 @@ class Renderer:
         self._post_mid = (np.array([pp.mean(axis=0) for pp in self._post_pts])
                           if self._posts else None)
         self._post_bound = np.array([p.height_m / 2 for p in self._posts]) if self._posts else None
+        self._post_stack = (np.array(self._post_pts) if self._posts else None)
+        self._post_radii = np.array([p.radius_m for p in self._posts], float)
         self._wall_pieces = [w.pieces() for w in self._walls]
+        self._wall_mids = [b.mean(axis=1) for b in self._wall_pieces]
         lights = world.lighting
         self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
         s_c = 8
@@ -435,33 +476,50 @@ class Renderer:
         return None
 
     def _bands(self, Hinv: np.ndarray, line: np.ndarray, eps: float):
-        """Row bands (r0, r1, mip level) of the image that see ground."""
+        """Row bands (r0, r1, mip level) of the image that see ground.
+
+        The level at each of 9 sample rows comes from the ground footprint of one pixel at the
+        image's centre column: ``floor(log2(footprint / texel / 1.5)) + 1`` (a texel of the
+        chosen level is at most 1.5 pixel footprints); a band takes the finer of its two rows.
+        Plain floats: 27 points, where numpy's per-call cost would dominate.
+        """
         cam = self.camera
         W, H = cam.size
         n_levels = len(self.world.ground.levels)
         mpp = self.world.ground.m_per_px
-        rows = np.linspace(0, H, 9).round().astype(int)
+        rows = np.linspace(0, H, 9).round().astype(int).tolist()
         cx = (W - 1) / 2.0
-        vv = np.minimum(rows, H - 1).astype(np.float64)
-        # pixel (cx, v) and its right and lower neighbours, for every sample row
-        px = np.stack([np.column_stack((np.full_like(vv, cx + du), vv + dv, np.ones_like(vv)))
-                       for du, dv in ((0, 0), (1, 0), (0, 1))])  # (3, rows, 3)
-        sky = np.any(px[..., :2] @ line[:2] + line[2] <= eps, axis=0)
-        g = px @ Hinv.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = g[..., :2] / g[..., 2:3]
-            fp = np.maximum(np.hypot(*(g[1] - g[0]).T), np.hypot(*(g[2] - g[0]).T))
-            lv = np.floor(np.log2(np.maximum(fp / mpp, 1e-9) / 1.5)) + 1
-        lv = np.where(sky | ~np.isfinite(lv), n_levels - 1, lv)
-        levels = np.clip(lv, 0, n_levels - 1).astype(int).tolist()
+        (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = Hinv.tolist()
+        la, lb, lc = (float(v) for v in line)
+
+        def ground(u, v):
+            w = h20 * u + h21 * v + h22
+            if w == 0.0:
+                return None
+            return ((h00 * u + h01 * v + h02) / w, (h10 * u + h11 * v + h12) / w)
+
+        levels = []
+        for r in rows:
+            v = float(min(r, H - 1))
+            lvl = n_levels - 1
+            pix = ((cx, v), (cx + 1.0, v), (cx, v + 1.0))
+            if all(la * u + lb * vv + lc > eps for u, vv in pix):
+                g0, g1, g2 = (ground(u, vv) for u, vv in pix)
+                if g0 is not None and g1 is not None and g2 is not None:
+                    fp = max(math.hypot(g1[0] - g0[0], g1[1] - g0[1]),
+                             math.hypot(g2[0] - g0[0], g2[1] - g0[1]))
+                    ratio = max(fp / mpp, 1e-9) / 1.5
+                    if math.isfinite(ratio):
+                        lvl = min(max(math.floor(math.log2(ratio)) + 1, 0), n_levels - 1)
+            levels.append(lvl)
         bands = []
         for i in range(len(rows) - 1):
-            r0, r1 = int(rows[i]), int(rows[i + 1])
+            r0, r1 = rows[i], rows[i + 1]
             if r1 <= r0:
                 continue
             # skip bands that are wholly sky
-            test = np.array([[0, r0], [W - 1, r0], [0, r1 - 1], [W - 1, r1 - 1]], float)
-            if np.all(test @ line[:2] + line[2] <= eps):
+            if all(la * u + lb * vv + lc <= eps
+                   for u, vv in ((0.0, r0), (W - 1.0, r0), (0.0, r1 - 1.0), (W - 1.0, r1 - 1.0))):
                 continue
             lvl = min(levels[i], levels[i + 1])
             if bands and bands[-1][2] == lvl and bands[-1][1] == r0:
@@ -529,15 +587,18 @@ class Renderer:
             pid = person.person_id
             mine: list[_Prim] = []
             torso_dist = float(dist[20:28].mean())
+            za, zb = pc[0:20:2, 2], pc[1:20:2, 2]
+            zmid = 0.5 * (za + zb)
+            dl = 0.5 * (dist[0:20:2] + dist[1:20:2])
+            ipts, isize, ext = _segments(uv[0:20:2], uv[1:20:2], f * widths / zmid)
+            ok = ((za >= z_near) & (zb >= z_near)).tolist()
+            far = (dl > torso_dist + 0.03).tolist()
+            dl = dl.tolist()
             for i in range(10):
-                a, b = 2 * i, 2 * i + 1
-                if pc[a, 2] < z_near or pc[b, 2] < z_near:
-                    continue
-                zmid = 0.5 * (pc[a, 2] + pc[b, 2])
-                d = 0.5 * (dist[a] + dist[b])
-                k = 0.8 if d > torso_dist + 0.03 else 1.0
-                mine.append(_Prim(d, 0, uv[[a, b]], f * widths[i] / zmid,
-                                  _shade(colours[slots[i]], k), pid))
+                if ok[i]:
+                    mine.append(_make_prim(dl[i], 0, ipts[i], isize[i], ext[i],
+                                           _shade(colours[slots[i]], 0.8 if far[i] else 1.0),
+                                           pid))
             if np.all(pc[20:28, 2] >= z_near):
                 tuv = uv[20:28]
                 hull = cv2.convexHull(tuv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
@@ -569,66 +630,83 @@ class Renderer:
                 pc = pose.world_to_cam(P.reshape(-1, 3)).reshape(P.shape)
                 uv = cam.project(pc.reshape(-1, 3)).reshape(len(idx), 7, 2)
                 dist = np.linalg.norm(P - cam_pos, axis=2)
-                pcz, uvl, distl = pc[..., 2].tolist(), uv.tolist(), dist.tolist()
+                z = pc[..., 2]
+                # trunks
+                trunk_ok = ((z[:, 0] >= z_near) & (z[:, 1] >= z_near)).tolist()
+                t_ipts, t_size, t_ext = _segments(
+                    uv[:, 0], uv[:, 1], f * 2 * self._trunk_radii[idx] / (0.5 * (z[:, 0] + z[:, 1])))
+                t_depth = (0.5 * (dist[:, 0] + dist[:, 1])).tolist()
+                # crown lumps; level of detail: far trees (main lump < 10 px) get one disc, not five
+                radii = self._tree_radii[idx].copy()
+                zc = z[:, 2:]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    big = (zc[:, 0] > 0) & (f * radii[:, 0] / zc[:, 0] > 10)
+                radii[:, 0] = np.where(big, radii[:, 0], self._crown_radii[idx])
+                use = np.zeros(radii.shape, bool)
+                use[:, 0] = True
+                use[big, 1:] = True
+                use &= zc >= z_near + radii
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    r_px = f * radii / zc
+                cuv = uv[:, 2:].reshape(-1, 2)
+                rp = r_px.reshape(-1)
+                l_ipts, l_size, l_ext = _discs(cuv, rp)
+                hl = cuv - (0.3 * rp)[:, None] * self._sun_img_dir
+                h_ipts, h_size, h_ext = _discs(hl, 0.6 * rp)
+                lit = (r_px > 18).reshape(-1).tolist()
+                use_l = use.tolist()
+                dl = dist[:, 2:].reshape(-1).tolist()
                 for j, ti in enumerate(idx.tolist()):
-                    tree = self._trees[ti]
-                    z, q, d = pcz[j], uvl[j], distl[j]
-                    if z[0] >= z_near and z[1] >= z_near:
-                        prims.append(_Prim(0.5 * (d[0] + d[1]), 0, np.array(q[0:2]),
-                                           f * 2 * tree.trunk_radius_m / (0.5 * (z[0] + z[1])),
-                                           (40, 60, 85), _OCCLUDER_ID))
-                    radii = self._tree_radii[ti]
-                    # level of detail: far trees (main lump < 10 px) get one disc, not five
-                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 10) else range(1)
-                    for m in lumps:
-                        zz = z[2 + m]
-                        r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
-                        if zz < z_near + r:
+                    if trunk_ok[j]:
+                        prims.append(_make_prim(t_depth[j], 0, t_ipts[j], t_size[j], t_ext[j],
+                                                (40, 60, 85), _OCCLUDER_ID))
+                    for m in range(5):
+                        if not use_l[j][m]:
                             continue
-                        r_px = f * r / zz
-                        qc = q[2 + m]
-                        prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
-                                           _OCCLUDER_ID))
-                        if r_px > 18:  # sunlit top of the lump: a lighter, smaller disc
-                            hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
-                                  qc[1] - 0.3 * r_px * self._sun_img_dir[1])
+                        q = 5 * j + m
+                        prims.append(_make_prim(dl[q], 2, l_ipts[q], l_size[q], l_ext[q],
+                                                self._tree_colours[ti][m], _OCCLUDER_ID))
+                        if lit[q]:  # sunlit top of the lump: a lighter, smaller disc
                             # inside its lump: cosmetic only, not drawn into the id buffer
-                            prims.append(_Prim(d[2 + m] - 1e-3, 2, hi, 0.6 * r_px,
-                                               self._tree_light[ti][m], _COSMETIC_ID))
+                            prims.append(_make_prim(dl[q] - 1e-3, 2, h_ipts[q], h_size[q],
+                                                    h_ext[q], self._tree_light[ti][m],
+                                                    _COSMETIC_ID))
                     shadows.append(self._tree_shadows[ti])
         # posts -----------------------------------------------------------------------------
         if self._posts:
-            vis = self._in_view_many(pose, self._post_mid, self._post_bound)
-            for pi in np.flatnonzero(vis).tolist():
-                post = self._posts[pi]
-                allp = self._post_pts[pi]
-                pc = pose.world_to_cam(allp)
-                if pc[0, 2] < z_near or pc[1, 2] < z_near:
-                    continue
-                uv = cam.project(pc)
-                dist = np.linalg.norm(allp - cam_pos, axis=1)
-                prims.append(_Prim(float(dist.mean()), 0, uv,
-                                   f * 2 * post.radius_m / (0.5 * (pc[0, 2] + pc[1, 2])),
-                                   post.bgr, _OCCLUDER_ID))
+            vis = np.flatnonzero(self._in_view_many(pose, self._post_mid, self._post_bound))
+            if len(vis):
+                P = self._post_stack[vis]  # (k, 2, 3): foot, top
+                pc = pose.world_to_cam(P.reshape(-1, 3)).reshape(P.shape)
+                ok = ((pc[:, 0, 2] >= z_near) & (pc[:, 1, 2] >= z_near)).tolist()
+                uv = cam.project(pc.reshape(-1, 3)).reshape(len(vis), 2, 2)
+                depth = np.linalg.norm(P - cam_pos, axis=2).mean(axis=1).tolist()
+                ipts, isize, ext = _segments(
+                    uv[:, 0], uv[:, 1],
+                    f * 2 * self._post_radii[vis] / (0.5 * (pc[:, 0, 2] + pc[:, 1, 2])))
+                for j, pi in enumerate(vis.tolist()):
+                    if ok[j]:
+                        prims.append(_make_prim(depth[j], 0, ipts[j], isize[j], ext[j],
+                                                self._posts[pi].bgr, _OCCLUDER_ID))
         # walls: small box pieces, each as its silhouette plus its lit top face -------------
-        for wall, boxes in zip(self._walls, self._wall_pieces, strict=True):
-            flat = boxes.reshape(-1, 3)
-            pc_all = pose.world_to_cam(flat).reshape(boxes.shape)
+        for wall, boxes, mids in zip(self._walls, self._wall_pieces, self._wall_mids, strict=True):
+            pc_all = pose.world_to_cam(boxes.reshape(-1, 3)).reshape(boxes.shape)
             uv_all = cam.project(pc_all.reshape(-1, 3)).reshape(boxes.shape[0], 8, 2)
-            dist_all = np.linalg.norm(boxes.mean(axis=1) - cam_pos, axis=1)
-            for i in range(boxes.shape[0]):
-                if np.any(pc_all[i, :, 2] < z_near):
-                    continue
+            with np.errstate(invalid="ignore"):
+                show = (np.all(pc_all[:, :, 2] >= z_near, axis=1)
+                        & (uv_all[:, :, 0].max(axis=1) >= 0) & (uv_all[:, :, 0].min(axis=1) <= W)
+                        & (uv_all[:, :, 1].max(axis=1) >= 0) & (uv_all[:, :, 1].min(axis=1) <= H))
+            if not show.any():
+                continue
+            dist_all = np.linalg.norm(mids - cam_pos, axis=1).tolist()
+            for i in np.flatnonzero(show).tolist():
                 uv = uv_all[i]
-                if (uv[:, 0].max() < 0 or uv[:, 0].min() > W or uv[:, 1].max() < 0
-                        or uv[:, 1].min() > H):
-                    continue
                 k = 0.92 + 0.08 * ((i * 5) % 3) / 2
                 hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-                prims.append(_Prim(float(dist_all[i]), 1, hull, 0.0, _shade(wall.bgr, 0.8 * k),
+                prims.append(_Prim(dist_all[i], 1, hull, 0.0, _shade(wall.bgr, 0.8 * k),
                                    _OCCLUDER_ID))
                 top = uv[4:8][[0, 1, 3, 2]]
-                prims.append(_Prim(float(dist_all[i]) - 1e-3, 1, top, 0.0,
+                prims.append(_Prim(dist_all[i] - 1e-3, 1, top, 0.0,
                                    _shade(wall.bgr, 1.15 * k), _OCCLUDER_ID))
         return prims, person_prims, shadows, states
 
@@ -701,16 +779,32 @@ class Renderer:
         idb = self._id_buf
         idb.fill(0)
         prims.sort(key=lambda p: -p.depth)
+        line, poly, circle = cv2.line, cv2.fillConvexPoly, cv2.circle
+        x_hi, y_hi = W + 1.0, H + 1.0
         for p in prims:
-            _draw(img, p, p.bgr, aa)
-            if p.oid == _COSMETIC_ID:
-                continue
-            if p.oid != _OCCLUDER_ID:
-                _draw(idb, p, p.oid, cv2.LINE_8)
-            elif live:
-                e = p.ext
-                if any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1] for c in live):
-                    _draw(idb, p, _OCCLUDER_ID, cv2.LINE_8)
+            e = p.ext
+            if e[2] < -1.0 or e[0] > x_hi or e[3] < -1.0 or e[1] > y_hi:
+                continue  # wholly outside the image (anti-aliased edge included): no pixel
+            kind, oid = p.kind, p.oid
+            if oid == _OCCLUDER_ID:
+                ids = live and any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1]
+                                   for c in live)
+            else:
+                ids = oid != _COSMETIC_ID
+            # (the primitive drawn inline: this loop runs for every part of every frame)
+            if kind == 0:
+                a, b = p.ipts
+                line(img, a, b, p.bgr, p.isize, aa, _SHIFT)
+                if ids:
+                    line(idb, a, b, oid, p.isize, cv2.LINE_8, _SHIFT)
+            elif kind == 1:
+                poly(img, p.ipts, p.bgr, aa, _SHIFT)
+                if ids:
+                    poly(idb, p.ipts, oid, cv2.LINE_8, _SHIFT)
+            else:
+                circle(img, p.ipts, p.isize, p.bgr, -1, aa, _SHIFT)
+                if ids:
+                    circle(idb, p.ipts, p.isize, oid, -1, cv2.LINE_8, _SHIFT)
         truths = {}
         for person in self.world.people:
             pid = person.person_id
