@@ -8,7 +8,11 @@ One frame, in order:
    horizon see the ground: the image rectangle is clipped against the horizon half-plane
    ``a·u + b·v + c > ε`` (see :meth:`PinholeCamera.horizon_line`); the rest is sky, so rays that
    would hit the ground *behind* the camera (the homography's mirror image) are never used.
-2. **Shadows** of people and trees on the ground (ellipses away from the sun).
+2. **Shadows** of people and trees on the ground (ellipses away from the sun). Trees do not
+   move and neither does the sun, so tree shadows that lie on the ground texture are baked
+   into the renderer's copy of it once (at texel resolution, mips rebuilt); people's shadows
+   (and the few tree shadows beyond the texture) are drawn per frame, weakened where they fall
+   into a baked shadow so no ground is darkened twice.
 3. **Solids** — body parts, tree trunks and crown lumps, posts, wall pieces — as projected
    volumes (thick segments, convex hulls of boxes, discs for spheres), sorted far-to-near by the
    distance of each part's centre (painter's algorithm; parts are small, so the order is right
@@ -364,6 +368,76 @@ class Renderer:
             self._tree_shadows.append(self._ground_ellipse(
                 np.array(t.ne_m) + L, t.crown_radius_m * (1.0 + 0.3 * np.hypot(*self._shadow_dir)),
                 t.crown_radius_m, math.atan2(L[1], L[0])))
+        # ... are baked into the renderer's copy of the ground texture once (those that lie
+        # wholly on it); the rest, and people's shadows, are drawn every frame
+        self._levels = world.ground.levels
+        self._baked_mask = None
+        self._dynamic_shadow = np.ones(len(self._trees), bool)
+        if params.shadows and self._trees:
+            self._levels, self._dynamic_shadow = self._bake_tree_shadows()
+        # frustum side planes in camera coordinates (unit inward normals): a bounding sphere
+        # whose centre is more than its radius outside any of them cannot show
+        fx, (cx, cy) = camera.focal_px, (camera.K[0, 2], camera.K[1, 2])
+        planes = np.array([[1.0, 0.0, cx / fx], [-1.0, 0.0, (W - cx) / fx],
+                           [0.0, 1.0, cy / fx], [0.0, -1.0, (H - cy) / fx]])
+        self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
+
+    def _bake_tree_shadows(self):
+        """Tree shadows darkened into a copy of the ground texture (level 0, mips rebuilt).
+
+        Same look as drawing them per frame (40 % darker, anti-aliased edges), drawn at texel
+        resolution. Returns (levels, dynamic) — ``dynamic[i]`` for trees whose shadow leaves the
+        texture and is still drawn per frame.
+        """
+        ground = self.world.ground
+        tex = ground.levels[0].copy()
+        h, w = tex.shape[:2]
+        A = ground.ground_to_texel(0)
+        mask = np.zeros((h, w), np.uint8)
+        dynamic = np.ones(len(self._trees), bool)
+        for i, poly in enumerate(self._tree_shadows):
+            q = poly[:, :2] @ A[:2, :2].T + A[:2, 2]
+            if q.min() < 2 or q[:, 0].max() > w - 3 or q[:, 1].max() > h - 3:
+                continue
+            cv2.fillConvexPoly(mask, np.round(q * _ONE).astype(np.int32), 255, cv2.LINE_AA, _SHIFT)
+            dynamic[i] = False
+        if dynamic.all():
+            return ground.levels, dynamic
+        self._baked_mask = mask  # level-0 texels, 255 = in a baked shadow
+        loss = cv2.multiply(tex, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+        cv2.subtract(tex, loss, dst=tex)
+        levels = [tex]
+        while len(levels) < len(ground.levels):
+            levels.append(cv2.pyrDown(levels[-1]))
+        return tuple(levels), dynamic
+
+    def _lit_fraction(self, poly: np.ndarray) -> float:
+        """Share of a ground polygon (k, 3) NED not already in a baked tree shadow, 0..1.
+
+        Sampled at its vertices and centre: a person's shadow inside a tree's shadow does not
+        darken the ground a second time.
+        """
+        if self._baked_mask is None:
+            return 1.0
+        A = self.world.ground.ground_to_texel(0)
+        pts = np.vstack((poly[:, :2], poly[:, :2].mean(axis=0)))
+        q = np.round(pts @ A[:2, :2].T + A[:2, 2]).astype(np.int64)
+        h, w = self._baked_mask.shape
+        inside = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+        cover = np.zeros(len(q))
+        cover[inside] = self._baked_mask[q[inside, 1], q[inside, 0]] / 255.0
+        return float(1.0 - cover.mean())
+
+    def _in_frustum(self, pose: CameraPose, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Which bounding spheres (centres (n, 3) NED, radii (n,)) may reach the image.
+
+        Exact for spheres (conservative at the frustum's corners): the centre is within one
+        radius (plus two pixels' width for anti-aliased edges) of the inside of every side
+        plane and not wholly behind the camera.
+        """
+        c = pose.world_to_cam(centres)
+        slack = radii + 2.0 * np.maximum(c[:, 2], 0.0) / self.camera.focal_px
+        return (c[:, 2] >= -radii) & np.all(c @ self._frustum.T >= -slack[:, None], axis=1)
 
     def _in_view_many(self, pose: CameraPose, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Which bounding spheres (centres (n, 3) NED, radii (n,)) may appear in the image."""
@@ -433,7 +507,6 @@ class Renderer:
     def _draw_ground(self, img: np.ndarray, pose: CameraPose, Hg: np.ndarray):
         cam = self.camera
         W, H = cam.size
-        ground = self.world.ground
         line = cam.horizon_line(pose)
         eps = 1e-3  # rays at least ~0.06° below the horizon see the ground
         corners = np.array([[0.0, 0.0], [W - 1.0, 0.0], [W - 1.0, H - 1.0], [0.0, H - 1.0]])
@@ -450,7 +523,7 @@ class Renderer:
         for r0, r1, level in bands:
             M = self._tex_affines[level] @ Hinv @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
             cv2.warpPerspective(
-                ground.levels[level], M, (W, r1 - r0), dst=img[r0:r1],
+                self._levels[level], M, (W, r1 - r0), dst=img[r0:r1],
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_CONSTANT, borderValue=self._far_bgr,
             )
@@ -618,12 +691,19 @@ class Renderer:
             prims.extend(mine)
             # shadow: an ellipse on the ground from the feet away from the sun
             L = hgt * self._shadow_dir
-            shadows.append(self._ground_ellipse(st.position_ned_m[:2] + 0.5 * L,
-                                                max(np.hypot(*L) / 2, 0.25), 0.25 * hgt / 1.75,
-                                                math.atan2(L[1], L[0])))
+            poly = self._ground_ellipse(st.position_ned_m[:2] + 0.5 * L,
+                                        max(np.hypot(*L) / 2, 0.25), 0.25 * hgt / 1.75,
+                                        math.atan2(L[1], L[0]))
+            shadows.append((poly, self._lit_fraction(poly)))
         # trees: culled and projected all at once -------------------------------------------
         if self._trees:
-            vis = self._in_view_many(pose, self._tree_mid, self._tree_bound)
+            # trees whose shadow is drawn per frame may cast it into view from outside it
+            vis = self._in_frustum(pose, self._tree_mid, self._tree_bound)
+            if self._dynamic_shadow.any():
+                near = self._in_view_many(pose, self._tree_mid, self._tree_bound)
+                for ti in np.flatnonzero(near & ~vis & self._dynamic_shadow).tolist():
+                    if self._dynamic_shadow[ti]:
+                        shadows.append((self._tree_shadows[ti], 1.0))
             idx = np.flatnonzero(vis)
             if len(idx):
                 P = self._tree_pts[idx]  # (k, 7, 3): base, trunk top, 5 crown lumps
@@ -671,7 +751,8 @@ class Renderer:
                             prims.append(_make_prim(dl[q] - 1e-3, 2, h_ipts[q], h_size[q],
                                                     h_ext[q], self._tree_light[ti][m],
                                                     _COSMETIC_ID))
-                    shadows.append(self._tree_shadows[ti])
+                    if self._dynamic_shadow[ti]:
+                        shadows.append((self._tree_shadows[ti], 1.0))
         # posts -----------------------------------------------------------------------------
         if self._posts:
             vis = np.flatnonzero(self._in_view_many(pose, self._post_mid, self._post_bound))
@@ -723,12 +804,17 @@ class Renderer:
     def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
         """Darken the ground under the shadow polygons by 40 % (soft, anti-aliased edges).
 
+        ``shadows`` holds (polygon (k, 3) NED on the ground, strength 0..1): the strength scales
+        the darkening (a person's shadow falling in a baked tree shadow has strength ≈ 0).
+
         Shadows whose boxes overlap go into one mask first, so overlapping shadows do not darken
         twice; each cluster is processed in its own region of the image.
         """
         if not shadows:
             return
         W, H = self.camera.size
+        strength = [s for _, s in shadows]
+        shadows = [p for p, _ in shadows]
         n = len(shadows[0])
         g = np.vstack(shadows)
         g[:, 2] = 1.0
@@ -738,6 +824,7 @@ class Renderer:
         if not np.any(ok):
             return
         uv = q[ok, :, :2] / q[ok, :, 2:3]
+        idx = np.flatnonzero(ok).tolist()  # uv row → shadow
         # one region per cluster of overlapping shadow boxes: only pixels near a shadow are
         # touched, and a pixel under two shadows is still darkened once (one mask per cluster)
         lo = np.maximum(np.floor(uv.min(axis=1)) - 2, 0)  # 2 px for the anti-aliased edge
@@ -750,8 +837,10 @@ class Renderer:
             # one convex fill per shadow: a single fillPoly of several polygons would use the
             # even-odd rule and leave a lit hole where two shadows overlap
             for i in members:
-                cv2.fillConvexPoly(mask, np.round((uv[i] - (x0, y0)) * _ONE).astype(np.int32),
-                                   255, cv2.LINE_AA, _SHIFT)
+                value = int(round(255 * strength[idx[i]]))
+                if value > 0:
+                    cv2.fillConvexPoly(mask, np.round((uv[i] - (x0, y0)) * _ONE).astype(np.int32),
+                                       value, cv2.LINE_AA, _SHIFT)
             loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
             cv2.subtract(roi, loss, dst=roi)
 
