@@ -52,6 +52,7 @@ __all__ = [
     "angular_rate_between",
 ]
 
+_UNIT_CIRCLES: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # n → (cos θ_i, sin θ_i)
 _OCCLUDER_ID = 255
 _COSMETIC_ID = 0  # drawn in the image only (details inside another part)
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
@@ -357,6 +358,11 @@ class Renderer:
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
         self._id_buf = np.zeros((H, W), np.uint8)
+        # backpack box corners relative to the shoulders (height, right, forward) for a 1.75 m
+        # person (scaled by height), in the order (dz, a, b) of a nested loop dz → a → b
+        g = np.array([(dz, a, b) for dz in (-0.18, 0.18) for a in (-0.15, 0.15)
+                      for b in (-0.27, -0.11)])
+        self._bp_dz, self._bp_a, self._bp_b = g[:, 0], g[:, 1], g[:, 2]
         # the ground beyond the texture: its mean colour, a little hazy (it is far away)
         self._far_bgr = tuple(int(0.7 * g + 0.3 * h) for g, h in zip(world.ground.border_bgr,
                                                                      params.haze_bgr, strict=True))
@@ -636,23 +642,25 @@ class Renderer:
                 person_prims[person.person_id] = []
                 continue
             limbs, widths, slots, torso, head_c, head_r = figure_parts(st, hgt)
-            fwd = np.array([math.cos(st.heading_rad), math.sin(st.heading_rad), 0.0])
-            up = np.array([0.0, 0.0, -1.0])
+            c_h, s_h = math.cos(st.heading_rad), math.sin(st.heading_rad)
             colours = (app.shirt_bgr, app.trousers_bgr, app.skin_bgr, app.hair_bgr, app.shoes_bgr)
-            # one projection for all the person's points
-            pts = [limbs.reshape(-1, 3), torso]
-            face_c = head_c + fwd * (0.45 * head_r) - up * (0.15 * head_r)
-            hair_c = head_c - fwd * (0.25 * head_r) + up * (0.2 * head_r)
-            pts.append(np.array([head_c, face_c, hair_c]))
+            # one projection for all the person's points; face and hair centres are
+            # head_c ± fwd·(k·r) ∓ up·(k'·r) (fwd = (cos, sin, 0), up = (0, 0, −1)), in floats
+            h0, h1, h2 = head_c.tolist()
+            fr, ur = 0.45 * head_r, 0.15 * head_r
+            br, tr = 0.25 * head_r, 0.2 * head_r
+            head = np.array([[h0, h1, h2],
+                             [h0 + c_h * fr - 0.0, h1 + s_h * fr - 0.0, h2 + 0.0 + ur],
+                             [h0 - c_h * br + 0.0, h1 - s_h * br + 0.0, h2 - 0.0 - tr]])
+            pts = [limbs.reshape(-1, 3), torso, head]
             if app.backpack_bgr is not None:
-                sh = (torso[4:8].mean(axis=0) * 0.65 + torso[0:4].mean(axis=0) * 0.35)
-                bp = []
+                fwd = np.array([c_h, s_h, 0.0])
+                up = np.array([0.0, 0.0, -1.0])
                 right = np.array([-fwd[1], fwd[0], 0.0])
-                for dz in (-0.18 * hgt / 1.75, 0.18 * hgt / 1.75):
-                    for a in (-0.15, 0.15):
-                        for b in (-0.27, -0.11):
-                            bp.append(sh + up * dz + right * a * hgt / 1.75 + fwd * b * hgt / 1.75)
-                pts.append(np.array(bp))
+                sh = (torso[4:8].mean(axis=0) * 0.65 + torso[0:4].mean(axis=0) * 0.35)
+                pts.append(sh + up * (self._bp_dz[:, None] * hgt / 1.75)
+                           + right * self._bp_a[:, None] * hgt / 1.75
+                           + fwd * self._bp_b[:, None] * hgt / 1.75)
             allp = np.vstack(pts)
             pc = pose.world_to_cam(allp)
             uv = cam.project(pc)
@@ -672,18 +680,19 @@ class Renderer:
                     mine.append(_make_prim(dl[i], 0, ipts[i], isize[i], ext[i],
                                            _shade(colours[slots[i]], 0.8 if far[i] else 1.0),
                                            pid))
-            if np.all(pc[20:28, 2] >= z_near):
+            zl = pc[:, 2].tolist()
+            if min(zl[20:28]) >= z_near:
                 tuv = uv[20:28]
                 hull = cv2.convexHull(tuv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
                 mine.append(_Prim(torso_dist, 1, hull, 0.0, colours[0], pid))
             hi = 28
-            if np.all(pc[hi : hi + 3, 2] >= z_near + head_r):
+            if min(zl[hi : hi + 3]) >= z_near + head_r:
                 r_px = f * head_r / pc[hi, 2]
                 mine.append(_Prim(float(dist[hi + 2]), 2, uv[hi + 2 : hi + 3], r_px,
                                   colours[3], pid))
                 mine.append(_Prim(float(dist[hi + 1]), 2, uv[hi + 1 : hi + 2], 0.8 * r_px,
                                   colours[2], pid))
-            if app.backpack_bgr is not None and np.all(pc[hi + 3 :, 2] >= z_near):
+            if app.backpack_bgr is not None and min(zl[hi + 3 :]) >= z_near:
                 buv = uv[hi + 3 :]
                 hull = cv2.convexHull(buv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
                 mine.append(_Prim(float(dist[hi + 3 :].mean()), 1, hull, 0.0, app.backpack_bgr, pid))
@@ -792,10 +801,14 @@ class Renderer:
         return prims, person_prims, shadows, states
 
     def _ground_ellipse(self, centre_ne, a_m, b_m, angle_rad, n=14):
-        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        """Ellipse on the ground: (n, 3) NED points, semi-axes ``a_m``, ``b_m``, rotated."""
+        if n not in _UNIT_CIRCLES:
+            th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+            _UNIT_CIRCLES[n] = (np.cos(th), np.sin(th))
+        cos_t, sin_t = _UNIT_CIRCLES[n]
         c, s = math.cos(angle_rad), math.sin(angle_rad)
-        x = a_m * np.cos(th)
-        y = b_m * np.sin(th)
+        x = a_m * cos_t
+        y = b_m * sin_t
         pts = np.zeros((n, 3))
         pts[:, 0] = centre_ne[0] + c * x - s * y
         pts[:, 1] = centre_ne[1] + s * x + c * y
@@ -980,8 +993,11 @@ class Renderer:
         if kx >= 2 or ky >= 2:
             cv2.blur(img, (max(kx, 1), max(ky, 1)), dst=img)
         if self.params.noise_std_dn > 0:
-            r = np.random.default_rng([self.params.noise_seed, int(round(t_s * 1e6)) & 0xFFFFFFFF])
-            dx, dy = (int(v) for v in r.integers(0, self._pad, 2))
+            # the pool's offset for this frame: a hash of (seed, time in µs) — deterministic,
+            # and a few hundred times cheaper than seeding a generator per frame
+            h = _mix64(self.params.noise_seed * 0x9E3779B97F4A7C15 + (int(round(t_s * 1e6))
+                                                                      & 0xFFFFFFFFFFFF))
+            dx, dy = h % self._pad, (h >> 32) % self._pad
             cv2.add(img, self._noise_pos[dy : dy + H, dx : dx + W], dst=img)
             cv2.subtract(img, self._noise_neg[dy : dy + H, dx : dx + W], dst=img)
 
@@ -1026,3 +1042,11 @@ def _clusters(rects: np.ndarray, ids: np.ndarray):
                 out.append((m, r))
         groups = out
     return [(sorted(m), tuple(int(v) for v in r)) for m, r in groups]
+
+
+def _mix64(x: int) -> int:
+    """SplitMix64's finaliser: a 64-bit integer hash with every input bit spread."""
+    x &= 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return x ^ (x >> 31)
