@@ -308,9 +308,9 @@ def _offset(p, heading_rad: float, ahead_m: float, right_m: float) -> tuple[floa
 def _crossing(seed: int, gp: GroundParams) -> Scenario:
     """Look-alikes cross the target's path on the camera's side, partly hiding it, and leave.
 
-    Three meetings, each planned relative to where the target really is at that moment (the
+    Four meetings, each planned relative to where the target really is at that moment (the
     chase camera is behind the target, so a person on the camera's side of the target is drawn
-    over it), from brief to long:
+    over it), from brief to long (a tracker that survives one may fail the next):
 
     1. t ≈ 8 s, a walker crosses the target's track 1 m behind it, right to left, slanting
        towards the camera, and walks on (about 0.6 m from the target at the closest).
@@ -426,8 +426,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {
     "stop-and-go": ScenarioSpec("walk, jog or run a leg, stand still 2–5 s, repeat", _stop_and_go),
     "occlusion": ScenarioSpec("the target walks under an avenue of trees, then behind a wall and "
                               "posts", _occlusion),
-    "crossing": ScenarioSpec("people dressed like the target cross between camera and target, "
-                             "and one walks beside it", _crossing),
+    "crossing": ScenarioSpec("four people dressed like the target pass just behind it on the "
+                             "camera's side (a walker, a jogger, a companion who walked beside it, "
+                             "a brisk overtaker), partly hiding it, and walk away", _crossing),
     "lighting": ScenarioSpec("the walk scenario with exposure ramps (0.45×–1.5×) and drifting "
                              "cloud shadows", _lighting),
     "long": ScenarioSpec("five minutes of seeded random walking with stops, jogging and runs, "

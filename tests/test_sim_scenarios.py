@@ -99,6 +99,36 @@ def test_crossing_has_lookalikes_that_come_close_to_the_target():
         assert gap < 2.5, p.name
 
 
+def test_crossing_lookalikes_pass_in_front_of_the_target_in_the_image_and_walk_away():
+    """Seen from the chase camera, look-alikes overlap the target's box at separate moments,
+    drawn in front of it (its visible fraction drops), and end far from it."""
+    sc = make_scenario("crossing", ground=SMALL)
+    frames = list(iter_frames(sc, CAM, fps=5.0, duration_s=45.0))
+
+    def overlap(a, b):
+        w = min(a.x + a.w, b.x + b.w) - max(a.x, b.x)
+        h = min(a.y + a.h, b.y + b.h) - max(a.y, b.y)
+        return max(w, 0.0) * max(h, 0.0) / (a.w * a.h)
+
+    meetings = {}  # look-alike id → times it covers ≥ 20 % of the target's box
+    hidden = []
+    for fr in frames:
+        t = fr.truth.target
+        for d in fr.truth.distractors:
+            if t.box is not None and d.box is not None and overlap(t.box, d.box) >= 0.2:
+                meetings.setdefault(d.person_id, []).append(fr.truth.t_s)
+        hidden.append(t.visible_fraction)
+    assert len(meetings) >= 3, meetings  # three different people cross the target in the image
+    starts = sorted(ts[0] for ts in meetings.values())
+    assert np.all(np.diff(starts) > 4.0), starts  # at separate moments
+    assert min(hidden) < 0.6  # partly hidden by someone in front
+    assert np.mean(np.array(hidden) < 0.5) < 0.1  # but not a disappearance act
+    target = sc.world.target
+    for person in sc.world.people[1:]:  # everyone walks on and away in the end
+        gap = person.state_at(sc.duration_s).position_ned_m - target.state_at(sc.duration_s).position_ned_m
+        assert np.hypot(*gap[:2]) > 5.0, person.name
+
+
 def test_same_seed_same_world_and_another_seed_differs():
     a, b = make_scenario("zigzag", seed=3, ground=SMALL), make_scenario("zigzag", seed=3,
                                                                         ground=SMALL)
