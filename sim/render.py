@@ -8,7 +8,11 @@ One frame, in order:
    horizon see the ground: the image rectangle is clipped against the horizon half-plane
    ``a·u + b·v + c > ε`` (see :meth:`PinholeCamera.horizon_line`); the rest is sky, so rays that
    would hit the ground *behind* the camera (the homography's mirror image) are never used.
-2. **Shadows** of people and trees on the ground (ellipses away from the sun).
+2. **Shadows** of people and trees on the ground (ellipses away from the sun). Trees do not
+   move and neither does the sun, so tree shadows that lie on the ground texture are baked
+   into the renderer's copy of it once (at texel resolution, mips rebuilt); people's shadows
+   (and the few tree shadows beyond the texture) are drawn per frame, weakened where they fall
+   into a baked shadow so no ground is darkened twice.
 3. **Solids** — body parts, tree trunks and crown lumps, posts, wall pieces — as projected
    volumes (thick segments, convex hulls of boxes, discs for spheres), sorted far-to-near by the
    distance of each part's centre (painter's algorithm; parts are small, so the order is right
@@ -48,6 +52,7 @@ __all__ = [
     "angular_rate_between",
 ]
 
+_UNIT_CIRCLES: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # n → (cos θ_i, sin θ_i)
 _OCCLUDER_ID = 255
 _COSMETIC_ID = 0  # drawn in the image only (details inside another part)
 _SHIFT = 4  # sub-pixel bits for OpenCV drawing
@@ -230,6 +235,42 @@ class _Prim:
             self.ext = (u - r, v - r, u + r, v + r)
 
 
+def _make_prim(depth, kind, ipts, isize, ext, bgr, oid) -> _Prim:
+    """A :class:`_Prim` from fields already computed (by :func:`_segments` / :func:`_discs`)."""
+    p = object.__new__(_Prim)
+    p.depth, p.kind, p.ipts, p.isize, p.ext, p.bgr, p.oid = depth, kind, ipts, isize, ext, bgr, oid
+    return p
+
+
+def _segments(uv_a: np.ndarray, uv_b: np.ndarray, size_px: np.ndarray):
+    """Fixed-point end points, pixel thickness and extent of thick segments, all at once.
+
+    ``uv_a``, ``uv_b`` (n, 2) end points, ``size_px`` (n,) thickness. Returns Python lists
+    (ipts, isize, ext) with the values :class:`_Prim` computes one by one.
+    """
+    with np.errstate(invalid="ignore"):  # rows behind the camera (NaN) are never drawn
+        t = np.maximum(np.round(size_px), 1.0)
+        r = t / 2.0
+        ia = np.round(uv_a * _ONE).astype(np.int64).tolist()
+        ib = np.round(uv_b * _ONE).astype(np.int64).tolist()
+        isize = t.astype(np.int64).tolist()
+    lo = np.minimum(uv_a, uv_b) - r[:, None]
+    hi = np.maximum(uv_a, uv_b) + r[:, None]
+    ext = np.column_stack((lo, hi)).tolist()
+    ipts = [((a[0], a[1]), (b[0], b[1])) for a, b in zip(ia, ib, strict=True)]
+    return ipts, isize, [tuple(e) for e in ext]
+
+
+def _discs(uv: np.ndarray, radius_px: np.ndarray):
+    """Fixed-point centres, radii and extents of discs (n, 2), (n,), as :class:`_Prim` does."""
+    r = np.maximum(radius_px, 1.0 / _ONE)
+    with np.errstate(invalid="ignore"):  # rows behind the camera (NaN) are never drawn
+        ic = np.round(uv * _ONE).astype(np.int64).tolist()
+        ir = np.maximum(np.round(r * _ONE), 1.0).astype(np.int64).tolist()
+    ext = np.column_stack((uv - r[:, None], uv + r[:, None])).tolist()
+    return [(c[0], c[1]) for c in ic], ir, [tuple(e) for e in ext]
+
+
 def _draw(img, prim: _Prim, colour, line_type, offset=(0, 0)) -> None:
     """Draw ``prim``; ``offset`` (whole pixels) is subtracted, for drawing into a crop."""
     ox, oy = offset[0] * _ONE, offset[1] * _ONE
@@ -291,6 +332,8 @@ class Renderer:
             self._tree_colours.append([_shade(t.crown_bgr, 0.8 + 0.1 * ((j * 7 + t.seed) % 4))
                                        for j in range(5)])
         self._tree_light = [[_shade(c, 1.18) for c in cs] for cs in self._tree_colours]
+        self._trunk_radii = np.array([t.trunk_radius_m for t in self._trees], float)
+        self._crown_radii = np.array([t.crown_radius_m for t in self._trees], float)
         self._sun_img_dir = (0.25, 0.97)  # highlights sit towards the top of each lump
         tops = np.array([t.trunk_height_m + 2 * t.crown_radius_m for t in self._trees])
         self._tree_mid = self._tree_pts[:, 0] - np.outer(tops / 2, [0, 0, 1.0]) if n_t else None
@@ -301,7 +344,10 @@ class Renderer:
         self._post_mid = (np.array([pp.mean(axis=0) for pp in self._post_pts])
                           if self._posts else None)
         self._post_bound = np.array([p.height_m / 2 for p in self._posts]) if self._posts else None
+        self._post_stack = (np.array(self._post_pts) if self._posts else None)
+        self._post_radii = np.array([p.radius_m for p in self._posts], float)
         self._wall_pieces = [w.pieces() for w in self._walls]
+        self._wall_mids = [b.mean(axis=1) for b in self._wall_pieces]
         lights = world.lighting
         self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
         s_c = 8
@@ -312,6 +358,11 @@ class Renderer:
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
         self._id_buf = np.zeros((H, W), np.uint8)
+        # backpack box corners relative to the shoulders (height, right, forward) for a 1.75 m
+        # person (scaled by height), in the order (dz, a, b) of a nested loop dz → a → b
+        g = np.array([(dz, a, b) for dz in (-0.18, 0.18) for a in (-0.15, 0.15)
+                      for b in (-0.27, -0.11)])
+        self._bp_dz, self._bp_a, self._bp_b = g[:, 0], g[:, 1], g[:, 2]
         # the ground beyond the texture: its mean colour, a little hazy (it is far away)
         self._far_bgr = tuple(int(0.7 * g + 0.3 * h) for g, h in zip(world.ground.border_bgr,
                                                                      params.haze_bgr, strict=True))
@@ -323,6 +374,76 @@ class Renderer:
             self._tree_shadows.append(self._ground_ellipse(
                 np.array(t.ne_m) + L, t.crown_radius_m * (1.0 + 0.3 * np.hypot(*self._shadow_dir)),
                 t.crown_radius_m, math.atan2(L[1], L[0])))
+        # ... are baked into the renderer's copy of the ground texture once (those that lie
+        # wholly on it); the rest, and people's shadows, are drawn every frame
+        self._levels = world.ground.levels
+        self._baked_mask = None
+        self._dynamic_shadow = np.ones(len(self._trees), bool)
+        if params.shadows and self._trees:
+            self._levels, self._dynamic_shadow = self._bake_tree_shadows()
+        # frustum side planes in camera coordinates (unit inward normals): a bounding sphere
+        # whose centre is more than its radius outside any of them cannot show
+        fx, (cx, cy) = camera.focal_px, (camera.K[0, 2], camera.K[1, 2])
+        planes = np.array([[1.0, 0.0, cx / fx], [-1.0, 0.0, (W - cx) / fx],
+                           [0.0, 1.0, cy / fx], [0.0, -1.0, (H - cy) / fx]])
+        self._frustum = planes / np.linalg.norm(planes, axis=1, keepdims=True)
+
+    def _bake_tree_shadows(self):
+        """Tree shadows darkened into a copy of the ground texture (level 0, mips rebuilt).
+
+        Same look as drawing them per frame (40 % darker, anti-aliased edges), drawn at texel
+        resolution. Returns (levels, dynamic) — ``dynamic[i]`` for trees whose shadow leaves the
+        texture and is still drawn per frame.
+        """
+        ground = self.world.ground
+        tex = ground.levels[0].copy()
+        h, w = tex.shape[:2]
+        A = ground.ground_to_texel(0)
+        mask = np.zeros((h, w), np.uint8)
+        dynamic = np.ones(len(self._trees), bool)
+        for i, poly in enumerate(self._tree_shadows):
+            q = poly[:, :2] @ A[:2, :2].T + A[:2, 2]
+            if q.min() < 2 or q[:, 0].max() > w - 3 or q[:, 1].max() > h - 3:
+                continue
+            cv2.fillConvexPoly(mask, np.round(q * _ONE).astype(np.int32), 255, cv2.LINE_AA, _SHIFT)
+            dynamic[i] = False
+        if dynamic.all():
+            return ground.levels, dynamic
+        self._baked_mask = mask  # level-0 texels, 255 = in a baked shadow
+        loss = cv2.multiply(tex, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+        cv2.subtract(tex, loss, dst=tex)
+        levels = [tex]
+        while len(levels) < len(ground.levels):
+            levels.append(cv2.pyrDown(levels[-1]))
+        return tuple(levels), dynamic
+
+    def _lit_fraction(self, poly: np.ndarray) -> float:
+        """Share of a ground polygon (k, 3) NED not already in a baked tree shadow, 0..1.
+
+        Sampled at its vertices and centre: a person's shadow inside a tree's shadow does not
+        darken the ground a second time.
+        """
+        if self._baked_mask is None:
+            return 1.0
+        A = self.world.ground.ground_to_texel(0)
+        pts = np.vstack((poly[:, :2], poly[:, :2].mean(axis=0)))
+        q = np.round(pts @ A[:2, :2].T + A[:2, 2]).astype(np.int64)
+        h, w = self._baked_mask.shape
+        inside = (q[:, 0] >= 0) & (q[:, 0] < w) & (q[:, 1] >= 0) & (q[:, 1] < h)
+        cover = np.zeros(len(q))
+        cover[inside] = self._baked_mask[q[inside, 1], q[inside, 0]] / 255.0
+        return float(1.0 - cover.mean())
+
+    def _in_frustum(self, pose: CameraPose, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Which bounding spheres (centres (n, 3) NED, radii (n,)) may reach the image.
+
+        Exact for spheres (conservative at the frustum's corners): the centre is within one
+        radius (plus two pixels' width for anti-aliased edges) of the inside of every side
+        plane and not wholly behind the camera.
+        """
+        c = pose.world_to_cam(centres)
+        slack = radii + 2.0 * np.maximum(c[:, 2], 0.0) / self.camera.focal_px
+        return (c[:, 2] >= -radii) & np.all(c @ self._frustum.T >= -slack[:, None], axis=1)
 
     def _in_view_many(self, pose: CameraPose, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
         """Which bounding spheres (centres (n, 3) NED, radii (n,)) may appear in the image."""
@@ -392,7 +513,6 @@ class Renderer:
     def _draw_ground(self, img: np.ndarray, pose: CameraPose, Hg: np.ndarray):
         cam = self.camera
         W, H = cam.size
-        ground = self.world.ground
         line = cam.horizon_line(pose)
         eps = 1e-3  # rays at least ~0.06° below the horizon see the ground
         corners = np.array([[0.0, 0.0], [W - 1.0, 0.0], [W - 1.0, H - 1.0], [0.0, H - 1.0]])
@@ -409,7 +529,7 @@ class Renderer:
         for r0, r1, level in bands:
             M = self._tex_affines[level] @ Hinv @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
             cv2.warpPerspective(
-                ground.levels[level], M, (W, r1 - r0), dst=img[r0:r1],
+                self._levels[level], M, (W, r1 - r0), dst=img[r0:r1],
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_CONSTANT, borderValue=self._far_bgr,
             )
@@ -435,33 +555,50 @@ class Renderer:
         return None
 
     def _bands(self, Hinv: np.ndarray, line: np.ndarray, eps: float):
-        """Row bands (r0, r1, mip level) of the image that see ground."""
+        """Row bands (r0, r1, mip level) of the image that see ground.
+
+        The level at each of 9 sample rows comes from the ground footprint of one pixel at the
+        image's centre column: ``floor(log2(footprint / texel / 1.5)) + 1`` (a texel of the
+        chosen level is at most 1.5 pixel footprints); a band takes the finer of its two rows.
+        Plain floats: 27 points, where numpy's per-call cost would dominate.
+        """
         cam = self.camera
         W, H = cam.size
         n_levels = len(self.world.ground.levels)
         mpp = self.world.ground.m_per_px
-        rows = np.linspace(0, H, 9).round().astype(int)
+        rows = np.linspace(0, H, 9).round().astype(int).tolist()
         cx = (W - 1) / 2.0
-        vv = np.minimum(rows, H - 1).astype(np.float64)
-        # pixel (cx, v) and its right and lower neighbours, for every sample row
-        px = np.stack([np.column_stack((np.full_like(vv, cx + du), vv + dv, np.ones_like(vv)))
-                       for du, dv in ((0, 0), (1, 0), (0, 1))])  # (3, rows, 3)
-        sky = np.any(px[..., :2] @ line[:2] + line[2] <= eps, axis=0)
-        g = px @ Hinv.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            g = g[..., :2] / g[..., 2:3]
-            fp = np.maximum(np.hypot(*(g[1] - g[0]).T), np.hypot(*(g[2] - g[0]).T))
-            lv = np.floor(np.log2(np.maximum(fp / mpp, 1e-9) / 1.5)) + 1
-        lv = np.where(sky | ~np.isfinite(lv), n_levels - 1, lv)
-        levels = np.clip(lv, 0, n_levels - 1).astype(int).tolist()
+        (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = Hinv.tolist()
+        la, lb, lc = (float(v) for v in line)
+
+        def ground(u, v):
+            w = h20 * u + h21 * v + h22
+            if w == 0.0:
+                return None
+            return ((h00 * u + h01 * v + h02) / w, (h10 * u + h11 * v + h12) / w)
+
+        levels = []
+        for r in rows:
+            v = float(min(r, H - 1))
+            lvl = n_levels - 1
+            pix = ((cx, v), (cx + 1.0, v), (cx, v + 1.0))
+            if all(la * u + lb * vv + lc > eps for u, vv in pix):
+                g0, g1, g2 = (ground(u, vv) for u, vv in pix)
+                if g0 is not None and g1 is not None and g2 is not None:
+                    fp = max(math.hypot(g1[0] - g0[0], g1[1] - g0[1]),
+                             math.hypot(g2[0] - g0[0], g2[1] - g0[1]))
+                    ratio = max(fp / mpp, 1e-9) / 1.5
+                    if math.isfinite(ratio):
+                        lvl = min(max(math.floor(math.log2(ratio)) + 1, 0), n_levels - 1)
+            levels.append(lvl)
         bands = []
         for i in range(len(rows) - 1):
-            r0, r1 = int(rows[i]), int(rows[i + 1])
+            r0, r1 = rows[i], rows[i + 1]
             if r1 <= r0:
                 continue
             # skip bands that are wholly sky
-            test = np.array([[0, r0], [W - 1, r0], [0, r1 - 1], [W - 1, r1 - 1]], float)
-            if np.all(test @ line[:2] + line[2] <= eps):
+            if all(la * u + lb * vv + lc <= eps
+                   for u, vv in ((0.0, r0), (W - 1.0, r0), (0.0, r1 - 1.0), (W - 1.0, r1 - 1.0))):
                 continue
             lvl = min(levels[i], levels[i + 1])
             if bands and bands[-1][2] == lvl and bands[-1][1] == r0:
@@ -505,23 +642,25 @@ class Renderer:
                 person_prims[person.person_id] = []
                 continue
             limbs, widths, slots, torso, head_c, head_r = figure_parts(st, hgt)
-            fwd = np.array([math.cos(st.heading_rad), math.sin(st.heading_rad), 0.0])
-            up = np.array([0.0, 0.0, -1.0])
+            c_h, s_h = math.cos(st.heading_rad), math.sin(st.heading_rad)
             colours = (app.shirt_bgr, app.trousers_bgr, app.skin_bgr, app.hair_bgr, app.shoes_bgr)
-            # one projection for all the person's points
-            pts = [limbs.reshape(-1, 3), torso]
-            face_c = head_c + fwd * (0.45 * head_r) - up * (0.15 * head_r)
-            hair_c = head_c - fwd * (0.25 * head_r) + up * (0.2 * head_r)
-            pts.append(np.array([head_c, face_c, hair_c]))
+            # one projection for all the person's points; face and hair centres are
+            # head_c ± fwd·(k·r) ∓ up·(k'·r) (fwd = (cos, sin, 0), up = (0, 0, −1)), in floats
+            h0, h1, h2 = head_c.tolist()
+            fr, ur = 0.45 * head_r, 0.15 * head_r
+            br, tr = 0.25 * head_r, 0.2 * head_r
+            head = np.array([[h0, h1, h2],
+                             [h0 + c_h * fr - 0.0, h1 + s_h * fr - 0.0, h2 + 0.0 + ur],
+                             [h0 - c_h * br + 0.0, h1 - s_h * br + 0.0, h2 - 0.0 - tr]])
+            pts = [limbs.reshape(-1, 3), torso, head]
             if app.backpack_bgr is not None:
-                sh = (torso[4:8].mean(axis=0) * 0.65 + torso[0:4].mean(axis=0) * 0.35)
-                bp = []
+                fwd = np.array([c_h, s_h, 0.0])
+                up = np.array([0.0, 0.0, -1.0])
                 right = np.array([-fwd[1], fwd[0], 0.0])
-                for dz in (-0.18 * hgt / 1.75, 0.18 * hgt / 1.75):
-                    for a in (-0.15, 0.15):
-                        for b in (-0.27, -0.11):
-                            bp.append(sh + up * dz + right * a * hgt / 1.75 + fwd * b * hgt / 1.75)
-                pts.append(np.array(bp))
+                sh = (torso[4:8].mean(axis=0) * 0.65 + torso[0:4].mean(axis=0) * 0.35)
+                pts.append(sh + up * (self._bp_dz[:, None] * hgt / 1.75)
+                           + right * self._bp_a[:, None] * hgt / 1.75
+                           + fwd * self._bp_b[:, None] * hgt / 1.75)
             allp = np.vstack(pts)
             pc = pose.world_to_cam(allp)
             uv = cam.project(pc)
@@ -529,27 +668,31 @@ class Renderer:
             pid = person.person_id
             mine: list[_Prim] = []
             torso_dist = float(dist[20:28].mean())
+            za, zb = pc[0:20:2, 2], pc[1:20:2, 2]
+            zmid = 0.5 * (za + zb)
+            dl = 0.5 * (dist[0:20:2] + dist[1:20:2])
+            ipts, isize, ext = _segments(uv[0:20:2], uv[1:20:2], f * widths / zmid)
+            ok = ((za >= z_near) & (zb >= z_near)).tolist()
+            far = (dl > torso_dist + 0.03).tolist()
+            dl = dl.tolist()
             for i in range(10):
-                a, b = 2 * i, 2 * i + 1
-                if pc[a, 2] < z_near or pc[b, 2] < z_near:
-                    continue
-                zmid = 0.5 * (pc[a, 2] + pc[b, 2])
-                d = 0.5 * (dist[a] + dist[b])
-                k = 0.8 if d > torso_dist + 0.03 else 1.0
-                mine.append(_Prim(d, 0, uv[[a, b]], f * widths[i] / zmid,
-                                  _shade(colours[slots[i]], k), pid))
-            if np.all(pc[20:28, 2] >= z_near):
+                if ok[i]:
+                    mine.append(_make_prim(dl[i], 0, ipts[i], isize[i], ext[i],
+                                           _shade(colours[slots[i]], 0.8 if far[i] else 1.0),
+                                           pid))
+            zl = pc[:, 2].tolist()
+            if min(zl[20:28]) >= z_near:
                 tuv = uv[20:28]
                 hull = cv2.convexHull(tuv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
                 mine.append(_Prim(torso_dist, 1, hull, 0.0, colours[0], pid))
             hi = 28
-            if np.all(pc[hi : hi + 3, 2] >= z_near + head_r):
+            if min(zl[hi : hi + 3]) >= z_near + head_r:
                 r_px = f * head_r / pc[hi, 2]
                 mine.append(_Prim(float(dist[hi + 2]), 2, uv[hi + 2 : hi + 3], r_px,
                                   colours[3], pid))
                 mine.append(_Prim(float(dist[hi + 1]), 2, uv[hi + 1 : hi + 2], 0.8 * r_px,
                                   colours[2], pid))
-            if app.backpack_bgr is not None and np.all(pc[hi + 3 :, 2] >= z_near):
+            if app.backpack_bgr is not None and min(zl[hi + 3 :]) >= z_near:
                 buv = uv[hi + 3 :]
                 hull = cv2.convexHull(buv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
                 mine.append(_Prim(float(dist[hi + 3 :].mean()), 1, hull, 0.0, app.backpack_bgr, pid))
@@ -557,86 +700,115 @@ class Renderer:
             prims.extend(mine)
             # shadow: an ellipse on the ground from the feet away from the sun
             L = hgt * self._shadow_dir
-            shadows.append(self._ground_ellipse(st.position_ned_m[:2] + 0.5 * L,
-                                                max(np.hypot(*L) / 2, 0.25), 0.25 * hgt / 1.75,
-                                                math.atan2(L[1], L[0])))
+            poly = self._ground_ellipse(st.position_ned_m[:2] + 0.5 * L,
+                                        max(np.hypot(*L) / 2, 0.25), 0.25 * hgt / 1.75,
+                                        math.atan2(L[1], L[0]))
+            shadows.append((poly, self._lit_fraction(poly)))
         # trees: culled and projected all at once -------------------------------------------
         if self._trees:
-            vis = self._in_view_many(pose, self._tree_mid, self._tree_bound)
+            # trees whose shadow is drawn per frame may cast it into view from outside it
+            vis = self._in_frustum(pose, self._tree_mid, self._tree_bound)
+            if self._dynamic_shadow.any():
+                near = self._in_view_many(pose, self._tree_mid, self._tree_bound)
+                for ti in np.flatnonzero(near & ~vis & self._dynamic_shadow).tolist():
+                    if self._dynamic_shadow[ti]:
+                        shadows.append((self._tree_shadows[ti], 1.0))
             idx = np.flatnonzero(vis)
             if len(idx):
                 P = self._tree_pts[idx]  # (k, 7, 3): base, trunk top, 5 crown lumps
                 pc = pose.world_to_cam(P.reshape(-1, 3)).reshape(P.shape)
                 uv = cam.project(pc.reshape(-1, 3)).reshape(len(idx), 7, 2)
                 dist = np.linalg.norm(P - cam_pos, axis=2)
-                pcz, uvl, distl = pc[..., 2].tolist(), uv.tolist(), dist.tolist()
+                z = pc[..., 2]
+                # trunks
+                trunk_ok = ((z[:, 0] >= z_near) & (z[:, 1] >= z_near)).tolist()
+                t_ipts, t_size, t_ext = _segments(
+                    uv[:, 0], uv[:, 1], f * 2 * self._trunk_radii[idx] / (0.5 * (z[:, 0] + z[:, 1])))
+                t_depth = (0.5 * (dist[:, 0] + dist[:, 1])).tolist()
+                # crown lumps; level of detail: far trees (main lump < 10 px) get one disc, not five
+                radii = self._tree_radii[idx].copy()
+                zc = z[:, 2:]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    big = (zc[:, 0] > 0) & (f * radii[:, 0] / zc[:, 0] > 10)
+                radii[:, 0] = np.where(big, radii[:, 0], self._crown_radii[idx])
+                use = np.zeros(radii.shape, bool)
+                use[:, 0] = True
+                use[big, 1:] = True
+                use &= zc >= z_near + radii
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    r_px = f * radii / zc
+                cuv = uv[:, 2:].reshape(-1, 2)
+                rp = r_px.reshape(-1)
+                l_ipts, l_size, l_ext = _discs(cuv, rp)
+                hl = cuv - (0.3 * rp)[:, None] * self._sun_img_dir
+                h_ipts, h_size, h_ext = _discs(hl, 0.6 * rp)
+                lit = (r_px > 18).reshape(-1).tolist()
+                use_l = use.tolist()
+                dl = dist[:, 2:].reshape(-1).tolist()
                 for j, ti in enumerate(idx.tolist()):
-                    tree = self._trees[ti]
-                    z, q, d = pcz[j], uvl[j], distl[j]
-                    if z[0] >= z_near and z[1] >= z_near:
-                        prims.append(_Prim(0.5 * (d[0] + d[1]), 0, np.array(q[0:2]),
-                                           f * 2 * tree.trunk_radius_m / (0.5 * (z[0] + z[1])),
-                                           (40, 60, 85), _OCCLUDER_ID))
-                    radii = self._tree_radii[ti]
-                    # level of detail: far trees (main lump < 10 px) get one disc, not five
-                    lumps = range(5) if (z[2] > 0 and f * radii[0] / z[2] > 10) else range(1)
-                    for m in lumps:
-                        zz = z[2 + m]
-                        r = radii[m] if len(lumps) > 1 else tree.crown_radius_m
-                        if zz < z_near + r:
+                    if trunk_ok[j]:
+                        prims.append(_make_prim(t_depth[j], 0, t_ipts[j], t_size[j], t_ext[j],
+                                                (40, 60, 85), _OCCLUDER_ID))
+                    for m in range(5):
+                        if not use_l[j][m]:
                             continue
-                        r_px = f * r / zz
-                        qc = q[2 + m]
-                        prims.append(_Prim(d[2 + m], 2, qc, r_px, self._tree_colours[ti][m],
-                                           _OCCLUDER_ID))
-                        if r_px > 18:  # sunlit top of the lump: a lighter, smaller disc
-                            hi = (qc[0] - 0.3 * r_px * self._sun_img_dir[0],
-                                  qc[1] - 0.3 * r_px * self._sun_img_dir[1])
+                        q = 5 * j + m
+                        prims.append(_make_prim(dl[q], 2, l_ipts[q], l_size[q], l_ext[q],
+                                                self._tree_colours[ti][m], _OCCLUDER_ID))
+                        if lit[q]:  # sunlit top of the lump: a lighter, smaller disc
                             # inside its lump: cosmetic only, not drawn into the id buffer
-                            prims.append(_Prim(d[2 + m] - 1e-3, 2, hi, 0.6 * r_px,
-                                               self._tree_light[ti][m], _COSMETIC_ID))
-                    shadows.append(self._tree_shadows[ti])
+                            prims.append(_make_prim(dl[q] - 1e-3, 2, h_ipts[q], h_size[q],
+                                                    h_ext[q], self._tree_light[ti][m],
+                                                    _COSMETIC_ID))
+                    if self._dynamic_shadow[ti]:
+                        shadows.append((self._tree_shadows[ti], 1.0))
         # posts -----------------------------------------------------------------------------
         if self._posts:
-            vis = self._in_view_many(pose, self._post_mid, self._post_bound)
-            for pi in np.flatnonzero(vis).tolist():
-                post = self._posts[pi]
-                allp = self._post_pts[pi]
-                pc = pose.world_to_cam(allp)
-                if pc[0, 2] < z_near or pc[1, 2] < z_near:
-                    continue
-                uv = cam.project(pc)
-                dist = np.linalg.norm(allp - cam_pos, axis=1)
-                prims.append(_Prim(float(dist.mean()), 0, uv,
-                                   f * 2 * post.radius_m / (0.5 * (pc[0, 2] + pc[1, 2])),
-                                   post.bgr, _OCCLUDER_ID))
+            vis = np.flatnonzero(self._in_view_many(pose, self._post_mid, self._post_bound))
+            if len(vis):
+                P = self._post_stack[vis]  # (k, 2, 3): foot, top
+                pc = pose.world_to_cam(P.reshape(-1, 3)).reshape(P.shape)
+                ok = ((pc[:, 0, 2] >= z_near) & (pc[:, 1, 2] >= z_near)).tolist()
+                uv = cam.project(pc.reshape(-1, 3)).reshape(len(vis), 2, 2)
+                depth = np.linalg.norm(P - cam_pos, axis=2).mean(axis=1).tolist()
+                ipts, isize, ext = _segments(
+                    uv[:, 0], uv[:, 1],
+                    f * 2 * self._post_radii[vis] / (0.5 * (pc[:, 0, 2] + pc[:, 1, 2])))
+                for j, pi in enumerate(vis.tolist()):
+                    if ok[j]:
+                        prims.append(_make_prim(depth[j], 0, ipts[j], isize[j], ext[j],
+                                                self._posts[pi].bgr, _OCCLUDER_ID))
         # walls: small box pieces, each as its silhouette plus its lit top face -------------
-        for wall, boxes in zip(self._walls, self._wall_pieces, strict=True):
-            flat = boxes.reshape(-1, 3)
-            pc_all = pose.world_to_cam(flat).reshape(boxes.shape)
+        for wall, boxes, mids in zip(self._walls, self._wall_pieces, self._wall_mids, strict=True):
+            pc_all = pose.world_to_cam(boxes.reshape(-1, 3)).reshape(boxes.shape)
             uv_all = cam.project(pc_all.reshape(-1, 3)).reshape(boxes.shape[0], 8, 2)
-            dist_all = np.linalg.norm(boxes.mean(axis=1) - cam_pos, axis=1)
-            for i in range(boxes.shape[0]):
-                if np.any(pc_all[i, :, 2] < z_near):
-                    continue
+            with np.errstate(invalid="ignore"):
+                show = (np.all(pc_all[:, :, 2] >= z_near, axis=1)
+                        & (uv_all[:, :, 0].max(axis=1) >= 0) & (uv_all[:, :, 0].min(axis=1) <= W)
+                        & (uv_all[:, :, 1].max(axis=1) >= 0) & (uv_all[:, :, 1].min(axis=1) <= H))
+            if not show.any():
+                continue
+            dist_all = np.linalg.norm(mids - cam_pos, axis=1).tolist()
+            for i in np.flatnonzero(show).tolist():
                 uv = uv_all[i]
-                if (uv[:, 0].max() < 0 or uv[:, 0].min() > W or uv[:, 1].max() < 0
-                        or uv[:, 1].min() > H):
-                    continue
                 k = 0.92 + 0.08 * ((i * 5) % 3) / 2
                 hull = cv2.convexHull(uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
-                prims.append(_Prim(float(dist_all[i]), 1, hull, 0.0, _shade(wall.bgr, 0.8 * k),
+                prims.append(_Prim(dist_all[i], 1, hull, 0.0, _shade(wall.bgr, 0.8 * k),
                                    _OCCLUDER_ID))
                 top = uv[4:8][[0, 1, 3, 2]]
-                prims.append(_Prim(float(dist_all[i]) - 1e-3, 1, top, 0.0,
+                prims.append(_Prim(dist_all[i] - 1e-3, 1, top, 0.0,
                                    _shade(wall.bgr, 1.15 * k), _OCCLUDER_ID))
         return prims, person_prims, shadows, states
 
     def _ground_ellipse(self, centre_ne, a_m, b_m, angle_rad, n=14):
-        th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        """Ellipse on the ground: (n, 3) NED points, semi-axes ``a_m``, ``b_m``, rotated."""
+        if n not in _UNIT_CIRCLES:
+            th = np.linspace(0, 2 * math.pi, n, endpoint=False)
+            _UNIT_CIRCLES[n] = (np.cos(th), np.sin(th))
+        cos_t, sin_t = _UNIT_CIRCLES[n]
         c, s = math.cos(angle_rad), math.sin(angle_rad)
-        x = a_m * np.cos(th)
-        y = b_m * np.sin(th)
+        x = a_m * cos_t
+        y = b_m * sin_t
         pts = np.zeros((n, 3))
         pts[:, 0] = centre_ne[0] + c * x - s * y
         pts[:, 1] = centre_ne[1] + s * x + c * y
@@ -645,11 +817,17 @@ class Renderer:
     def _draw_shadows(self, img: np.ndarray, shadows, Hg: np.ndarray) -> None:
         """Darken the ground under the shadow polygons by 40 % (soft, anti-aliased edges).
 
-        All polygons go into one mask first, so overlapping shadows do not darken twice.
+        ``shadows`` holds (polygon (k, 3) NED on the ground, strength 0..1): the strength scales
+        the darkening (a person's shadow falling in a baked tree shadow has strength ≈ 0).
+
+        Shadows whose boxes overlap go into one mask first, so overlapping shadows do not darken
+        twice; each cluster is processed in its own region of the image.
         """
         if not shadows:
             return
         W, H = self.camera.size
+        strength = [s for _, s in shadows]
+        shadows = [p for p, _ in shadows]
         n = len(shadows[0])
         g = np.vstack(shadows)
         g[:, 2] = 1.0
@@ -659,18 +837,25 @@ class Renderer:
         if not np.any(ok):
             return
         uv = q[ok, :, :2] / q[ok, :, 2:3]
-        lo = np.floor(uv.reshape(-1, 2).min(axis=0))
-        hi = np.ceil(uv.reshape(-1, 2).max(axis=0)) + 1
-        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        x1, y1 = min(int(hi[0]), W), min(int(hi[1]), H)
-        if x1 <= x0 or y1 <= y0:
-            return
-        roi = img[y0:y1, x0:x1]
-        mask = np.zeros(roi.shape[:2], np.uint8)
-        pts = [np.round((p - (x0, y0)) * _ONE).astype(np.int32) for p in uv]
-        cv2.fillPoly(mask, pts, 255, cv2.LINE_AA, _SHIFT)
-        loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
-        cv2.subtract(roi, loss, dst=roi)
+        idx = np.flatnonzero(ok).tolist()  # uv row → shadow
+        # one region per cluster of overlapping shadow boxes: only pixels near a shadow are
+        # touched, and a pixel under two shadows is still darkened once (one mask per cluster)
+        lo = np.maximum(np.floor(uv.min(axis=1)) - 2, 0)  # 2 px for the anti-aliased edge
+        hi = np.minimum(np.ceil(uv.max(axis=1)) + 3, (W, H))
+        rects = np.column_stack((lo[:, 0], hi[:, 0], lo[:, 1], hi[:, 1]))  # x0, x1, y0, y1
+        keep = (rects[:, 1] > rects[:, 0]) & (rects[:, 3] > rects[:, 2])
+        for members, (x0, x1, y0, y1) in _clusters(rects[keep], np.flatnonzero(keep)):
+            roi = img[y0:y1, x0:x1]
+            mask = np.zeros(roi.shape[:2], np.uint8)
+            # one convex fill per shadow: a single fillPoly of several polygons would use the
+            # even-odd rule and leave a lit hole where two shadows overlap
+            for i in members:
+                value = int(round(255 * strength[idx[i]]))
+                if value > 0:
+                    cv2.fillConvexPoly(mask, np.round((uv[i] - (x0, y0)) * _ONE).astype(np.int32),
+                                       value, cv2.LINE_AA, _SHIFT)
+            loss = cv2.multiply(roi, cv2.cvtColor(mask, cv2.COLOR_GRAY2BGR), scale=0.4 / 255.0)
+            cv2.subtract(roi, loss, dst=roi)
 
     def _draw_solids(self, img, prims, person_prims, states, pose):
         cam = self.camera
@@ -696,16 +881,32 @@ class Renderer:
         idb = self._id_buf
         idb.fill(0)
         prims.sort(key=lambda p: -p.depth)
+        line, poly, circle = cv2.line, cv2.fillConvexPoly, cv2.circle
+        x_hi, y_hi = W + 1.0, H + 1.0
         for p in prims:
-            _draw(img, p, p.bgr, aa)
-            if p.oid == _COSMETIC_ID:
-                continue
-            if p.oid != _OCCLUDER_ID:
-                _draw(idb, p, p.oid, cv2.LINE_8)
-            elif live:
-                e = p.ext
-                if any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1] for c in live):
-                    _draw(idb, p, _OCCLUDER_ID, cv2.LINE_8)
+            e = p.ext
+            if e[2] < -1.0 or e[0] > x_hi or e[3] < -1.0 or e[1] > y_hi:
+                continue  # wholly outside the image (anti-aliased edge included): no pixel
+            kind, oid = p.kind, p.oid
+            if oid == _OCCLUDER_ID:
+                ids = live and any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1]
+                                   for c in live)
+            else:
+                ids = oid != _COSMETIC_ID
+            # (the primitive drawn inline: this loop runs for every part of every frame)
+            if kind == 0:
+                a, b = p.ipts
+                line(img, a, b, p.bgr, p.isize, aa, _SHIFT)
+                if ids:
+                    line(idb, a, b, oid, p.isize, cv2.LINE_8, _SHIFT)
+            elif kind == 1:
+                poly(img, p.ipts, p.bgr, aa, _SHIFT)
+                if ids:
+                    poly(idb, p.ipts, oid, cv2.LINE_8, _SHIFT)
+            else:
+                circle(img, p.ipts, p.isize, p.bgr, -1, aa, _SHIFT)
+                if ids:
+                    circle(idb, p.ipts, p.isize, oid, -1, cv2.LINE_8, _SHIFT)
         truths = {}
         for person in self.world.people:
             pid = person.person_id
@@ -792,8 +993,11 @@ class Renderer:
         if kx >= 2 or ky >= 2:
             cv2.blur(img, (max(kx, 1), max(ky, 1)), dst=img)
         if self.params.noise_std_dn > 0:
-            r = np.random.default_rng([self.params.noise_seed, int(round(t_s * 1e6)) & 0xFFFFFFFF])
-            dx, dy = (int(v) for v in r.integers(0, self._pad, 2))
+            # the pool's offset for this frame: a hash of (seed, time in µs) — deterministic,
+            # and a few hundred times cheaper than seeding a generator per frame
+            h = _mix64(self.params.noise_seed * 0x9E3779B97F4A7C15 + (int(round(t_s * 1e6))
+                                                                      & 0xFFFFFFFFFFFF))
+            dx, dy = h % self._pad, (h >> 32) % self._pad
             cv2.add(img, self._noise_pos[dy : dy + H, dx : dx + W], dst=img)
             cv2.subtract(img, self._noise_neg[dy : dy + H, dx : dx + W], dst=img)
 
@@ -812,3 +1016,37 @@ def _clip_polygon(poly: np.ndarray, line: np.ndarray, thr: float) -> np.ndarray:
             t = vp / (vp - vq)
             out.append(p + t * (q - p))
     return np.array(out) if out else np.zeros((0, 2))
+
+
+def _clusters(rects: np.ndarray, ids: np.ndarray):
+    """Group rectangles (n, 4) as (x0, x1, y0, y1) into clusters of overlapping ones.
+
+    Returns a list of (member ids, (x0, x1, y0, y1) integer bounding rectangle of the cluster);
+    rectangles of different clusters do not overlap.
+    """
+    groups = [([int(i)], [float(v) for v in r]) for i, r in zip(ids, rects, strict=True)]
+    merged = True
+    while merged and len(groups) > 1:
+        merged = False
+        out: list = []
+        for m, r in groups:
+            for g in out:
+                q = g[1]
+                if r[0] < q[1] and q[0] < r[1] and r[2] < q[3] and q[2] < r[3]:
+                    g[0].extend(m)
+                    q[0], q[1] = min(q[0], r[0]), max(q[1], r[1])
+                    q[2], q[3] = min(q[2], r[2]), max(q[3], r[3])
+                    merged = True
+                    break
+            else:
+                out.append((m, r))
+        groups = out
+    return [(sorted(m), tuple(int(v) for v in r)) for m, r in groups]
+
+
+def _mix64(x: int) -> int:
+    """SplitMix64's finaliser: a 64-bit integer hash with every input bit spread."""
+    x &= 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
+    return x ^ (x >> 31)
