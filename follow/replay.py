@@ -36,6 +36,7 @@ import numpy as np
 from follow.config import ConfigError, FollowConfig, config_from_dict, default_config_toml
 from follow.recording import json_safe
 from follow.replay_vehicle import RecordedPacket, RecordedVehicle, _setpoints
+from follow.replay_video import AnnotatedVideoWriter, FrameReader, VideoIOError
 from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter, read_status
 
 __all__ = [
@@ -51,6 +52,7 @@ __all__ = [
     "merge_config",
     "replay",
     "snap_times",
+    "write_annotated_video",
     "write_outputs",
 ]
 
@@ -143,11 +145,32 @@ class ReplayOptions:
 
 @dataclass
 class ReplayResult:
-    """What a replay produced (in memory)."""
+    """What a replay produced (in memory; no frames are kept).
+
+    Attributes
+    ----------
+    ticks, records : list
+        The replayed ticks and the replay's status record of each.
+    wall_s : float
+        Seconds the replay loop took (``perf_clock``), decoding and — with an annotated
+        video — encoding included.
+    span_s : float
+        Recorded seconds replayed.
+    annotated_video : Path or None
+        The annotated video written while replaying (``frames_written`` frames).
+    timing : dict
+        Seconds per part of the replay on the replaying thread (``perf_clock``): set-up
+        (tracker, application, first frame), loop, telemetry (``poll_s``), the application's
+        step (``step_s``), waiting for the decoder (``frame_wait_s``), for room in the
+        encoder's queue (``video_wait_s``) and for its last frames (``video_close_s``),
+        progress reporting.
+    worker_busy_s : dict
+        Seconds the decoder and encoder threads spent in OpenCV (``time.perf_counter``,
+        not ``perf_clock``: shown, never written to the outputs).
+    """
 
     ticks: list[Tick]
     records: list[StatusRecord]
-    frames: list[np.ndarray | None]  # annotated frames are made from these (None: tick)
     config: FollowConfig
     tracker: str
     wall_s: float
@@ -155,11 +178,37 @@ class ReplayResult:
     notes: list[str]
     vehicle: RecordedVehicle
     stopped_early: str | None = None
+    annotated_video: pathlib.Path | None = None
+    frames_written: int = 0
+    timing: dict = field(default_factory=dict)
+    worker_busy_s: dict = field(default_factory=dict)
+    perf_clock: Callable[[], float] = time.perf_counter
+    threaded: bool = True
 
     @property
     def speed_factor(self) -> float:
-        """Recorded seconds replayed per wall-clock second."""
+        """Recorded seconds replayed per wall-clock second of the replay loop."""
         return self.span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def stage_ms_per_frame(self) -> dict[str, float]:
+        """Mean milliseconds per replayed frame of each stage: the replaying thread's parts
+        (``timing``), the application's own stages (the records' ``timings_ms``: tracker,
+        geometry, estimate, control) and the worker threads' busy time."""
+        n = max(1, sum(1 for t in self.ticks if t.frame_index is not None))
+        out: dict[str, float] = {}
+        for k in ("poll_s", "step_s", "frame_wait_s", "video_wait_s", "video_close_s", "progress_s"):
+            if k in self.timing:
+                out[k[:-2]] = 1000.0 * self.timing[k] / n
+        app: dict[str, float] = {}
+        for r in self.records:
+            for k, v in (r.timings_ms or {}).items():
+                if v is not None and math.isfinite(v):
+                    app[k] = app.get(k, 0.0) + float(v)
+        for k, v in app.items():
+            out[f"app.{k}"] = v / n
+        for k, v in self.worker_busy_s.items():
+            out[f"worker.{k[:-2]}"] = 1000.0 * v / n
+        return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -411,45 +460,16 @@ def _is_selection(rec: StatusRecord | None) -> bool:
             and rec.score is None)
 
 
-class _Frames:
-    """Sequential reader of the video, frame n on request (n never decreasing)."""
-
-    def __init__(self, path: pathlib.Path) -> None:
-        import cv2
-
-        self.path = path
-        self._cap = cv2.VideoCapture(str(path))
-        if not self._cap.isOpened():
-            raise ReplayError(f"OpenCV cannot open the video {path}")
-        self.count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self._pos = 0
-        self._last: np.ndarray | None = None
-
-    def get(self, n: int) -> np.ndarray | None:
-        if n < self._pos - 1:
-            raise ReplayError(f"frame {n} requested after frame {self._pos - 1}")
-        if n == self._pos - 1:
-            return self._last
-        while self._pos <= n:
-            ok, img = self._cap.read()
-            if not ok:
-                return None
-            self._pos += 1
-            self._last = img
-        return self._last
-
-    def first(self) -> np.ndarray | None:
-        return self.get(0)
-
-    def close(self) -> None:
-        self._cap.release()
-
-
 def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
            progress: Callable[[int, int, StatusRecord], None] | None = None,
-           perf_clock: Callable[[], float] = time.perf_counter) -> ReplayResult:
+           perf_clock: Callable[[], float] = time.perf_counter,
+           annotated_video: str | pathlib.Path | None = None,
+           threaded: bool = True) -> ReplayResult:
     """Re-run the application on a recorded run.
+
+    The video is decoded one step ahead on a worker thread and, with ``annotated_video``,
+    the annotated frames are drawn and encoded behind the replay on another
+    (:mod:`follow.replay_video`); no frame is kept beyond a few in the queues.
 
     Parameters
     ----------
@@ -459,12 +479,19 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
         ``progress(done_ticks, total_ticks, record)`` after every tick.
     perf_clock : callable
         Wall clock for the stage timings and the speed factor only (inject a fake one for
-        byte-identical outputs).
+        byte-identical outputs). Called on this thread only.
+    annotated_video : path, optional
+        Write the annotated video (mp4v) here while replaying; None: none (see
+        :func:`write_outputs`, which makes it afterwards with a second decoding pass).
+    threaded : bool
+        Decode and encode on worker threads (default); False: all on this thread (the same
+        outputs, slower on more than one core).
 
     Raises
     ------
     ReplayError, ConfigError
-        Bad options (unknown tracker, bad box or range, bad configuration).
+        Bad options (unknown tracker, bad box or range, bad configuration), a video that
+        cannot be read or written.
     """
     import cv2
 
@@ -475,21 +502,30 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
     from tracker.base import Box
 
     cv2.setNumThreads(1)
+    t_setup0 = perf_clock()
     opts = options or ReplayOptions()
     notes = list(run.notes)
     config = merge_config(run.config_text, opts.config_toml)
     ticks = _select_ticks(run.ticks, opts.frames)
-    frames = _Frames(run.video_path)
+    wanted = sorted({t.frame_index for t in ticks if t.frame_index is not None})
+    if not wanted:
+        raise ReplayError("the replayed range holds no video frame")
+    timing = {"setup_s": 0.0, "loop_s": 0.0, "poll_s": 0.0, "step_s": 0.0, "frame_wait_s": 0.0,
+              "video_wait_s": 0.0, "video_close_s": 0.0, "progress_s": 0.0}
     try:
-        first = frames.first()
+        frames = FrameReader(run.video_path, wanted, threaded=threaded)
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    writer: AnnotatedVideoWriter | None = None
+    try:
+        first = frames.get(wanted[0])
         if first is None:
-            raise ReplayError(f"the video {run.video_path} has no readable frame")
+            raise ReplayError(f"the video {run.video_path} has no readable frame"
+                              + (f" at or after frame {wanted[0]}" if wanted[0] else ""))
         h, w = first.shape[:2]
-        n_frames_needed = sum(t.frame_index is not None for t in ticks)
-        if frames.count and frames.count < (max((t.frame_index for t in ticks if t.frame_index is not None),
-                                                default=-1) + 1):
+        if frames.count and frames.count < wanted[-1] + 1:
             notes.append(f"the video has {frames.count} frames but the log names "
-                         f"{n_frames_needed} from frame {next((t.frame_index for t in ticks if t.frame_index is not None), 0)}: "
+                         f"{len(wanted)} from frame {wanted[0]} to {wanted[-1]}: "
                          "the replay stops where the video ends")
         name = opts.tracker or run.tracker
         params = run.tracker_params if opts.tracker is None or opts.tracker == run.tracker else {}
@@ -513,20 +549,35 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
                              f"box at frame {first_frame.frame_index} {tuple(round(v, 1) for v in box)}")
             else:
                 raise ReplayError("nothing selects the target in the replayed range: give --box x,y,w,h")
+        if annotated_video is not None:
+            try:
+                writer = AnnotatedVideoWriter(annotated_video, run.fps or _fps_of(ticks), (w, h),
+                                              config.state.confidence_threshold, threaded=threaded)
+            except VideoIOError as exc:
+                raise ReplayError(str(exc)) from None
         records: list[StatusRecord] = []
         kept: list[Tick] = []
-        images: list[np.ndarray | None] = []
         selected_once = False
         stopped = None
         wall0 = perf_clock()
+        timing["setup_s"] = wall0 - t_setup0
         for i, tk in enumerate(ticks):
+            c0 = perf_clock()
             vehicle.poll(tk.t_s)
+            c1 = perf_clock()
+            timing["poll_s"] += c1 - c0
             if tk.frame_index is not None:
-                img = frames.get(tk.frame_index)
+                try:
+                    img = frames.get(tk.frame_index)
+                except VideoIOError as exc:
+                    stopped = f"{exc}; the rest is not replayed"
+                    break
+                c2 = perf_clock()
+                timing["frame_wait_s"] += c2 - c1
                 if img is None:
-                    stopped = (f"the video ended at frame {frames._pos} (the log goes on to frame "
-                               f"{ticks[-1].frame_index if ticks[-1].frame_index is not None else '?'}); "
-                               "the rest is not replayed")
+                    at = frames.ended_at if frames.ended_at is not None else tk.frame_index
+                    stopped = (f"the video ended at frame {at} (the log goes on to frame "
+                               f"{wanted[-1]}); the rest is not replayed")
                     break
                 if img.shape[:2] != (h, w):
                     stopped = f"frame {tk.frame_index} is {img.shape[1]}x{img.shape[0]}, not {w}x{h}"
@@ -543,18 +594,44 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
                 except AppError as exc:
                     stopped = f"the application refused frame {tk.frame_index}: {exc}"
                     break
+                c3 = perf_clock()
+                timing["step_s"] += c3 - c2
             else:
                 img = None
                 rec = app.tick(tk.t_s)
+                c3 = perf_clock()
+                timing["step_s"] += c3 - c1
             vehicle.poll(tk.t_s)
+            c4 = perf_clock()
+            timing["poll_s"] += c4 - c3
             records.append(rec)
             kept.append(tk)
-            images.append(img)
+            if writer is not None and img is not None:
+                try:
+                    writer.put(img, rec, tk.flight)
+                except VideoIOError as exc:
+                    raise ReplayError(str(exc)) from None
+            c5 = perf_clock()
+            timing["video_wait_s"] += c5 - c4
             if progress is not None:
                 progress(i + 1, len(ticks), rec)
+                timing["progress_s"] += perf_clock() - c5
+        c6 = perf_clock()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError as exc:
+                raise ReplayError(str(exc)) from None
         wall = perf_clock() - wall0
+        timing["video_close_s"] = wall0 + wall - c6
+        timing["loop_s"] = wall
     finally:
         frames.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError:
+                pass  # already reported, or the replay failed for another reason
     if stopped:
         notes.append(stopped)
         log.warning("%s", stopped)
@@ -564,7 +641,11 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
         fts = [t.frame_time_s for t in kept if t.frame_time_s is not None]
         if len(fts) > 1:
             span += (fts[-1] - fts[0]) / (len(fts) - 1)
-    return ReplayResult(kept, records, images, config, name, wall, span, notes, vehicle, stopped)
+    busy = {"decode_s": frames.busy_s, "annotate_encode_s": writer.busy_s if writer is not None else 0.0}
+    return ReplayResult(kept, records, config, name, wall, span, notes, vehicle, stopped,
+                        annotated_video=pathlib.Path(annotated_video) if writer is not None else None,
+                        frames_written=writer.frames if writer is not None else 0,
+                        timing=timing, worker_busy_s=busy, perf_clock=perf_clock, threaded=threaded)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -709,56 +790,83 @@ def _first_stage(f: StatusRecord, r: StatusRecord, tol: float) -> str:
 # outputs
 
 
+def write_annotated_video(path, run: RecordedRun, result: ReplayResult, *, threaded: bool = True) -> int:
+    """Write the annotated video of a finished replay (decoding its frames again); returns the
+    frames written. :func:`replay` with ``annotated_video`` does the same while replaying,
+    without the second decoding pass."""
+    pairs = [(tk, rec) for tk, rec in zip(result.ticks, result.records, strict=True) if tk.frame_index is not None]
+    if not pairs:
+        return 0
+    try:
+        reader = FrameReader(run.video_path, [tk.frame_index for tk, _ in pairs], threaded=threaded)
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    writer = None
+    try:
+        for tk, rec in pairs:
+            img = reader.get(tk.frame_index)
+            if img is None:
+                raise ReplayError(f"the video {run.video_path} ended before frame {tk.frame_index}")
+            if writer is None:
+                writer = AnnotatedVideoWriter(path, run.fps or _fps_of(result.ticks), (img.shape[1], img.shape[0]),
+                                              result.config.state.confidence_threshold, threaded=threaded)
+            writer.put(img, rec, tk.flight)
+        return writer.close() if writer is not None else 0
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    finally:
+        reader.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError:
+                pass
+
+
 def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Comparison | None, *,
                   video: bool = True, plots: bool = True, options: ReplayOptions | None = None) -> dict:
     """Write the replay folder: ``status.jsonl``, ``annotated.mp4``, ``comparison.csv``,
     ``comparison.json``, ``commands.png``, ``config.toml`` and ``summary.json``. Returns the
-    summary."""
-    import cv2
+    summary.
 
-    from follow.recording import annotate
-
+    The annotated video is the one :func:`replay` wrote into ``folder`` while replaying
+    (``annotated_video=folder / "annotated.mp4"``) or, if it did not, is made here from a
+    second pass over the video.
+    """
+    clock = result.perf_clock
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    out_timing: dict[str, float] = {}
+    c0 = clock()
     with StatusWriter(folder / "status.jsonl") as sw:
         for rec in result.records:
             sw.write(rec)
     files = ["status.jsonl"]
+    c1 = clock()
+    out_timing["status_s"] = c1 - c0
+    target = folder / "annotated.mp4"
     if video:
-        writer = None
-        fps = run.fps or _fps_of(result.ticks)
-        last = None
-        for img, rec, tk in zip(result.frames, result.records, result.ticks, strict=True):
-            if img is None:
-                continue
-            if writer is None:
-                writer = cv2.VideoWriter(str(folder / "annotated.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         fps, (img.shape[1], img.shape[0]))
-                if not writer.isOpened():
-                    raise ReplayError(f"OpenCV cannot write mp4v video in {folder}")
-            out = annotate(img, rec, None, result.config.state.confidence_threshold)
-            if tk.flight is not None and tk.flight.box is not None:
-                x, y, bw, bh = tk.flight.box
-                cv2.rectangle(out, (int(round(x)), int(round(y))), (int(round(x + bw)), int(round(y + bh))),
-                              (255, 0, 255), 1)
-                cv2.putText(out, f"flight: {tk.flight.state}", (4, out.shape[0] - 6),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 0, 255), 1, cv2.LINE_AA)
-            writer.write(out)
-            last = out
-        if writer is not None:
-            writer.release()
+        streamed = (result.annotated_video is not None and result.annotated_video.exists()
+                    and result.annotated_video.resolve() == target.resolve())
+        if streamed or write_annotated_video(target, run, result, threaded=result.threaded):
             files.append("annotated.mp4")
-        del last
+    c2 = clock()
+    out_timing["video_s"] = c2 - c1
     if comparison is not None:
         _write_csv(folder / "comparison.csv", comparison.rows)
         (folder / "comparison.json").write_text(json.dumps(json_safe(comparison.summary), indent=2) + "\n",
                                                 encoding="utf-8")
         files += ["comparison.csv", "comparison.json"]
+    c3 = clock()
+    out_timing["comparison_s"] = c3 - c2
     if plots and result.records:
         files.append(write_command_plot(folder / "commands.png", result, run).name)
+    c4 = clock()
+    out_timing["plot_s"] = c4 - c3
     (folder / "config.toml").write_text(default_config_toml(result.config), encoding="utf-8")
     files.append("config.toml")
     opts = options or ReplayOptions()
+    stages = {k: round(v, 3) for k, v in result.stage_ms_per_frame().items() if not k.startswith("worker.")}
     summary = {
         "kind": "follow replay",
         "source": str(run.folder) if run.folder is not None else None,
@@ -771,7 +879,14 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         "span_s": round(result.span_s, 6),
         "wall_s": round(result.wall_s, 3),
         "speed_factor": round(result.speed_factor, 3) if math.isfinite(result.speed_factor) else None,
+        "timing": {
+            "setup_s": round(result.timing.get("setup_s", 0.0), 3),
+            "loop_s": round(result.wall_s, 3),
+            "outputs_s": {k: round(v, 3) for k, v in out_timing.items()},
+            "ms_per_frame": stages,
+        },
         "notes": result.notes,
+        "stopped_early": result.stopped_early,
         "final_state": result.records[-1].state if result.records else None,
         "state_share_pct": _shares([r.state for r in result.records]),
         "comparison": json_safe(comparison.summary) if comparison is not None else None,
@@ -808,10 +923,8 @@ def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
 def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.Path:
     """Commanded in flight vs replayed, over time: velocities, yaw rate, gimbal pitch, state
     and confidence (matplotlib Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     path = pathlib.Path(path)
     t0 = result.ticks[0].t_s
@@ -826,7 +939,9 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
             out.append(np.nan if v is None else v * scale)
         return np.array(out)
 
-    fig, axes = plt.subplots(5, 1, figsize=(9, 10), dpi=100, sharex=True)
+    fig = Figure(figsize=(9, 10), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(5, 1, sharex=True)
     panels = [("vn_mps", "north (m/s)", 1.0), ("ve_mps", "east (m/s)", 1.0), ("vd_mps", "down (m/s)", 1.0),
               ("yaw_rate_rads", "yaw rate (deg/s)", 180.0 / math.pi)]
     for ax, (key, label, scale) in zip(axes[:4], panels, strict=True):
@@ -851,7 +966,6 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
     fig.suptitle(f"commands: flight vs replay ({result.tracker})")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
