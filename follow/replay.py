@@ -37,7 +37,7 @@ from follow.config import ConfigError, FollowConfig, config_from_dict, default_c
 from follow.recording import json_safe
 from follow.replay_vehicle import RecordedPacket, RecordedVehicle, _setpoints
 from follow.replay_video import AnnotatedVideoWriter, FrameReader, VideoIOError
-from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter, read_status
+from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter
 
 __all__ = [
     "Comparison",
@@ -346,6 +346,110 @@ def find_video(folder: pathlib.Path) -> pathlib.Path | None:
     return None
 
 
+def video_problem(path: pathlib.Path) -> str | None:
+    """Why OpenCV cannot open ``path`` as a video (None if it can), in words a user can act on."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if cap.isOpened():
+            return None
+    finally:
+        cap.release()
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        return f"cannot read the video {path}: {exc.strerror}"
+    if size == 0:
+        return f"the video {path} is empty (0 bytes)"
+    if path.suffix.lower() in (".mp4", ".mov", ".m4v"):
+        with path.open("rb") as f:
+            head = f.read(64)
+            f.seek(0)
+            has_moov = b"moov" in f.read() if size < 512 * 1024 * 1024 else True
+        if b"ftyp" in head and not has_moov:
+            return (f"the video {path} ({size} bytes) has no index (moov atom): an mp4 whose recording "
+                    "was cut off (the recorder was killed) cannot be read; remux what is left with a "
+                    "repair tool, or record raw.mkv/raw.avi, which survive a cut")
+    return f"OpenCV cannot open the video {path} ({size} bytes): not a video, or a codec it lacks"
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _opt_real(v) -> bool:
+    return v is None or _is_real(v)
+
+
+def _opt_vec(v, lengths: tuple[int, ...]) -> bool:
+    return v is None or (isinstance(v, tuple) and len(v) in lengths and all(_is_real(x) for x in v))
+
+
+def record_problem(r: StatusRecord) -> str | None:
+    """What in a status record the replay cannot use (wrong type or shape), or None."""
+    if not _is_real(r.t_s):
+        return f"t_s {r.t_s!r} is not a number"
+    if r.frame_index is not None and (not isinstance(r.frame_index, int) or isinstance(r.frame_index, bool)
+                                      or r.frame_index < 0):
+        return f"frame_index {r.frame_index!r} is not a frame number"
+    checks = {"frame_time_s": _opt_real(r.frame_time_s), "telemetry_age_s": _opt_real(r.telemetry_age_s),
+              "vehicle_yaw_rad": _opt_real(r.vehicle_yaw_rad), "confidence": _opt_real(r.confidence),
+              "score": _opt_real(r.score), "cmd_yaw_rate_rads": _opt_real(r.cmd_yaw_rate_rads),
+              "cmd_gimbal_pitch_rad": _opt_real(r.cmd_gimbal_pitch_rad),
+              "box": _opt_vec(r.box, (4,)), "cmd_vel_ned_mps": _opt_vec(r.cmd_vel_ned_mps, (3,)),
+              "fix_pos_ne_m": _opt_vec(r.fix_pos_ne_m, (2, 3)), "est_pos_ne_m": _opt_vec(r.est_pos_ne_m, (2, 3)),
+              "state": isinstance(r.state, str), "reason": isinstance(r.reason, str),
+              "timings_ms": isinstance(r.timings_ms, dict)}
+    bad = [k for k, ok in checks.items() if not ok]
+    if bad:
+        return ", ".join(f"{k} {getattr(r, k)!r:.40}" for k in bad) + " not of this version's type"
+    return None
+
+
+def read_status_lenient(path: pathlib.Path, notes: list[str]) -> list[StatusRecord]:
+    """The status records of ``path`` that the replay can use; damaged lines, records of
+    another shape and a torn last line are skipped and said in ``notes``.
+
+    Raises
+    ------
+    ReplayError
+        The file cannot be read.
+    """
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ReplayError(f"cannot read {path}: {exc.strerror}") from None
+    lines = data.split(b"\n")
+    tail = lines.pop()  # after the last newline: b"" or a torn line
+    if tail.strip():
+        notes.append(f"status log ends in a torn line ({len(tail)} bytes, skipped)")
+    records: list[StatusRecord] = []
+    bad: list[str] = []
+    for number, raw in enumerate(lines, start=1):
+        text = raw.strip()
+        if not text:
+            continue
+        try:
+            rec = StatusRecord.from_dict(json.loads(text))
+        except (ValueError, TypeError, StatusLogError) as exc:
+            bad.append(f"line {number} is not a status record ({str(exc)[:80]})")
+            continue
+        problem = record_problem(rec)
+        if problem is not None:
+            bad.append(f"line {number}: {problem}")
+            continue
+        records.append(rec)
+    if bad:
+        notes.append(f"status log: {len(bad)} line(s) skipped, the first: {bad[0]}")
+    back = next((i for i in range(1, len(records)) if records[i].t_s < records[i - 1].t_s), None)
+    if back is not None:
+        notes.append(f"status log: time goes back after record {back} ({records[back - 1].t_s:.3f} s → "
+                     f"{records[back].t_s:.3f} s; two runs in one file?): replaying the first {back} records")
+        records = records[:back]
+    return records
+
+
 def load_run(folder, video=None) -> RecordedRun:
     """Read a run folder: status log, tlog, video, configuration, tracker.
 
@@ -362,17 +466,10 @@ def load_run(folder, video=None) -> RecordedRun:
     if not status_path.is_file():
         raise ReplayError(f"{folder} has no status.jsonl: not a run folder (for a video plus an "
                           "autopilot log use --video and --telemetry)")
-    try:
-        slog = read_status(status_path)
-    except StatusLogError as exc:
-        raise ReplayError(str(exc)) from None
-    except TypeError as exc:  # a record with fields of another shape
-        raise ReplayError(f"{status_path}: a record does not fit this version's status record: {exc}") from None
-    records = slog.records
-    if slog.torn_tail:
-        notes.append(f"status log ends in a torn line ({slog.torn_bytes} bytes, skipped)")
+    records = read_status_lenient(status_path, notes)
     if not records:
-        raise ReplayError(f"{status_path} holds no status records")
+        raise ReplayError(f"{status_path} holds no usable status record"
+                          + (f" ({notes[-1]})" if notes else ""))
     versions = sorted({r.schema for r in records})
     if versions != [SCHEMA_VERSION]:
         notes.append(f"status log schema version {versions} (this version writes {SCHEMA_VERSION}); "
@@ -381,10 +478,30 @@ def load_run(folder, video=None) -> RecordedRun:
     if not tlog_path.is_file():
         raise ReplayError(f"{folder} has no flight.tlog: the replay needs the recorded telemetry")
     received, sent = read_tlog_packets(tlog_path, notes)
-    vpath = pathlib.Path(video) if video is not None else find_video(folder)
-    if vpath is None or not vpath.is_file():
-        raise ReplayError(f"no camera video in {folder} (looked for {', '.join(VIDEO_NAMES)}; "
-                          "annotated.mp4 has drawings on it and cannot be tracked); give --video")
+    if video is not None:
+        vpath = pathlib.Path(video)
+        if not vpath.is_file():
+            raise ReplayError(f"--video {vpath} does not exist")
+        problem = video_problem(vpath)
+        if problem:
+            raise ReplayError(problem)
+    else:
+        candidates = [folder / n for n in VIDEO_NAMES if (folder / n).is_file()]
+        if not candidates:
+            raise ReplayError(f"no camera video in {folder} (looked for {', '.join(VIDEO_NAMES)}; "
+                              "annotated.mp4 has drawings on it and cannot be tracked); give --video")
+        vpath = None
+        problems = []
+        for c in candidates:
+            problem = video_problem(c)
+            if problem is None:
+                vpath = c
+                break
+            problems.append(problem)
+        if vpath is None:
+            raise ReplayError("; ".join(problems))
+        for problem in problems:
+            notes.append(f"{problem}; using {vpath.name} instead")
     if vpath.suffix == ".mp4":
         notes.append(f"video {vpath.name} is lossy (mp4v): the tracker sees slightly different "
                      "pixels than in flight, so boxes and commands can differ a little")
@@ -423,6 +540,12 @@ def load_run(folder, video=None) -> RecordedRun:
                 if msgs:
                     att.append((t, float(msgs[0].yaw)))
         offset = estimate_clock_offset(records, att)
+        no_age = not _attitude_times(records)
+        if offset is None and received[0][0] <= records[0].t_s and received[-1][0] >= records[-1].t_s - 1.0:
+            offset = 0.0  # the tlog's times span the status log's: the same clock, as `follow sim` writes
+            notes.append(("the status log has no telemetry receive times (telemetry_age_s, another version?)"
+                          if no_age else "the status log's telemetry times do not match the tlog's")
+                         + "; the tlog's times span the status log's, so both are taken as the link clock")
         if offset is None:
             offset = received[0][0] - records[0].t_s
             notes.append("cannot match the status log's telemetry times to the tlog; clock offset "

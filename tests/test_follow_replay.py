@@ -199,9 +199,12 @@ def test_the_command_line_replays_a_run_folder_and_reports_the_speed(run_dir, tm
     out = tmp_path / "cli"
     assert follow_main(["replay", str(run_dir), "--out", str(out), "--frames", "0:30", "--no-video"]) == 0
     captured = capsys.readouterr()
-    assert "identical" in captured.out and "x real time" in captured.err
+    assert "identical" in captured.out and "x real time" in captured.out
+    assert "30/30 ticks (100.0 %)" in captured.err  # the progress line
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"] == 30 and summary["speed_factor"] > 0
+    assert "annotated.mp4" not in summary["files"] and not (out / "annotated.mp4").exists()
+    assert summary["timing"]["ms_per_frame"]["app.track"] > 0
     assert len(read_status(out / "status.jsonl").records) == 30
 
 
@@ -258,8 +261,8 @@ def test_missing_or_unusable_inputs_give_clear_errors(tmp_path, capsys):
     d.mkdir()
     with pytest.raises(ReplayError, match="no status.jsonl"):
         load_run(d)
-    (d / "status.jsonl").write_text('{"t_s": 1.0}\nnot json\n{"t_s": 2.0}\n')
-    with pytest.raises(ReplayError, match="line 2 is not a status record"):
+    (d / "status.jsonl").write_text('not json\n{"t_s": "x"}\n')
+    with pytest.raises(ReplayError, match="no usable status record.*line 1 is not a status record"):
         load_run(d)
     (d / "status.jsonl").write_text('{"t_s": 1.0, "frame_index": 0, "frame_time_s": 1.0}\n')
     with pytest.raises(ReplayError, match="no flight.tlog"):
@@ -520,3 +523,170 @@ def test_a_dataflash_log_cut_mid_record_gives_its_complete_prefix(tmp_path):
     (tmp_path / "bad.bin").write_bytes(b"not a dataflash log")
     with pytest.raises(ForeignLogError, match="not a DataFlash log"):
         read_dataflash(tmp_path / "bad.bin")
+
+
+# ---------------------------------------------------------------------------------------------
+# worker threads, streaming outputs, progress
+
+
+@pytest.mark.slow
+def test_threaded_and_single_threaded_replays_give_the_same_outputs(run_dir, tmp_path):
+    """Decoding ahead and encoding behind on worker threads changes no output, and the video
+    streamed during the replay is the one made afterwards from a second pass."""
+    run = load_run(run_dir)
+    outs = []
+    for threaded in (True, False):
+        out = tmp_path / f"t{int(threaded)}"
+        out.mkdir()
+        res = replay(run, ReplayOptions(tracker="bacf"), perf_clock=_fake_clock(), threaded=threaded,
+                     annotated_video=out / "annotated.mp4")
+        assert res.annotated_video == out / "annotated.mp4" and res.frames_written == len(res.records)
+        write_outputs(out, run, res, compare(_flight(res), res.records), video=True, plots=False)
+        outs.append(out)
+    later = tmp_path / "later"
+    write_outputs(later, run, res, compare(_flight(res), res.records), video=True, plots=False)
+    outs.append(later)
+    for name in ("status.jsonl", "comparison.csv", "comparison.json", "config.toml"):
+        assert (outs[0] / name).read_bytes() == (outs[1] / name).read_bytes(), name
+    s0, s1 = (json.loads((o / "summary.json").read_text()) for o in outs[:2])
+    assert s0 == s1
+    videos = [_frames_of(o / "annotated.mp4") for o in outs]
+    assert len(videos[0]) == len(res.records)
+    for v in videos[1:]:
+        assert len(v) == len(videos[0]) and all(np.array_equal(a, b) for a, b in zip(v, videos[0], strict=True))
+
+
+def _frames_of(path: pathlib.Path) -> list[np.ndarray]:
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            break
+        out.append(img)
+    cap.release()
+    return out
+
+
+def test_the_frame_reader_skips_unwanted_frames_and_says_where_the_video_ends(tmp_path):
+    from follow.replay_video import FrameReader, VideoIOError
+
+    path = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 10.0, (32, 24))
+    for k in range(8):
+        w.write(np.full((24, 32, 3), 20 * k, np.uint8))
+    w.release()
+    for threaded in (True, False):
+        with FrameReader(path, [1, 3, 9], threaded=threaded, queue_frames=1) as r:
+            assert r.count == 8
+            assert r.get(1)[0, 0, 0] == 20 and r.get(1)[0, 0, 0] == 20  # the same frame twice
+            assert r.get(3)[0, 0, 0] == 60
+            with pytest.raises(VideoIOError, match="not among the frames asked for"):
+                r.get(4)
+            assert r.get(9) is None and r.ended_at == 8
+            with pytest.raises(VideoIOError, match="requested after frame"):
+                r.get(2)
+    with FrameReader(path, threaded=True, queue_frames=2) as r:  # closed while the decoder waits
+        assert r.get(0) is not None
+    with pytest.raises(VideoIOError, match="cannot open"):
+        FrameReader(tmp_path / "missing.avi")
+
+
+def test_the_annotated_video_writer_refuses_frames_after_close(tmp_path):
+    from follow.replay_video import AnnotatedVideoWriter, VideoIOError
+    from follow.status import StatusRecord
+
+    rec = StatusRecord(t_s=1.0, frame_index=0, box=(4.0, 4.0, 8.0, 8.0), confidence=0.9, state="follow")
+    wr = AnnotatedVideoWriter(tmp_path / "a.mp4", 10.0, (32, 24), 0.5)
+    for _ in range(3):
+        wr.put(np.zeros((24, 32, 3), np.uint8), rec, rec)
+    assert wr.close() == 3 and wr.close() == 3
+    with pytest.raises(VideoIOError, match="already closed"):
+        wr.put(np.zeros((24, 32, 3), np.uint8), rec)
+    assert len(_frames_of(tmp_path / "a.mp4")) == 3
+    with pytest.raises(VideoIOError, match="cannot write"):
+        AnnotatedVideoWriter(tmp_path / "no" / "such" / "dir" / "a.mp4", 10.0, (32, 24), 0.5)
+
+
+def test_progress_goes_to_a_log_file_as_lines_with_speed_and_time_left():
+    import io
+
+    from follow.commands.replay import Progress
+    from follow.status import StatusRecord
+
+    now = [100.0]
+    buf = io.StringIO()
+    p = Progress(buf, span_s=20.0, clock=lambda: now[0])
+    assert not p.tty and p.every_s == 5.0
+    for k in range(201):  # 20 s recorded at 0.1 s per tick, replayed at 2x real time
+        now[0] = 100.0 + 0.05 * k
+        p(k + 1, 201, StatusRecord(t_s=50.0 + 0.1 * k, state="follow"))
+    p.finish()
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 3 and "\r" not in buf.getvalue()  # first tick, after 5 s, the last
+    assert "1/201 ticks" in lines[0]
+    assert "10.0/20.0 s" in lines[1] and "2.00x real time" in lines[1] and "5 s left" in lines[1]
+    assert lines[2].startswith("follow replay: 201/201 ticks (100.0 %)") and "left" not in lines[2]
+
+
+# ---------------------------------------------------------------------------------------------
+# more bad inputs
+
+
+@pytest.mark.slow
+def test_status_records_of_the_wrong_type_are_skipped_and_said(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    lines = (d / "status.jsonl").read_text().splitlines()[:20]
+    bad = json.loads(lines[5])
+    bad["box"] = "abc"
+    lines[5] = json.dumps(bad)
+    lines[7] = lines[7][: len(lines[7]) // 2]  # a damaged line in the middle
+    (d / "status.jsonl").write_text("\n".join(lines) + "\n")
+    run = load_run(d)
+    note = next(n for n in run.notes if "line(s) skipped" in n)
+    assert "2 line(s)" in note and "line 6: box 'abc'" in note
+    assert len(replay(run).records) == 18
+
+
+@pytest.mark.slow
+def test_a_status_log_without_telemetry_times_is_taken_in_the_tlogs_clock(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    out = []
+    for line in (d / "status.jsonl").read_text().splitlines()[:30]:
+        rec = json.loads(line)
+        rec.pop("telemetry_age_s")
+        out.append(json.dumps(rec))
+    (d / "status.jsonl").write_text("\n".join(out) + "\n")
+    run = load_run(d)
+    assert run.clock_offset_s == 0.0
+    assert any("no telemetry receive times" in n for n in run.notes)
+    res = replay(run)
+    s = compare(_flight(res), res.records).summary
+    assert s["state_mismatch_ticks"] == 0
+    assert max(c["max_abs"] for c in s["channels"].values()) < 1e-3
+
+
+@pytest.mark.slow
+def test_two_runs_in_one_status_log_replay_the_first(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    lines = (d / "status.jsonl").read_text().splitlines()
+    (d / "status.jsonl").write_text("\n".join(lines[:12] + lines[:5]) + "\n")
+    run = load_run(d)
+    assert any("time goes back after record 12" in n for n in run.notes)
+    assert len(run.ticks) == 12
+
+
+@pytest.mark.slow
+def test_a_cut_off_mp4_is_named_and_another_recorded_video_used(run_dir, tmp_path):
+    d = _copy(run_dir, tmp_path)
+    data = (d / "raw.mp4").read_bytes()
+    (d / "raw.mp4").write_bytes(data[: len(data) // 2])  # the recorder killed: no moov index
+    (d / "raw.avi").unlink()
+    with pytest.raises(ReplayError, match="no index .moov atom.*cut off"):
+        load_run(d)
+    (d / "raw.avi").write_bytes(b"not a video")
+    shutil.copy(run_dir / "raw.avi", d / "raw.mkv")  # FFV1 in an .mkv name: OpenCV reads it by content
+    run = load_run(d)
+    assert run.video_path.name == "raw.mkv"
+    assert any("raw.avi (11 bytes): not a video" in n and "using raw.mkv instead" in n for n in run.notes)
+    assert follow_main(["replay", str(d), "--video", str(d / "raw.mp4")]) == 2
