@@ -1087,7 +1087,8 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.suptitle(f"commands: flight vs replay ({result.tracker})")
-    fig.tight_layout()
+    # fixed margins: tight_layout would lay the figure out with an extra full draw (~40 % of the plot's time)
+    fig.subplots_adjust(left=0.13, right=0.98, bottom=0.05, top=0.95, hspace=0.12)
     fig.savefig(path)
     return path
 
