@@ -587,6 +587,7 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
            progress: Callable[[int, int, StatusRecord], None] | None = None,
            perf_clock: Callable[[], float] = time.perf_counter,
            annotated_video: str | pathlib.Path | None = None,
+           video_scale: float = 1.0,
            threaded: bool = True) -> ReplayResult:
     """Re-run the application on a recorded run.
 
@@ -606,6 +607,8 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
     annotated_video : path, optional
         Write the annotated video (mp4v) here while replaying; None: none (see
         :func:`write_outputs`, which makes it afterwards with a second decoding pass).
+    video_scale : float
+        Size of the annotated video's frames relative to the camera's, (0.1–1].
     threaded : bool
         Decode and encode on worker threads (default); False: all on this thread (the same
         outputs, slower on more than one core).
@@ -675,7 +678,8 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
         if annotated_video is not None:
             try:
                 writer = AnnotatedVideoWriter(annotated_video, run.fps or _fps_of(ticks), (w, h),
-                                              config.state.confidence_threshold, threaded=threaded)
+                                              config.state.confidence_threshold, threaded=threaded,
+                                              scale=video_scale)
             except VideoIOError as exc:
                 raise ReplayError(str(exc)) from None
         records: list[StatusRecord] = []

@@ -19,6 +19,7 @@ overlaps the tracker. It is not written into replay outputs (which must be byte-
 from __future__ import annotations
 
 import logging
+import math
 import pathlib
 import queue
 import threading
@@ -237,6 +238,9 @@ class AnnotatedVideoWriter:
         Annotate and encode on a worker thread (default); False: in :meth:`put`.
     queue_frames : int
         Frames waiting for the encoder at most; :meth:`put` blocks when it is full.
+    scale : float
+        Size of the written frames relative to ``size_wh`` (0.1–1]; drawn at full size, then
+        shrunk (area interpolation). 0.5 costs about a third of the full-size encoding.
 
     Attributes
     ----------
@@ -247,13 +251,17 @@ class AnnotatedVideoWriter:
     """
 
     def __init__(self, path, fps: float, size_wh: tuple[int, int], threshold: float, *,
-                 threaded: bool = True, queue_frames: int = 6) -> None:
+                 threaded: bool = True, queue_frames: int = 6, scale: float = 1.0) -> None:
         import cv2
 
         self.path = pathlib.Path(path)
         self.threshold = float(threshold)
+        if not (math.isfinite(scale) and 0.1 <= scale <= 1.0):
+            raise VideoIOError(f"video scale must be in [0.1, 1], got {scale!r}")
+        w, h = int(size_wh[0]), int(size_wh[1])
+        self._out_wh = (w, h) if scale == 1.0 else (max(2, round(w * scale)), max(2, round(h * scale)))
         self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps),
-                                       (int(size_wh[0]), int(size_wh[1])))
+                                       self._out_wh)
         if not self._writer.isOpened():
             raise VideoIOError(f"OpenCV cannot write mp4v video {self.path}")
         self.frames = 0
@@ -269,8 +277,13 @@ class AnnotatedVideoWriter:
             self._thread.start()
 
     def _encode(self, img: np.ndarray, rec: StatusRecord, flight: StatusRecord | None) -> None:
+        import cv2
+
         t0 = time.perf_counter()
-        self._writer.write(annotate_replay_frame(img, rec, flight, self.threshold))
+        out = annotate_replay_frame(img, rec, flight, self.threshold)
+        if out.shape[1] != self._out_wh[0] or out.shape[0] != self._out_wh[1]:
+            out = cv2.resize(out, self._out_wh, interpolation=cv2.INTER_AREA)
+        self._writer.write(out)
         self.busy_s += time.perf_counter() - t0
 
     def _worker(self) -> None:

@@ -606,6 +606,12 @@ def test_the_annotated_video_writer_refuses_frames_after_close(tmp_path):
     assert len(_frames_of(tmp_path / "a.mp4")) == 3
     with pytest.raises(VideoIOError, match="cannot write"):
         AnnotatedVideoWriter(tmp_path / "no" / "such" / "dir" / "a.mp4", 10.0, (32, 24), 0.5)
+    with AnnotatedVideoWriter(tmp_path / "half.mp4", 10.0, (64, 48), 0.5, scale=0.5) as half:
+        half.put(np.zeros((48, 64, 3), np.uint8), rec)
+    assert _frames_of(tmp_path / "half.mp4")[0].shape == (24, 32, 3)
+    with pytest.raises(VideoIOError, match="scale"):
+        AnnotatedVideoWriter(tmp_path / "x.mp4", 10.0, (64, 48), 0.5, scale=2.0)
+    assert follow_main(["replay", str(tmp_path), "--video-scale", "0"]) == 2
 
 
 def test_progress_goes_to_a_log_file_as_lines_with_speed_and_time_left():

@@ -26,7 +26,11 @@ the gyro: needs a turn or tilt while the video runs).
 
 Writes to RUN_DIR/replay (or --out): status.jsonl, annotated.mp4 (magenta: the flight's box),
 commands.png, comparison.csv and comparison.json (first divergence, largest difference per
-command channel, state differences), config.toml, summary.json.
+command channel, state differences), config.toml, summary.json. The video is decoded ahead and
+annotated.mp4 encoded behind the replay on worker threads; --no-video skips it (what-if sweeps:
+the encoder is the largest cost after the tracker at 1280x720). Progress goes to stderr (one
+line rewritten on a terminal, a line every 5 s in a log); the summary, with the speed against
+real time and the time per frame of each stage, to stdout.
 
 exit status: 0 replayed (differences are not an error), 1 the replay failed, 2 bad input.
 """
@@ -46,6 +50,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "auto: estimated from the image motion vs the gyro")
     parser.add_argument("--fps", type=float, default=None, help="foreign video frame rate (default: the file's)")
     parser.add_argument("--no-video", action="store_true", help="do not write annotated.mp4")
+    parser.add_argument("--video-scale", type=float, default=1.0, metavar="F",
+                        help="annotated.mp4 at F times the camera's size, 0.1-1 (default 1; 0.5 encodes ~3x faster)")
     parser.add_argument("--no-plots", action="store_true", help="do not write commands.png")
     parser.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
 
@@ -100,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
             return _err(f"--time-offset must be seconds or 'auto', got {args.time_offset!r}")
         if not math.isfinite(offset):
             return _err("--time-offset must be a finite number of seconds")
+    if not (math.isfinite(args.video_scale) and 0.1 <= args.video_scale <= 1.0):
+        return _err(f"--video-scale must be in [0.1, 1], got {args.video_scale:g}")
     try:
         if args.telemetry is not None:
             from follow.foreign_logs import load_foreign
@@ -125,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
             out = new_run_dir(pathlib.Path(args.video).parent, pathlib.Path(args.video).stem + "-replay")
         out.mkdir(parents=True, exist_ok=True)
         reporter = Progress(sys.stderr, span_s=_span_of(rec, opts), enabled=not args.no_progress)
-        result = replay(rec, opts, progress=reporter,
+        result = replay(rec, opts, progress=reporter, video_scale=args.video_scale,
                         annotated_video=None if args.no_video else out / "annotated.mp4")
         reporter.finish()
     except (ReplayError, ConfigError, RecordingError) as exc:
