@@ -17,6 +17,16 @@ such a time is replaced by it (:func:`snap_times`).
 
 Foreign logs (a video and an autopilot log from another tool) are replayed through the same loop
 with ticks made from the video's frame times; see :mod:`follow.foreign_logs`.
+
+Speed. The replaying thread runs only the application and the recorded vehicle; the video is
+decoded ahead and the annotated video drawn and encoded behind on worker threads
+(:mod:`follow.replay_video`, bounded queues, no frame kept), with the same outputs as on one
+thread (``threaded=False``). :attr:`ReplayResult.timing` and
+:meth:`ReplayResult.stage_ms_per_frame` say where the time went.
+
+Damaged input is replayed as far as it goes, each problem said in ``notes``: see
+:func:`load_run` (status lines that do not parse or do not fit, a torn tail, a cut tlog, an
+unreadable video among several) and :func:`replay` (a video that ends early).
 """
 
 from __future__ import annotations
@@ -50,8 +60,11 @@ __all__ = [
     "compare_setpoints",
     "load_run",
     "merge_config",
+    "read_status_lenient",
+    "record_problem",
     "replay",
     "snap_times",
+    "video_problem",
     "write_annotated_video",
     "write_outputs",
 ]
