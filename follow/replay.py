@@ -17,6 +17,16 @@ such a time is replaced by it (:func:`snap_times`).
 
 Foreign logs (a video and an autopilot log from another tool) are replayed through the same loop
 with ticks made from the video's frame times; see :mod:`follow.foreign_logs`.
+
+Speed. The replaying thread runs only the application and the recorded vehicle; the video is
+decoded ahead and the annotated video drawn and encoded behind on worker threads
+(:mod:`follow.replay_video`, bounded queues, no frame kept), with the same outputs as on one
+thread (``threaded=False``). :attr:`ReplayResult.timing` and
+:meth:`ReplayResult.stage_ms_per_frame` say where the time went.
+
+Damaged input is replayed as far as it goes, each problem said in ``notes``: see
+:func:`load_run` (status lines that do not parse or do not fit, a torn tail, a cut tlog, an
+unreadable video among several) and :func:`replay` (a video that ends early).
 """
 
 from __future__ import annotations
@@ -36,7 +46,8 @@ import numpy as np
 from follow.config import ConfigError, FollowConfig, config_from_dict, default_config_toml
 from follow.recording import json_safe
 from follow.replay_vehicle import RecordedPacket, RecordedVehicle, _setpoints
-from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter, read_status
+from follow.replay_video import AnnotatedVideoWriter, FrameReader, VideoIOError
+from follow.status import SCHEMA_VERSION, StatusLogError, StatusRecord, StatusWriter
 
 __all__ = [
     "Comparison",
@@ -49,8 +60,12 @@ __all__ = [
     "compare_setpoints",
     "load_run",
     "merge_config",
+    "read_status_lenient",
+    "record_problem",
     "replay",
     "snap_times",
+    "video_problem",
+    "write_annotated_video",
     "write_outputs",
 ]
 
@@ -143,11 +158,32 @@ class ReplayOptions:
 
 @dataclass
 class ReplayResult:
-    """What a replay produced (in memory)."""
+    """What a replay produced (in memory; no frames are kept).
+
+    Attributes
+    ----------
+    ticks, records : list
+        The replayed ticks and the replay's status record of each.
+    wall_s : float
+        Seconds the replay loop took (``perf_clock``), decoding and — with an annotated
+        video — encoding included.
+    span_s : float
+        Recorded seconds replayed.
+    annotated_video : Path or None
+        The annotated video written while replaying (``frames_written`` frames).
+    timing : dict
+        Seconds per part of the replay on the replaying thread (``perf_clock``): set-up
+        (tracker, application, first frame), loop, telemetry (``poll_s``), the application's
+        step (``step_s``), waiting for the decoder (``frame_wait_s``), for room in the
+        encoder's queue (``video_wait_s``) and for its last frames (``video_close_s``),
+        progress reporting.
+    worker_busy_s : dict
+        Seconds the decoder and encoder threads spent in OpenCV (``time.perf_counter``,
+        not ``perf_clock``: shown, never written to the outputs).
+    """
 
     ticks: list[Tick]
     records: list[StatusRecord]
-    frames: list[np.ndarray | None]  # annotated frames are made from these (None: tick)
     config: FollowConfig
     tracker: str
     wall_s: float
@@ -155,11 +191,37 @@ class ReplayResult:
     notes: list[str]
     vehicle: RecordedVehicle
     stopped_early: str | None = None
+    annotated_video: pathlib.Path | None = None
+    frames_written: int = 0
+    timing: dict = field(default_factory=dict)
+    worker_busy_s: dict = field(default_factory=dict)
+    perf_clock: Callable[[], float] = time.perf_counter
+    threaded: bool = True
 
     @property
     def speed_factor(self) -> float:
-        """Recorded seconds replayed per wall-clock second."""
+        """Recorded seconds replayed per wall-clock second of the replay loop."""
         return self.span_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def stage_ms_per_frame(self) -> dict[str, float]:
+        """Mean milliseconds per replayed frame of each stage: the replaying thread's parts
+        (``timing``), the application's own stages (the records' ``timings_ms``: tracker,
+        geometry, estimate, control) and the worker threads' busy time."""
+        n = max(1, sum(1 for t in self.ticks if t.frame_index is not None))
+        out: dict[str, float] = {}
+        for k in ("poll_s", "step_s", "frame_wait_s", "video_wait_s", "video_close_s", "progress_s"):
+            if k in self.timing:
+                out[k[:-2]] = 1000.0 * self.timing[k] / n
+        app: dict[str, float] = {}
+        for r in self.records:
+            for k, v in (r.timings_ms or {}).items():
+                if v is not None and math.isfinite(v):
+                    app[k] = app.get(k, 0.0) + float(v)
+        for k, v in app.items():
+            out[f"app.{k}"] = v / n
+        for k, v in self.worker_busy_s.items():
+            out[f"worker.{k[:-2]}"] = 1000.0 * v / n
+        return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -297,6 +359,110 @@ def find_video(folder: pathlib.Path) -> pathlib.Path | None:
     return None
 
 
+def video_problem(path: pathlib.Path) -> str | None:
+    """Why OpenCV cannot open ``path`` as a video (None if it can), in words a user can act on."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if cap.isOpened():
+            return None
+    finally:
+        cap.release()
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        return f"cannot read the video {path}: {exc.strerror}"
+    if size == 0:
+        return f"the video {path} is empty (0 bytes)"
+    if path.suffix.lower() in (".mp4", ".mov", ".m4v"):
+        with path.open("rb") as f:
+            head = f.read(64)
+            f.seek(0)
+            has_moov = b"moov" in f.read() if size < 512 * 1024 * 1024 else True
+        if b"ftyp" in head and not has_moov:
+            return (f"the video {path} ({size} bytes) has no index (moov atom): an mp4 whose recording "
+                    "was cut off (the recorder was killed) cannot be read; remux what is left with a "
+                    "repair tool, or record raw.mkv/raw.avi, which survive a cut")
+    return f"OpenCV cannot open the video {path} ({size} bytes): not a video, or a codec it lacks"
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _opt_real(v) -> bool:
+    return v is None or _is_real(v)
+
+
+def _opt_vec(v, lengths: tuple[int, ...]) -> bool:
+    return v is None or (isinstance(v, tuple) and len(v) in lengths and all(_is_real(x) for x in v))
+
+
+def record_problem(r: StatusRecord) -> str | None:
+    """What in a status record the replay cannot use (wrong type or shape), or None."""
+    if not _is_real(r.t_s):
+        return f"t_s {r.t_s!r} is not a number"
+    if r.frame_index is not None and (not isinstance(r.frame_index, int) or isinstance(r.frame_index, bool)
+                                      or r.frame_index < 0):
+        return f"frame_index {r.frame_index!r} is not a frame number"
+    checks = {"frame_time_s": _opt_real(r.frame_time_s), "telemetry_age_s": _opt_real(r.telemetry_age_s),
+              "vehicle_yaw_rad": _opt_real(r.vehicle_yaw_rad), "confidence": _opt_real(r.confidence),
+              "score": _opt_real(r.score), "cmd_yaw_rate_rads": _opt_real(r.cmd_yaw_rate_rads),
+              "cmd_gimbal_pitch_rad": _opt_real(r.cmd_gimbal_pitch_rad),
+              "box": _opt_vec(r.box, (4,)), "cmd_vel_ned_mps": _opt_vec(r.cmd_vel_ned_mps, (3,)),
+              "fix_pos_ne_m": _opt_vec(r.fix_pos_ne_m, (2, 3)), "est_pos_ne_m": _opt_vec(r.est_pos_ne_m, (2, 3)),
+              "state": isinstance(r.state, str), "reason": isinstance(r.reason, str),
+              "timings_ms": isinstance(r.timings_ms, dict)}
+    bad = [k for k, ok in checks.items() if not ok]
+    if bad:
+        return ", ".join(f"{k} {getattr(r, k)!r:.40}" for k in bad) + " not of this version's type"
+    return None
+
+
+def read_status_lenient(path: pathlib.Path, notes: list[str]) -> list[StatusRecord]:
+    """The status records of ``path`` that the replay can use; damaged lines, records of
+    another shape and a torn last line are skipped and said in ``notes``.
+
+    Raises
+    ------
+    ReplayError
+        The file cannot be read.
+    """
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ReplayError(f"cannot read {path}: {exc.strerror}") from None
+    lines = data.split(b"\n")
+    tail = lines.pop()  # after the last newline: b"" or a torn line
+    if tail.strip():
+        notes.append(f"status log ends in a torn line ({len(tail)} bytes, skipped)")
+    records: list[StatusRecord] = []
+    bad: list[str] = []
+    for number, raw in enumerate(lines, start=1):
+        text = raw.strip()
+        if not text:
+            continue
+        try:
+            rec = StatusRecord.from_dict(json.loads(text))
+        except (ValueError, TypeError, StatusLogError) as exc:
+            bad.append(f"line {number} is not a status record ({str(exc)[:80]})")
+            continue
+        problem = record_problem(rec)
+        if problem is not None:
+            bad.append(f"line {number}: {problem}")
+            continue
+        records.append(rec)
+    if bad:
+        notes.append(f"status log: {len(bad)} line(s) skipped, the first: {bad[0]}")
+    back = next((i for i in range(1, len(records)) if records[i].t_s < records[i - 1].t_s), None)
+    if back is not None:
+        notes.append(f"status log: time goes back after record {back} ({records[back - 1].t_s:.3f} s → "
+                     f"{records[back].t_s:.3f} s; two runs in one file?): replaying the first {back} records")
+        records = records[:back]
+    return records
+
+
 def load_run(folder, video=None) -> RecordedRun:
     """Read a run folder: status log, tlog, video, configuration, tracker.
 
@@ -313,17 +479,10 @@ def load_run(folder, video=None) -> RecordedRun:
     if not status_path.is_file():
         raise ReplayError(f"{folder} has no status.jsonl: not a run folder (for a video plus an "
                           "autopilot log use --video and --telemetry)")
-    try:
-        slog = read_status(status_path)
-    except StatusLogError as exc:
-        raise ReplayError(str(exc)) from None
-    except TypeError as exc:  # a record with fields of another shape
-        raise ReplayError(f"{status_path}: a record does not fit this version's status record: {exc}") from None
-    records = slog.records
-    if slog.torn_tail:
-        notes.append(f"status log ends in a torn line ({slog.torn_bytes} bytes, skipped)")
+    records = read_status_lenient(status_path, notes)
     if not records:
-        raise ReplayError(f"{status_path} holds no status records")
+        raise ReplayError(f"{status_path} holds no usable status record"
+                          + (f" ({notes[-1]})" if notes else ""))
     versions = sorted({r.schema for r in records})
     if versions != [SCHEMA_VERSION]:
         notes.append(f"status log schema version {versions} (this version writes {SCHEMA_VERSION}); "
@@ -332,10 +491,30 @@ def load_run(folder, video=None) -> RecordedRun:
     if not tlog_path.is_file():
         raise ReplayError(f"{folder} has no flight.tlog: the replay needs the recorded telemetry")
     received, sent = read_tlog_packets(tlog_path, notes)
-    vpath = pathlib.Path(video) if video is not None else find_video(folder)
-    if vpath is None or not vpath.is_file():
-        raise ReplayError(f"no camera video in {folder} (looked for {', '.join(VIDEO_NAMES)}; "
-                          "annotated.mp4 has drawings on it and cannot be tracked); give --video")
+    if video is not None:
+        vpath = pathlib.Path(video)
+        if not vpath.is_file():
+            raise ReplayError(f"--video {vpath} does not exist")
+        problem = video_problem(vpath)
+        if problem:
+            raise ReplayError(problem)
+    else:
+        candidates = [folder / n for n in VIDEO_NAMES if (folder / n).is_file()]
+        if not candidates:
+            raise ReplayError(f"no camera video in {folder} (looked for {', '.join(VIDEO_NAMES)}; "
+                              "annotated.mp4 has drawings on it and cannot be tracked); give --video")
+        vpath = None
+        problems = []
+        for c in candidates:
+            problem = video_problem(c)
+            if problem is None:
+                vpath = c
+                break
+            problems.append(problem)
+        if vpath is None:
+            raise ReplayError("; ".join(problems))
+        for problem in problems:
+            notes.append(f"{problem}; using {vpath.name} instead")
     if vpath.suffix == ".mp4":
         notes.append(f"video {vpath.name} is lossy (mp4v): the tracker sees slightly different "
                      "pixels than in flight, so boxes and commands can differ a little")
@@ -374,6 +553,12 @@ def load_run(folder, video=None) -> RecordedRun:
                 if msgs:
                     att.append((t, float(msgs[0].yaw)))
         offset = estimate_clock_offset(records, att)
+        no_age = not _attitude_times(records)
+        if offset is None and received[0][0] <= records[0].t_s and received[-1][0] >= records[-1].t_s - 1.0:
+            offset = 0.0  # the tlog's times span the status log's: the same clock, as `follow sim` writes
+            notes.append(("the status log has no telemetry receive times (telemetry_age_s, another version?)"
+                          if no_age else "the status log's telemetry times do not match the tlog's")
+                         + "; the tlog's times span the status log's, so both are taken as the link clock")
         if offset is None:
             offset = received[0][0] - records[0].t_s
             notes.append("cannot match the status log's telemetry times to the tlog; clock offset "
@@ -411,45 +596,17 @@ def _is_selection(rec: StatusRecord | None) -> bool:
             and rec.score is None)
 
 
-class _Frames:
-    """Sequential reader of the video, frame n on request (n never decreasing)."""
-
-    def __init__(self, path: pathlib.Path) -> None:
-        import cv2
-
-        self.path = path
-        self._cap = cv2.VideoCapture(str(path))
-        if not self._cap.isOpened():
-            raise ReplayError(f"OpenCV cannot open the video {path}")
-        self.count = int(self._cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        self.fps = float(self._cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        self._pos = 0
-        self._last: np.ndarray | None = None
-
-    def get(self, n: int) -> np.ndarray | None:
-        if n < self._pos - 1:
-            raise ReplayError(f"frame {n} requested after frame {self._pos - 1}")
-        if n == self._pos - 1:
-            return self._last
-        while self._pos <= n:
-            ok, img = self._cap.read()
-            if not ok:
-                return None
-            self._pos += 1
-            self._last = img
-        return self._last
-
-    def first(self) -> np.ndarray | None:
-        return self.get(0)
-
-    def close(self) -> None:
-        self._cap.release()
-
-
 def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
            progress: Callable[[int, int, StatusRecord], None] | None = None,
-           perf_clock: Callable[[], float] = time.perf_counter) -> ReplayResult:
+           perf_clock: Callable[[], float] = time.perf_counter,
+           annotated_video: str | pathlib.Path | None = None,
+           video_scale: float = 1.0,
+           threaded: bool = True) -> ReplayResult:
     """Re-run the application on a recorded run.
+
+    The video is decoded one step ahead on a worker thread and, with ``annotated_video``,
+    the annotated frames are drawn and encoded behind the replay on another
+    (:mod:`follow.replay_video`); no frame is kept beyond a few in the queues.
 
     Parameters
     ----------
@@ -459,12 +616,21 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
         ``progress(done_ticks, total_ticks, record)`` after every tick.
     perf_clock : callable
         Wall clock for the stage timings and the speed factor only (inject a fake one for
-        byte-identical outputs).
+        byte-identical outputs). Called on this thread only.
+    annotated_video : path, optional
+        Write the annotated video (mp4v) here while replaying; None: none (see
+        :func:`write_outputs`, which makes it afterwards with a second decoding pass).
+    video_scale : float
+        Size of the annotated video's frames relative to the camera's, (0.1–1].
+    threaded : bool
+        Decode and encode on worker threads (default); False: all on this thread (the same
+        outputs, slower on more than one core).
 
     Raises
     ------
     ReplayError, ConfigError
-        Bad options (unknown tracker, bad box or range, bad configuration).
+        Bad options (unknown tracker, bad box or range, bad configuration), a video that
+        cannot be read or written.
     """
     import cv2
 
@@ -475,21 +641,30 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
     from tracker.base import Box
 
     cv2.setNumThreads(1)
+    t_setup0 = perf_clock()
     opts = options or ReplayOptions()
     notes = list(run.notes)
     config = merge_config(run.config_text, opts.config_toml)
     ticks = _select_ticks(run.ticks, opts.frames)
-    frames = _Frames(run.video_path)
+    wanted = sorted({t.frame_index for t in ticks if t.frame_index is not None})
+    if not wanted:
+        raise ReplayError("the replayed range holds no video frame")
+    timing = {"setup_s": 0.0, "loop_s": 0.0, "poll_s": 0.0, "step_s": 0.0, "frame_wait_s": 0.0,
+              "video_wait_s": 0.0, "video_close_s": 0.0, "progress_s": 0.0}
     try:
-        first = frames.first()
+        frames = FrameReader(run.video_path, wanted, threaded=threaded)
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    writer: AnnotatedVideoWriter | None = None
+    try:
+        first = frames.get(wanted[0])
         if first is None:
-            raise ReplayError(f"the video {run.video_path} has no readable frame")
+            raise ReplayError(f"the video {run.video_path} has no readable frame"
+                              + (f" at or after frame {wanted[0]}" if wanted[0] else ""))
         h, w = first.shape[:2]
-        n_frames_needed = sum(t.frame_index is not None for t in ticks)
-        if frames.count and frames.count < (max((t.frame_index for t in ticks if t.frame_index is not None),
-                                                default=-1) + 1):
+        if frames.count and frames.count < wanted[-1] + 1:
             notes.append(f"the video has {frames.count} frames but the log names "
-                         f"{n_frames_needed} from frame {next((t.frame_index for t in ticks if t.frame_index is not None), 0)}: "
+                         f"{len(wanted)} from frame {wanted[0]} to {wanted[-1]}: "
                          "the replay stops where the video ends")
         name = opts.tracker or run.tracker
         params = run.tracker_params if opts.tracker is None or opts.tracker == run.tracker else {}
@@ -513,20 +688,36 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
                              f"box at frame {first_frame.frame_index} {tuple(round(v, 1) for v in box)}")
             else:
                 raise ReplayError("nothing selects the target in the replayed range: give --box x,y,w,h")
+        if annotated_video is not None:
+            try:
+                writer = AnnotatedVideoWriter(annotated_video, run.fps or _fps_of(ticks), (w, h),
+                                              config.state.confidence_threshold, threaded=threaded,
+                                              scale=video_scale)
+            except VideoIOError as exc:
+                raise ReplayError(str(exc)) from None
         records: list[StatusRecord] = []
         kept: list[Tick] = []
-        images: list[np.ndarray | None] = []
         selected_once = False
         stopped = None
         wall0 = perf_clock()
+        timing["setup_s"] = wall0 - t_setup0
         for i, tk in enumerate(ticks):
+            c0 = perf_clock()
             vehicle.poll(tk.t_s)
+            c1 = perf_clock()
+            timing["poll_s"] += c1 - c0
             if tk.frame_index is not None:
-                img = frames.get(tk.frame_index)
+                try:
+                    img = frames.get(tk.frame_index)
+                except VideoIOError as exc:
+                    stopped = f"{exc}; the rest is not replayed"
+                    break
+                c2 = perf_clock()
+                timing["frame_wait_s"] += c2 - c1
                 if img is None:
-                    stopped = (f"the video ended at frame {frames._pos} (the log goes on to frame "
-                               f"{ticks[-1].frame_index if ticks[-1].frame_index is not None else '?'}); "
-                               "the rest is not replayed")
+                    at = frames.ended_at if frames.ended_at is not None else tk.frame_index
+                    stopped = (f"the video ended at frame {at} (the log goes on to frame "
+                               f"{wanted[-1]}); the rest is not replayed")
                     break
                 if img.shape[:2] != (h, w):
                     stopped = f"frame {tk.frame_index} is {img.shape[1]}x{img.shape[0]}, not {w}x{h}"
@@ -543,18 +734,44 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
                 except AppError as exc:
                     stopped = f"the application refused frame {tk.frame_index}: {exc}"
                     break
+                c3 = perf_clock()
+                timing["step_s"] += c3 - c2
             else:
                 img = None
                 rec = app.tick(tk.t_s)
+                c3 = perf_clock()
+                timing["step_s"] += c3 - c1
             vehicle.poll(tk.t_s)
+            c4 = perf_clock()
+            timing["poll_s"] += c4 - c3
             records.append(rec)
             kept.append(tk)
-            images.append(img)
+            if writer is not None and img is not None:
+                try:
+                    writer.put(img, rec, tk.flight)
+                except VideoIOError as exc:
+                    raise ReplayError(str(exc)) from None
+            c5 = perf_clock()
+            timing["video_wait_s"] += c5 - c4
             if progress is not None:
                 progress(i + 1, len(ticks), rec)
+                timing["progress_s"] += perf_clock() - c5
+        c6 = perf_clock()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError as exc:
+                raise ReplayError(str(exc)) from None
         wall = perf_clock() - wall0
+        timing["video_close_s"] = wall0 + wall - c6
+        timing["loop_s"] = wall
     finally:
         frames.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError:
+                pass  # already reported, or the replay failed for another reason
     if stopped:
         notes.append(stopped)
         log.warning("%s", stopped)
@@ -564,7 +781,11 @@ def replay(run: RecordedRun, options: ReplayOptions | None = None, *,
         fts = [t.frame_time_s for t in kept if t.frame_time_s is not None]
         if len(fts) > 1:
             span += (fts[-1] - fts[0]) / (len(fts) - 1)
-    return ReplayResult(kept, records, images, config, name, wall, span, notes, vehicle, stopped)
+    busy = {"decode_s": frames.busy_s, "annotate_encode_s": writer.busy_s if writer is not None else 0.0}
+    return ReplayResult(kept, records, config, name, wall, span, notes, vehicle, stopped,
+                        annotated_video=pathlib.Path(annotated_video) if writer is not None else None,
+                        frames_written=writer.frames if writer is not None else 0,
+                        timing=timing, worker_busy_s=busy, perf_clock=perf_clock, threaded=threaded)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -709,56 +930,83 @@ def _first_stage(f: StatusRecord, r: StatusRecord, tol: float) -> str:
 # outputs
 
 
+def write_annotated_video(path, run: RecordedRun, result: ReplayResult, *, threaded: bool = True) -> int:
+    """Write the annotated video of a finished replay (decoding its frames again); returns the
+    frames written. :func:`replay` with ``annotated_video`` does the same while replaying,
+    without the second decoding pass."""
+    pairs = [(tk, rec) for tk, rec in zip(result.ticks, result.records, strict=True) if tk.frame_index is not None]
+    if not pairs:
+        return 0
+    try:
+        reader = FrameReader(run.video_path, [tk.frame_index for tk, _ in pairs], threaded=threaded)
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    writer = None
+    try:
+        for tk, rec in pairs:
+            img = reader.get(tk.frame_index)
+            if img is None:
+                raise ReplayError(f"the video {run.video_path} ended before frame {tk.frame_index}")
+            if writer is None:
+                writer = AnnotatedVideoWriter(path, run.fps or _fps_of(result.ticks), (img.shape[1], img.shape[0]),
+                                              result.config.state.confidence_threshold, threaded=threaded)
+            writer.put(img, rec, tk.flight)
+        return writer.close() if writer is not None else 0
+    except VideoIOError as exc:
+        raise ReplayError(str(exc)) from None
+    finally:
+        reader.close()
+        if writer is not None:
+            try:
+                writer.close()
+            except VideoIOError:
+                pass
+
+
 def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Comparison | None, *,
                   video: bool = True, plots: bool = True, options: ReplayOptions | None = None) -> dict:
     """Write the replay folder: ``status.jsonl``, ``annotated.mp4``, ``comparison.csv``,
     ``comparison.json``, ``commands.png``, ``config.toml`` and ``summary.json``. Returns the
-    summary."""
-    import cv2
+    summary.
 
-    from follow.recording import annotate
-
+    The annotated video is the one :func:`replay` wrote into ``folder`` while replaying
+    (``annotated_video=folder / "annotated.mp4"``) or, if it did not, is made here from a
+    second pass over the video.
+    """
+    clock = result.perf_clock
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
+    out_timing: dict[str, float] = {}
+    c0 = clock()
     with StatusWriter(folder / "status.jsonl") as sw:
         for rec in result.records:
             sw.write(rec)
     files = ["status.jsonl"]
+    c1 = clock()
+    out_timing["status_s"] = c1 - c0
+    target = folder / "annotated.mp4"
     if video:
-        writer = None
-        fps = run.fps or _fps_of(result.ticks)
-        last = None
-        for img, rec, tk in zip(result.frames, result.records, result.ticks, strict=True):
-            if img is None:
-                continue
-            if writer is None:
-                writer = cv2.VideoWriter(str(folder / "annotated.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         fps, (img.shape[1], img.shape[0]))
-                if not writer.isOpened():
-                    raise ReplayError(f"OpenCV cannot write mp4v video in {folder}")
-            out = annotate(img, rec, None, result.config.state.confidence_threshold)
-            if tk.flight is not None and tk.flight.box is not None:
-                x, y, bw, bh = tk.flight.box
-                cv2.rectangle(out, (int(round(x)), int(round(y))), (int(round(x + bw)), int(round(y + bh))),
-                              (255, 0, 255), 1)
-                cv2.putText(out, f"flight: {tk.flight.state}", (4, out.shape[0] - 6),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 0, 255), 1, cv2.LINE_AA)
-            writer.write(out)
-            last = out
-        if writer is not None:
-            writer.release()
+        streamed = (result.annotated_video is not None and result.annotated_video.exists()
+                    and result.annotated_video.resolve() == target.resolve())
+        if streamed or write_annotated_video(target, run, result, threaded=result.threaded):
             files.append("annotated.mp4")
-        del last
+    c2 = clock()
+    out_timing["video_s"] = c2 - c1
     if comparison is not None:
         _write_csv(folder / "comparison.csv", comparison.rows)
         (folder / "comparison.json").write_text(json.dumps(json_safe(comparison.summary), indent=2) + "\n",
                                                 encoding="utf-8")
         files += ["comparison.csv", "comparison.json"]
+    c3 = clock()
+    out_timing["comparison_s"] = c3 - c2
     if plots and result.records:
         files.append(write_command_plot(folder / "commands.png", result, run).name)
+    c4 = clock()
+    out_timing["plot_s"] = c4 - c3
     (folder / "config.toml").write_text(default_config_toml(result.config), encoding="utf-8")
     files.append("config.toml")
     opts = options or ReplayOptions()
+    stages = {k: round(v, 3) for k, v in result.stage_ms_per_frame().items() if not k.startswith("worker.")}
     summary = {
         "kind": "follow replay",
         "source": str(run.folder) if run.folder is not None else None,
@@ -771,7 +1019,14 @@ def write_outputs(folder, run: RecordedRun, result: ReplayResult, comparison: Co
         "span_s": round(result.span_s, 6),
         "wall_s": round(result.wall_s, 3),
         "speed_factor": round(result.speed_factor, 3) if math.isfinite(result.speed_factor) else None,
+        "timing": {
+            "setup_s": round(result.timing.get("setup_s", 0.0), 3),
+            "loop_s": round(result.wall_s, 3),
+            "outputs_s": {k: round(v, 3) for k, v in out_timing.items()},
+            "ms_per_frame": stages,
+        },
         "notes": result.notes,
+        "stopped_early": result.stopped_early,
         "final_state": result.records[-1].state if result.records else None,
         "state_share_pct": _shares([r.state for r in result.records]),
         "comparison": json_safe(comparison.summary) if comparison is not None else None,
@@ -808,10 +1063,8 @@ def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
 def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.Path:
     """Commanded in flight vs replayed, over time: velocities, yaw rate, gimbal pitch, state
     and confidence (matplotlib Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     path = pathlib.Path(path)
     t0 = result.ticks[0].t_s
@@ -826,7 +1079,9 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
             out.append(np.nan if v is None else v * scale)
         return np.array(out)
 
-    fig, axes = plt.subplots(5, 1, figsize=(9, 10), dpi=100, sharex=True)
+    fig = Figure(figsize=(9, 10), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(5, 1, sharex=True)
     panels = [("vn_mps", "north (m/s)", 1.0), ("ve_mps", "east (m/s)", 1.0), ("vd_mps", "down (m/s)", 1.0),
               ("yaw_rate_rads", "yaw rate (deg/s)", 180.0 / math.pi)]
     for ax, (key, label, scale) in zip(axes[:4], panels, strict=True):
@@ -849,9 +1104,9 @@ def write_command_plot(path, result: ReplayResult, run: RecordedRun) -> pathlib.
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.suptitle(f"commands: flight vs replay ({result.tracker})")
-    fig.tight_layout()
+    # fixed margins: tight_layout would lay the figure out with an extra full draw (~40 % of the plot's time)
+    fig.subplots_adjust(left=0.13, right=0.98, bottom=0.05, top=0.95, hspace=0.12)
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
