@@ -33,6 +33,7 @@ import numpy as np
 
 from follow.app import FollowApp, app_tracker_params
 from follow.config import FollowConfig
+from follow.realtime import warm_up_tracker
 from follow.status import StatusRecord
 
 __all__ = [
@@ -229,16 +230,22 @@ class LockstepSim:
     tlog_path : path, optional
         Write the app's MAVLink traffic there.
     frame_sink : callable, optional
-        ``frame_sink(image, record, truth)`` after every tick (the recorder's video writers).
+        ``frame_sink(image, record, truth)`` after every tick (the recorder). It must not change
+        the image. If it has a ``flush()`` (a :class:`~follow.recording.RunRecorder` with its
+        writer thread), that is called at the end of the frame loop, inside the timed part.
     progress : callable, optional
         ``progress(done_s, total_s, record)`` after every frame.
     perf_clock : callable
         Wall clock for speed measurement only (never for a decision).
+    warm_up : bool
+        Run the tracker once on a throw-away frame during set-up
+        (:func:`follow.realtime.warm_up_tracker`): the same frames and commands, the one-time
+        start-up cost counted in ``setup_wall_s`` instead of the frame loop.
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
-                 perf_clock: Callable[[], float] = time.perf_counter) -> None:
+                 perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True) -> None:
         import tracker as tracker_pkg
         from link.camera import CameraConfig
         from link.tlog import TlogWriter
@@ -281,6 +288,12 @@ class LockstepSim:
             if tlog is not None:
                 tlog.close()
             raise
+        if warm_up:
+            # one-time costs of a fresh process (numba's kernels, FFT set-up) in the set-up,
+            # not in frame 0 of the timed loop; the selection re-initialises the tracker
+            rng = np.random.default_rng(0)
+            warm_up_tracker(trk, rng.integers(0, 256, (options.height_px, options.width_px, 3),
+                                              dtype=np.uint8))
         self.app = FollowApp(self.vehicle, trk, self.config, (options.width_px, options.height_px),
                              perf_clock=perf_clock)
         self.frame_sink = frame_sink
@@ -425,6 +438,9 @@ class LockstepSim:
                 self.frame_sink(frame.image, rec, truth)
             if self.progress is not None:
                 self.progress((k + 1) / opts.fps, n_frames / opts.fps, rec)
+        flush = getattr(self.frame_sink, "flush", None)
+        if flush is not None:
+            flush()  # a recorder's writer thread: its backlog counts in the wall time
         wall = self._perf() - wall0
         if not selected:
             log.warning("the target was never visible enough to be selected")

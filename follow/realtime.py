@@ -5,10 +5,18 @@ Three loops, each in its own thread::
     capture     reads frames as the camera delivers them; keeps only the newest one — a frame
                 that processing has not taken when the next arrives is dropped, never queued
     processing  takes the newest frame: FollowApp.track (the tracker, without the lock), then
-                FollowApp.decide under the link lock (geometry … commands, about a millisecond)
+                under the link lock FollowApp.decide (geometry … commands, about a millisecond)
+                and at once Vehicle.poll, so that what the frame decided leaves without waiting
+                for the link loop; then hands the tick to the recorder (a queue put)
     link        Vehicle.poll at ``poll_hz`` under the lock: telemetry in, the 20 Hz setpoint
                 stream out — whatever the tracker is doing, so a slow frame never stalls it
                 (the link sends zeros once the app's command is older than its stale limit)
+
+The lock is held only for ``decide`` and the polls (no tracking, no recording under it), so
+neither loop waits on the other for longer than a millisecond or so. A setpoint carries the
+newest command; the link's stream sends one per setpoint period (20 Hz), so the wait from a
+command to the setpoint that carries it is up to one period — unless the link sends a new
+command at once (see :class:`RealtimeStats`).
 
 The clock and the sleep are injected (``time.monotonic`` and ``time.sleep`` in the field); the
 runner reads no other time. It measures what the architecture budgets: latency from frame
@@ -26,13 +34,50 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video"]
+__all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video",
+           "warm_up_tracker"]
 
 log = logging.getLogger(__name__)
 
 
 class FrameSourceError(OSError):
     """The video source cannot be opened or read."""
+
+
+def warm_up_tracker(trk, frame: np.ndarray, box=None) -> bool:
+    """Initialise and update ``trk`` once on ``frame`` before the run, so that its one-time
+    costs — loading numba's compiled kernels, FFT set-up; ≈ 1.1 s for KAOT in a fresh process —
+    are paid before the first real frame instead of on it (where they drop a second of frames
+    in real time and stall the loop that holds the GIL). The application initialises the
+    tracker again on its selection, which starts it afresh (``Tracker.init``), so nothing of
+    the warm-up remains.
+
+    Parameters
+    ----------
+    trk : tracker.Tracker
+    frame : ndarray (H, W, 3) uint8
+        A frame of the size the run will use (the first frame, or a synthetic one).
+    box : Box, optional
+        Where to initialise (default: a person-sized box at the image centre).
+
+    Returns
+    -------
+    bool
+        True if it ran; False if the tracker refused (logged; the run goes on without it).
+    """
+    from tracker.base import Box
+
+    h, w = frame.shape[:2]
+    if box is None:
+        bw, bh = max(8.0, w / 16.0), max(16.0, h / 6.0)
+        box = Box((w - bw) / 2.0, (h - bh) / 2.0, bw, bh)
+    try:
+        trk.init(frame, box)
+        trk.update(frame)
+    except Exception as exc:  # noqa: BLE001 - an optimisation only; the real init reports errors
+        log.warning("tracker warm-up skipped: %s", exc)
+        return False
+    return True
 
 
 def open_video(source: str):
@@ -143,7 +188,19 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 @dataclass
 class RealtimeStats:
-    """What a real-time run measured (times in the injected clock)."""
+    """What a real-time run measured (times in the injected clock, seconds).
+
+    Attributes
+    ----------
+    frame_to_command_s : list of float
+        Per processed frame with a command: capture → the command handed to the link
+        (tracking, decide, and any wait for the lock).
+    frame_to_setpoint_s : list of float
+        Capture → the first setpoint sent after that command (adds the wait for the link's
+        next setpoint slot: up to one setpoint period).
+    setpoint_gaps_s, poll_gaps_s : list of float
+        Time between consecutive setpoints sent, and between the link loop's polls.
+    """
 
     frames_captured: int = 0
     frames_processed: int = 0
@@ -212,10 +269,28 @@ class RealtimeRunner:
         self.records = []
         self._stop = threading.Event()
         self._pending_capture_s: float | None = None  # capture time of a command not yet sent
+        self._last_setpoints = vehicle.stats.setpoints_sent
+        self._last_sp_t: float | None = None
 
     def stop(self) -> None:
         """Ask the loops to end (safe from any thread or a signal handler)."""
         self._stop.set()
+
+    def _poll_locked(self, now: float) -> None:
+        """``Vehicle.poll`` (the caller holds the lock), counting the setpoints it sent: the gap
+        since the previous one, and the latency from the capture of the frame whose command
+        it is the first to carry."""
+        st = self.stats
+        self.vehicle.poll(now)
+        n = self.vehicle.stats.setpoints_sent
+        if n != self._last_setpoints:
+            if self._last_sp_t is not None:
+                st.setpoint_gaps_s.append(now - self._last_sp_t)
+            self._last_sp_t = now
+            self._last_setpoints = n
+            if self._pending_capture_s is not None:
+                st.frame_to_setpoint_s.append(now - self._pending_capture_s)
+                self._pending_capture_s = None
 
     def _process(self) -> None:
         st = self.stats
@@ -238,12 +313,14 @@ class RealtimeRunner:
                 if first and self.on_first_frame is not None:
                     self.on_first_frame(frame)
                 first = False
-                stage = self.app.track(frame)
+                stage = self.app.track(frame)  # the slow part, without the lock
                 with self.lock:
                     rec = self.app.decide(stage, t_cap, self.clock())
                     t_cmd = self.clock()
                     if rec.cmd_vel_ned_mps is not None:
                         self._pending_capture_s = t_cap
+                    # what this frame decided goes out now, not at the link loop's next poll
+                    self._poll_locked(self.clock())
                 st.frames_processed += 1
                 if rec.cmd_vel_ned_mps is not None:
                     st.frame_to_command_s.append(t_cmd - t_cap)
@@ -265,8 +342,6 @@ class RealtimeRunner:
         worker = threading.Thread(target=self._process, name="processing", daemon=True)
         worker.start()
         last_poll = None
-        last_setpoints = self.vehicle.stats.setpoints_sent
-        last_sp_t = None
         next_t = t0
         try:
             while not self._stop.is_set():
@@ -274,16 +349,7 @@ class RealtimeRunner:
                 if duration_s is not None and now - t0 >= duration_s:
                     break
                 with self.lock:
-                    self.vehicle.poll(now)
-                    n = self.vehicle.stats.setpoints_sent
-                    if n != last_setpoints:
-                        if last_sp_t is not None:
-                            st.setpoint_gaps_s.append(now - last_sp_t)
-                        last_sp_t = now
-                        last_setpoints = n
-                        if self._pending_capture_s is not None:
-                            st.frame_to_setpoint_s.append(now - self._pending_capture_s)
-                            self._pending_capture_s = None
+                    self._poll_locked(now)
                 if last_poll is not None:
                     st.poll_gaps_s.append(now - last_poll)
                 last_poll = now

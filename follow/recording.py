@@ -22,6 +22,8 @@ import json
 import logging
 import math
 import pathlib
+import queue
+import threading
 from collections.abc import Sequence
 
 import numpy as np
@@ -126,33 +128,80 @@ def annotate(image: np.ndarray, rec: StatusRecord, truth=None, threshold: float 
 class RunRecorder:
     """Writes a run folder while the run goes (status log, truth, videos).
 
+    Every tick goes, in order, to a writer thread through a bounded queue: the loop hands the
+    tick over (a queue put) and goes on, while the thread writes the status line, the truth
+    line, the raw frame and the annotated frame (OpenCV's drawing and video encoding release
+    the GIL, so on two cores this runs beside the tracker). Nothing is dropped: when the queue
+    is full (the disk or the encoder is slower than the loop) the loop waits for room. One
+    thread writes everything, so every file is in tick order.
+
+    A writer error (disk full, a closed file) is raised as :class:`RecordingError` from the
+    next call, from :meth:`flush`, or logged by :meth:`close`. A process killed without
+    :meth:`close` loses the ticks still queued (at most ``queue_ticks``) besides the torn last
+    line that :mod:`follow.status` allows for; ``threaded=False`` writes each tick before the
+    call returns instead.
+
     Parameters
     ----------
     folder : path
         An existing folder (see :func:`new_run_dir`).
     fps : float
-        Frame rate of the videos.
+        Frame rate of the videos (frames per second).
     video : bool
         Write raw.mp4 and annotated.mp4.
     threshold : float
         Confidence threshold (box colour in the annotated video).
+    truth : bool
+        Write truth.jsonl (the simulator's truth; False for a run without one).
+    threaded : bool
+        Write on a writer thread (True) or in the caller's thread.
+    queue_ticks : int
+        Ticks the writer thread may lag behind (1..1024; each holds a reference to its frame).
     """
 
-    def __init__(self, folder, fps: float, video: bool = True, threshold: float = 0.5) -> None:
+    def __init__(self, folder, fps: float, video: bool = True, threshold: float = 0.5, *,
+                 truth: bool = True, threaded: bool = True, queue_ticks: int = 16) -> None:
+        if not (isinstance(queue_ticks, int) and 1 <= queue_ticks <= 1024):
+            raise ValueError(f"queue_ticks must be an int in 1..1024, got {queue_ticks!r}")
+        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps!r}")
         self.folder = pathlib.Path(folder)
-        self.fps = fps
+        self.fps = float(fps)
         self.threshold = threshold
-        self.status = StatusWriter(self.folder / "status.jsonl")
         try:
-            self._truth = open(self.folder / "truth.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+            self.status = StatusWriter(self.folder / "status.jsonl")
         except OSError as exc:
-            raise RecordingError(f"cannot write {self.folder / 'truth.jsonl'}: {exc.strerror}") from exc
+            raise RecordingError(f"cannot write {self.folder / 'status.jsonl'}: {exc}") from exc
+        self._truth = None
+        if truth:
+            try:
+                self._truth = open(self.folder / "truth.jsonl", "w", encoding="utf-8")  # noqa: SIM115
+            except OSError as exc:
+                self.status.close()
+                raise RecordingError(f"cannot write {self.folder / 'truth.jsonl'}: {exc.strerror}") from exc
         self._video = video
         self._raw = self._ann = None
+        self.ticks_written = 0
+        self.frames_written = 0
+        self._error: BaseException | None = None
+        self._reported = False
+        self._closed = False
+        self._queue: queue.Queue | None = None
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._queue = queue.Queue(maxsize=queue_ticks)
+            self._thread = threading.Thread(target=self._writer, name="recorder", daemon=True)
+            self._thread.start()
 
     @property
     def tlog_path(self) -> pathlib.Path:
         return self.folder / "flight.tlog"
+
+    @property
+    def files(self) -> list[str]:
+        """The names of the files this recorder writes."""
+        out = ["status.jsonl"] + (["truth.jsonl"] if self._truth is not None else [])
+        return out + (["raw.mp4", "annotated.mp4"] if self._video else [])
 
     def _open_videos(self, size: tuple[int, int]) -> None:
         import cv2
@@ -163,23 +212,82 @@ class RunRecorder:
         if not (self._raw.isOpened() and self._ann.isOpened()):
             raise RecordingError(f"OpenCV cannot write mp4v video in {self.folder}")
 
-    def __call__(self, image: np.ndarray, rec: StatusRecord, truth=None) -> None:
-        """One tick: the record, the truth, the raw and the annotated frame."""
+    def _write(self, image: np.ndarray | None, rec: StatusRecord, truth) -> None:
         self.status.write(rec)
-        if truth is not None:
+        if truth is not None and self._truth is not None:
             self._truth.write(json.dumps(truth.to_dict(), allow_nan=False) + "\n")
-        if self._video:
+        if self._video and image is not None:
             if self._raw is None:
                 self._open_videos((image.shape[1], image.shape[0]))
             self._raw.write(image)
             self._ann.write(annotate(image, rec, truth, self.threshold))
+            self.frames_written += 1
+        self.ticks_written += 1
+
+    def _writer(self) -> None:
+        q = self._queue
+        while True:
+            item = q.get()
+            try:
+                if item is None:
+                    return
+                if self._error is None:
+                    try:
+                        self._write(*item)
+                    except BaseException as exc:  # noqa: BLE001 - handed to the loop's thread
+                        log.error("recording failed: %s", exc)
+                        self._error = exc
+                # after an error the queue is still drained, so the loop never waits forever
+            finally:
+                q.task_done()
+
+    def _raise_error(self) -> None:
+        exc = self._error
+        if exc is not None:
+            self._reported = True
+            if isinstance(exc, RecordingError):
+                raise exc
+            raise RecordingError(f"recording in {self.folder} failed: {type(exc).__name__}: {exc}") from exc
+
+    def __call__(self, image: np.ndarray | None, rec: StatusRecord, truth=None) -> None:
+        """One tick: the record, the truth, the raw and the annotated frame (``image`` None: a
+        tick without a frame, status only). The image must not be changed afterwards."""
+        if self._closed:
+            raise RecordingError(f"the recorder of {self.folder} is closed")
+        if self._queue is None:
+            try:
+                self._write(image, rec, truth)
+            except RecordingError:
+                raise
+            except (OSError, ValueError) as exc:
+                raise RecordingError(f"recording in {self.folder} failed: {exc}") from exc
+            return
+        self._raise_error()
+        self._queue.put((image, rec, truth))
+
+    def flush(self) -> None:
+        """Wait until every tick handed over is written; raise the writer's error if any."""
+        if self._queue is not None and not self._closed:
+            self._queue.join()
+        self._raise_error()
 
     def close(self) -> None:
+        """Write what is queued, then close the files. A writer error not raised before is
+        logged (call :meth:`flush` first to get it as an exception)."""
+        if self._closed:
+            return
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+        self._closed = True
         self.status.close()
-        self._truth.close()
+        if self._truth is not None:
+            self._truth.close()
         for v in (self._raw, self._ann):
             if v is not None:
                 v.release()
+        if self._error is not None and not self._reported:
+            log.error("the run folder %s is incomplete: %s", self.folder, self._error)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -384,14 +492,29 @@ def write_plots(folder, records: Sequence[StatusRecord], truth: Sequence, config
 
 
 def write_summary(folder, run, metrics: dict) -> pathlib.Path:
-    """``summary.json`` (options, versions, metrics) and ``config.toml`` of a :class:`SimRun`."""
+    """``summary.json`` and ``config.toml`` of a :class:`SimRun`.
+
+    summary.json holds what ``follow replay`` reads — ``tracker`` and ``options`` (``tracker``,
+    ``tracker_params`` as the app used them, ``fps``, ``width_px``, ``height_px``) — and the
+    speed, autopilot modes and metrics.
+    """
     import dataclasses
+
+    from follow.app import app_tracker_params
 
     folder = pathlib.Path(folder)
     opts = dataclasses.asdict(run.options)
+    # the tracker's parameters as the app created it (its own settings and the run's
+    # overrides), so that `follow replay` (which reads options.tracker and
+    # options.tracker_params) builds the same tracker; applying them again is a no-op
+    opts["tracker_params"] = app_tracker_params(run.options.tracker, run.options.tracker_params)
     data = {
         "kind": "follow sim",
+        "tracker": run.options.tracker,
         "options": opts,
+        # No "unix_offset_s": the lock-step tlog is stamped in the link clock itself (offset
+        # 0), and `follow replay` matches the tlog to the status log exactly without it
+        # (it is only indispensable for `follow run`, whose tlog is in Unix time).
         "speed": {
             "sim_time_s": run.sim_time_s,
             "wall_time_s": round(run.wall_time_s, 3),

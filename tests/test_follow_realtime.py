@@ -4,6 +4,7 @@ fake autopilot on an in-memory link (no network)."""
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -188,3 +189,105 @@ def test_follow_run_refuses_a_bad_connection_string_and_a_box_outside_the_video(
     assert main(["run", "--video", str(clip), "--mavlink", "udpin:127.0.0.1:0", "--box",
                  "100,10,10,20", "--out", str(tmp_path / "r2")]) == 2
     assert "lies outside the 64x48 video" in capsys.readouterr().err
+
+
+def _moving_box_clip(path, n_frames: int = 36, w: int = 320, h: int = 240):
+    """A textured background with a dark person-sized box walking 3 px a frame to the right."""
+    import cv2
+
+    rng = np.random.default_rng(7)
+    bg = cv2.GaussianBlur(rng.integers(60, 200, (h, w, 3), dtype=np.uint8), (5, 5), 0)
+    frames = []
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (w, h))
+    for k in range(n_frames):
+        img = bg.copy()
+        x = 100 + 3 * k
+        img[90:150, x:x + 24] = (40, 50, 160)
+        img[90:104, x + 6:x + 18] = (120, 150, 200)  # a head
+        out.write(img)
+        frames.append(img)
+    out.release()
+    return (100, 90, 24, 60)
+
+
+@pytest.mark.slow
+def test_follow_run_records_a_replayable_run_folder(tmp_path, capsys):
+    """`follow run` over UDP on 127.0.0.1 against the fake autopilot with a video file: the run
+    folder holds the raw video (every processed frame, in order), the annotated one, the status
+    log, the tlog and a summary with what `follow replay` reads — and `load_run` accepts it."""
+    import cv2
+
+    from follow.app import app_tracker_params
+    from follow.cli import main
+    from follow.replay import load_run
+    from follow.status import read_status
+    from sim.autopilot import UdpTransport
+
+    clip = tmp_path / "clip.mp4"
+    box = _moving_box_clip(clip)
+    transport = UdpTransport(bind=("127.0.0.1", 0))
+    ap = FakeAutopilot("px4", transport=transport,
+                       initial_state=MulticopterState.hovering((0.0, 0.0, -8.0)))
+    stop = threading.Event()
+
+    def fly():
+        while not stop.is_set():
+            ap.poll(time.monotonic())
+            time.sleep(0.01)
+
+    flying = threading.Thread(target=fly, daemon=True)
+    flying.start()
+    out = tmp_path / "run"
+    try:
+        rc = main(["run", "--video", str(clip), "--mavlink",
+                   f"udpout:127.0.0.1:{transport.local_address[1]}",
+                   "--box", ",".join(str(v) for v in box), "--out", str(out), "--duration", "10"])
+    finally:
+        stop.set()
+        flying.join(timeout=2.0)
+        transport.close()
+    text = capsys.readouterr()
+    assert rc == 0, text.err
+    for name in ("status.jsonl", "flight.tlog", "raw.mp4", "annotated.mp4", "summary.json",
+                 "config.toml"):
+        assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["tracker"] == "kaot"
+    assert summary["options"]["tracker"] == "kaot"
+    assert summary["options"]["tracker_params"] == app_tracker_params("kaot")
+    assert summary["options"]["fps"] == pytest.approx(30.0)
+    assert (summary["options"]["width_px"], summary["options"]["height_px"]) == (320, 240)
+    assert abs(summary["unix_offset_s"] - (time.time() - time.monotonic())) < 1.0
+    assert set(summary["files"]) >= {"raw.mp4", "annotated.mp4", "status.jsonl", "flight.tlog"}
+    records = read_status(out / "status.jsonl").records
+    indices = [r.frame_index for r in records if r.frame_index is not None]
+    assert indices == list(range(len(indices))) and len(indices) >= 10
+    assert summary["realtime"]["frames_processed"] == len(indices)
+
+    def frames(path):
+        cap = cv2.VideoCapture(str(path))
+        got = []
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            got.append(img.astype(np.int16))
+        cap.release()
+        return got
+
+    src, raw, ann = frames(clip), frames(out / "raw.mp4"), frames(out / "annotated.mp4")
+    assert len(raw) == len(ann) == len(indices)
+    # raw frame j is a source frame (mp4v re-encoding aside), the source index increasing
+    # with j: the frames the tracker processed, in order, nothing drawn on them
+    match = []
+    for img in raw:
+        err = [float(np.mean(np.abs(img - s))) for s in src]
+        match.append(int(np.argmin(err)))
+        assert min(err) < 4.0, min(err)
+    assert match == sorted(set(match)), match
+    assert float(np.mean(np.abs(ann[0] - raw[0]))) > 1.0  # the annotated one has drawings
+    run = load_run(out)
+    assert run.tracker == "kaot" and run.tracker_params == app_tracker_params("kaot")
+    assert run.fps == pytest.approx(30.0)
+    assert run.video_path.name == "raw.mp4"
+    assert not any("clock offset" in n or "does not name its tracker" in n for n in run.notes), run.notes

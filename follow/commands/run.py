@@ -28,8 +28,9 @@ follow run never arms or takes off: fly the vehicle up yourself; it engages (PX4
 ArduPilot GUIDED) only once the target is confirmed and the vehicle is airborne, and it stops
 commanding at once when the pilot changes the mode. Ctrl-C releases the vehicle.
 
-It writes status.jsonl, flight.tlog, annotated.mp4 and summary.json (with the frame-to-setpoint
-latency) to a new folder under runs/ (or --out).
+It writes status.jsonl, flight.tlog, raw.mp4 (the processed frames, as the tracker saw them),
+annotated.mp4, config.toml and summary.json (tracker, clock offset, frame rate and size for
+`follow replay`; frames dropped; frame-to-setpoint latency) to a new folder under runs/ (or --out).
 
 exit status: 0 ok, 1 the run failed, 2 bad input.
 """
@@ -44,7 +45,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until the video ends or Ctrl-C)")
     parser.add_argument("--out", default=None, metavar="DIR", help="run folder to create")
-    parser.add_argument("--no-video", action="store_true", help="do not record annotated video")
+    parser.add_argument("--no-video", action="store_true",
+                        help="do not record raw and annotated video (the run then cannot be replayed)")
 
 
 def _err(msg: str) -> int:
@@ -89,15 +91,22 @@ def run(args: argparse.Namespace) -> int:
 
     cv2.setNumThreads(1)  # performance-notes.md: OpenCV's threads only fight the tracker's
     from follow.app import app_tracker_params
-    from follow.realtime import FrameSourceError, LatestFrame, RealtimeRunner, open_video
-    from follow.recording import RecordingError, annotate, new_run_dir
-    from follow.status import StatusWriter
+    from follow.config import default_config_toml
+    from follow.realtime import (
+        FrameSourceError,
+        LatestFrame,
+        RealtimeRunner,
+        open_video,
+        warm_up_tracker,
+    )
+    from follow.recording import RecordingError, RunRecorder, json_safe, new_run_dir
     from link.camera import CameraConfig
     from link.errors import LinkError
     from link.vehicle import LinkConfig, Vehicle
 
+    tracker_params = app_tracker_params(args.tracker)
     try:
-        trk = tracker_pkg.create(args.tracker, **app_tracker_params(args.tracker))
+        trk = tracker_pkg.create(args.tracker, **tracker_params)
     except tracker_pkg.TrackerError as exc:
         return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
     try:
@@ -116,31 +125,39 @@ def run(args: argparse.Namespace) -> int:
         cap.release()
         return _err(f"cannot create the run folder: {exc}")
     link_cfg = LinkConfig(camera=CameraConfig(resolution_px=(w, h)))
+    # the tlog stamps packets in Unix time; the status log in the link clock (monotonic):
+    # summary.json keeps the offset, so that a replay matches the two exactly
+    unix_offset_s = time.time() - time.monotonic()
     try:
         vehicle = Vehicle.connect(args.mavlink, link_cfg, tlog_path=folder / "flight.tlog",
-                                  unix_offset_s=time.time() - time.monotonic())
+                                  unix_offset_s=unix_offset_s)
     except (LinkError, OSError, ValueError) as exc:
         cap.release()
         return _err(f"cannot open MAVLink connection {args.mavlink!r}: {exc}")
     app = FollowApp(vehicle, trk, config, (w, h))
-    status = StatusWriter(folder / "status.jsonl")
-    writer = None
-    if not args.no_video:
-        import cv2
-
-        writer = cv2.VideoWriter(str(folder / "annotated.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                 fps or 30.0, (w, h))
+    video_fps = fps or 30.0  # a live source's rate is not known up front: the videos say 30
+    try:
+        # the writer thread takes the status line and both videos off the processing thread
+        recorder = RunRecorder(folder, video_fps, video=not args.no_video,
+                               threshold=config.state.confidence_threshold, truth=False)
+    except (RecordingError, OSError) as exc:
+        cap.release()
+        vehicle.close()
+        return _err(f"cannot write the run folder: {exc}")
 
     def sink(frame, rec) -> None:
-        status.write(rec)
-        if writer is not None and frame is not None:
-            writer.write(annotate(frame, rec, None, config.state.confidence_threshold))
+        recorder(frame, rec)  # every processed frame goes to raw.mp4, in order (frame_index)
 
     def first_frame(frame) -> None:
         if box is not None:
             app.select(box)
 
-    source = LatestFrame(cap.read, time.monotonic, time.sleep, pace_fps=fps, first=first)
+    # the tracker's one-time start-up (≈ 1 s for KAOT) before the camera runs, not on frame 0
+    warm_up_tracker(trk, first, box)
+    # A file's first frame is its frame 0 (the --box refers to it); a live source's first frame
+    # is as old as the start-up by now, so a live run starts on the next, fresh one.
+    source = LatestFrame(cap.read, time.monotonic, time.sleep, pace_fps=fps,
+                         first=first if fps > 0 else None)
     runner = RealtimeRunner(app, vehicle, source, time.monotonic, time.sleep, sink=sink,
                             on_first_frame=first_frame)
     signal.signal(signal.SIGINT, lambda *_: runner.stop())
@@ -148,15 +165,18 @@ def run(args: argparse.Namespace) -> int:
     print(f"follow run: {args.video} ({w}x{h}{f' @ {fps:g} fps' if fps else ''}) + {args.mavlink} "
           f"-> {folder}" + ("" if box else "; waiting for a ground-station selection"),
           file=sys.stderr)
+    record_error = None
     try:
         stats = runner.run(args.duration)
+        recorder.flush()
+    except RecordingError as exc:
+        record_error = exc
+        stats = runner.stats
     except (AppError, LinkError) as exc:
         print(f"follow run: the run failed: {exc}", file=sys.stderr)
         return 1
     finally:
-        status.close()
-        if writer is not None:
-            writer.release()
+        recorder.close()
         cap.release()
         vehicle.close()
     summary = stats.summary()
@@ -164,9 +184,28 @@ def run(args: argparse.Namespace) -> int:
     summary["final_state"] = states[-1] if states else None
     summary["state_share_pct"] = {s: round(100.0 * states.count(s) / len(states), 2)
                                   for s in dict.fromkeys(states)} if states else {}
-    (folder / "summary.json").write_text(json.dumps({"kind": "follow run", "video": args.video,
-                                                     "mavlink": args.mavlink, "realtime": summary},
-                                                    indent=2) + "\n", encoding="utf-8")
+    data = {
+        "kind": "follow run",
+        "video": args.video,
+        "mavlink": args.mavlink,
+        # what `follow replay` reads: the tracker and its parameters as the app created it,
+        # the frame rate and size of raw.mp4, and the tlog's clock offset
+        "tracker": args.tracker,
+        "options": {"tracker": args.tracker, "tracker_params": tracker_params, "fps": video_fps,
+                    "source_fps": fps or None, "width_px": w, "height_px": h,
+                    "box": None if box is None else list(box.as_tuple()),
+                    "duration_s": args.duration},
+        "unix_offset_s": unix_offset_s,
+        "realtime": summary,
+        "files": recorder.files + ["flight.tlog", "config.toml", "summary.json"],
+    }
+    try:
+        (folder / "config.toml").write_text(default_config_toml(config), encoding="utf-8")
+        (folder / "summary.json").write_text(json.dumps(json_safe(data), indent=2, allow_nan=False)
+                                             + "\n", encoding="utf-8")
+    except OSError as exc:
+        print(f"follow run: cannot write summary.json in {folder}: {exc}", file=sys.stderr)
+        return 1
     f2c, f2s = summary["frame_to_command"], summary["frame_to_setpoint"]
 
     def ms(v):
@@ -181,5 +220,8 @@ def run(args: argparse.Namespace) -> int:
           f"final state         {summary['final_state']}")
     if stats.error:
         print(f"follow run: processing failed: {stats.error}", file=sys.stderr)
+        return 1
+    if record_error is not None:
+        print(f"follow run: the run folder is incomplete: {record_error}", file=sys.stderr)
         return 1
     return 0

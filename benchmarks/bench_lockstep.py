@@ -1,0 +1,157 @@
+"""Where a lock-step tick goes: the whole `follow sim` loop with a per-stage breakdown.
+
+    python benchmarks/bench_lockstep.py                      # walk, px4, kaot, 640x480, 10 s
+    python benchmarks/bench_lockstep.py --duration 20 --size 1280x720 --no-video
+
+It runs what ``follow sim`` runs (scenario, fake autopilot, renderer, app, tlog, run folder with
+status log, truth, raw and annotated video) in a temporary folder and times each stage of every
+frame with ``time.perf_counter`` wrapped around the objects' methods (the code under test is not
+changed). Prints per stage the median, p99 and mean ms per frame and the share of the frame loop,
+the speed factor (simulated s per wall s of the frame loop, as ``follow sim`` reports it), the
+load average, and the peak resident memory.
+
+Stages:
+
+  autopilot   FakeAutopilot.poll (physics, telemetry out, setpoints in)   × polls per frame
+  link        Vehicle.poll (parse telemetry, send setpoints; tlog)        × polls per frame + 1
+  render      Renderer.render (camera image of the simulated world)
+  truth       the simulator's truth per frame (projection of the target)
+  track       FollowApp.track (the tracker)
+  decide      FollowApp.decide (geometry, estimate, state machine, control, link commands)
+  record      the recorder (status line, truth line, raw + annotated video) as the loop sees it
+              (with a writer thread: the hand-over, plus any wait for a full queue)
+  close       closing the recorder after the loop (flushing a writer thread's queue)
+  other       the rest of the frame loop (progress, bookkeeping)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.frame: dict[str, float] = {}
+        self.rows: list[dict[str, float]] = []
+
+    def wrap(self, name: str, fn):
+        perf = time.perf_counter
+
+        def timed(*a, **kw):
+            t0 = perf()
+            try:
+                return fn(*a, **kw)
+            finally:
+                self.frame[name] = self.frame.get(name, 0.0) + 1000.0 * (perf() - t0)
+
+        return timed
+
+    def end_frame(self, wall_ms: float) -> None:
+        row = dict(self.frame)
+        row["other"] = wall_ms - sum(row.values())
+        row["frame"] = wall_ms
+        self.rows.append(row)
+        self.frame = {}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", default="walk")
+    ap.add_argument("--autopilot", default="px4")
+    ap.add_argument("--tracker", default="kaot")
+    ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--size", default="640x480")
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--no-video", action="store_true")
+    ap.add_argument("--sync-recorder", action="store_true",
+                    help="write the run folder in the loop's thread (the recorder before its writer thread)")
+    ap.add_argument("--switch-interval-ms", type=float, default=None,
+                    help="sys.setswitchinterval for the run (Python's default: 5 ms)")
+    ap.add_argument("--keep", default=None, metavar="DIR", help="write the run folder here")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    if args.switch_interval_ms is not None:
+        sys.setswitchinterval(args.switch_interval_ms / 1000.0)
+    import cv2
+
+    cv2.setNumThreads(1)
+    from follow.config import FollowConfig
+    from follow.lockstep import LockstepSim, SimOptions
+    from follow.recording import RunRecorder
+
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    opts = SimOptions(scenario=args.scenario, autopilot=args.autopilot, tracker=args.tracker,
+                      duration_s=args.duration, width_px=w, height_px=h, fps=args.fps)
+    config = FollowConfig()
+    tmp = tempfile.TemporaryDirectory() if args.keep is None else None
+    folder = Path(args.keep) if args.keep else Path(tmp.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    timer = _Timer()
+    recorder = RunRecorder(folder, args.fps, video=not args.no_video,
+                           threshold=config.state.confidence_threshold,
+                           threaded=not args.sync_recorder)
+    state = {"t": None}
+
+    def progress(done_s, total_s, rec) -> None:
+        now = time.perf_counter()
+        if state["t"] is not None:
+            timer.end_frame(1000.0 * (now - state["t"]))
+        else:
+            timer.frame = {}
+        state["t"] = now
+
+    sim = LockstepSim(opts, config, tlog_path=recorder.tlog_path,
+                      frame_sink=timer.wrap("record", recorder), progress=progress)
+    sim.autopilot.poll = timer.wrap("autopilot", sim.autopilot.poll)
+    sim.vehicle.poll = timer.wrap("link", sim.vehicle.poll)
+    sim.renderer.render = timer.wrap("render", sim.renderer.render)
+    sim._truth = timer.wrap("truth", sim._truth)
+    sim.app.track = timer.wrap("track", sim.app.track)
+    sim.app.decide = timer.wrap("decide", sim.app.decide)
+    load0 = os.getloadavg()[0]
+    run = sim.run()
+    t0 = time.perf_counter()
+    recorder.close()
+    close_ms = 1000.0 * (time.perf_counter() - t0)
+    sim.close()
+    load1 = os.getloadavg()[0]
+    # frame 0 (the tracker's initialisation, a first JIT) is not a steady-state frame: the rows
+    # start at the end of frame 0
+    rows = timer.rows
+    names = ["autopilot", "link", "render", "truth", "track", "decide", "record", "other", "frame"]
+    n = len(rows)
+    frame_mean = float(np.mean([r["frame"] for r in rows]))
+    print(f"lock-step {args.scenario}/{args.autopilot}/{args.tracker} {w}x{h} @ {args.fps:g} fps, "
+          f"{run.sim_time_s:g} s simulated, video {'off' if args.no_video else 'on'}, recorder "
+          f"{'in the loop' if args.sync_recorder else 'on its writer thread'}; "
+          f"{n} frames (the first, with the tracker's initialisation, left out), ms per frame:")
+    print(f"  {'stage':10s} {'median':>8s} {'p99':>8s} {'mean':>8s} {'share':>7s}")
+    for name in names:
+        xs = np.array([r.get(name, 0.0) for r in rows])
+        share = 100.0 * xs.mean() / frame_mean if name != "frame" else 100.0
+        print(f"  {name:10s} {np.median(xs):8.2f} {np.percentile(xs, 99):8.2f} {xs.mean():8.2f} "
+              f"{share:6.1f}%")
+    print(f"  close      {close_ms:8.1f} ms once (recorder flush after the loop)")
+    wall = run.wall_time_s + close_ms / 1000.0
+    print(f"speed factor {run.speed_factor:.2f}x real time (frame loop, as follow sim reports); "
+          f"{run.sim_time_s / wall:.2f}x with the recorder's close")
+    print(f"load average {load0:.2f} at start, {load1:.2f} at end (uptime)")
+    rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(f"peak RSS: {rss_kb / 1024:.1f} MB")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
