@@ -40,28 +40,34 @@ import numpy as np  # noqa: E402
 
 
 class _Timer:
+    """Wall time (perf_counter) and this thread's CPU time (thread_time) per stage and frame."""
+
     def __init__(self) -> None:
         self.frame: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
         self.rows: list[dict[str, float]] = []
+        self.cpu_rows: list[dict[str, float]] = []
 
     def wrap(self, name: str, fn):
-        perf = time.perf_counter
+        perf, cpu = time.perf_counter, time.thread_time
 
         def timed(*a, **kw):
-            t0 = perf()
+            t0, c0 = perf(), cpu()
             try:
                 return fn(*a, **kw)
             finally:
                 self.frame[name] = self.frame.get(name, 0.0) + 1000.0 * (perf() - t0)
+                self.cpu[name] = self.cpu.get(name, 0.0) + 1000.0 * (cpu() - c0)
 
         return timed
 
-    def end_frame(self, wall_ms: float) -> None:
-        row = dict(self.frame)
-        row["other"] = wall_ms - sum(row.values())
-        row["frame"] = wall_ms
-        self.rows.append(row)
-        self.frame = {}
+    def end_frame(self, wall_ms: float, cpu_ms: float) -> None:
+        for row, total, into in ((dict(self.frame), wall_ms, self.rows),
+                                 (dict(self.cpu), cpu_ms, self.cpu_rows)):
+            row["other"] = total - sum(row.values())
+            row["frame"] = total
+            into.append(row)
+        self.frame, self.cpu = {}, {}
 
 
 def main(argv=None) -> int:
@@ -100,15 +106,16 @@ def main(argv=None) -> int:
     recorder = RunRecorder(folder, args.fps, video=not args.no_video,
                            threshold=config.state.confidence_threshold,
                            threaded=not args.sync_recorder)
-    state = {"t": None}
+    state = {"t": None, "c": None}
 
     def progress(done_s, total_s, rec) -> None:
-        now = time.perf_counter()
+        now, cpu = time.perf_counter(), time.thread_time()
         if state["t"] is not None:
-            timer.end_frame(1000.0 * (now - state["t"]))
+            timer.end_frame(1000.0 * (now - state["t"]), 1000.0 * (cpu - state["c"]))
         else:
-            timer.frame = {}
-        state["t"] = now
+            timer.frame, timer.cpu = {}, {}
+            state["cpu0"] = (time.process_time(), cpu)
+        state["t"], state["c"] = now, cpu
 
     sim = LockstepSim(opts, config, tlog_path=recorder.tlog_path,
                       frame_sink=timer.wrap("record", recorder), progress=progress)
@@ -120,6 +127,7 @@ def main(argv=None) -> int:
     sim.app.decide = timer.wrap("decide", sim.app.decide)
     load0 = os.getloadavg()[0]
     run = sim.run()
+    proc1, main1 = time.process_time(), time.thread_time()
     t0 = time.perf_counter()
     recorder.close()
     close_ms = 1000.0 * (time.perf_counter() - t0)
@@ -135,12 +143,18 @@ def main(argv=None) -> int:
           f"{run.sim_time_s:g} s simulated, video {'off' if args.no_video else 'on'}, recorder "
           f"{'in the loop' if args.sync_recorder else 'on its writer thread'}; "
           f"{n} frames (the first, with the tracker's initialisation, left out), ms per frame:")
-    print(f"  {'stage':10s} {'median':>8s} {'p99':>8s} {'mean':>8s} {'share':>7s}")
+    print(f"  {'stage':10s} {'median':>8s} {'p99':>8s} {'mean':>8s} {'share':>7s} {'cpu mean':>9s}"
+          "   (wall ms; cpu: the loop thread's CPU ms, less sensitive to other load)")
     for name in names:
         xs = np.array([r.get(name, 0.0) for r in rows])
+        cs = np.array([r.get(name, 0.0) for r in timer.cpu_rows])
         share = 100.0 * xs.mean() / frame_mean if name != "frame" else 100.0
         print(f"  {name:10s} {np.median(xs):8.2f} {np.percentile(xs, 99):8.2f} {xs.mean():8.2f} "
-              f"{share:6.1f}%")
+              f"{share:6.1f}% {cs.mean():9.2f}")
+    proc0, main0 = state["cpu0"]
+    others = ((proc1 - proc0) - (main1 - main0)) * 1000.0 / max(n, 1)
+    print(f"  other threads' CPU (the recorder's writer thread, OpenCV/numba workers): "
+          f"{others:.2f} ms per frame")
     print(f"  close      {close_ms:8.1f} ms once (recorder flush after the loop)")
     wall = run.wall_time_s + close_ms / 1000.0
     print(f"speed factor {run.speed_factor:.2f}x real time (frame loop, as follow sim reports); "

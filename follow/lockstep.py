@@ -23,6 +23,7 @@ frame where it is well visible.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -179,6 +180,41 @@ class SimRun:
         return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf
 
 
+class _FrameTlog:
+    """The app's tlog, written a frame at a time.
+
+    The link hands every packet to :meth:`write` (the vehicle's packet observer), which only
+    keeps it; the runner :meth:`take` s a frame's packets and has them written by
+    :meth:`write_records` — on the recorder's writer thread when there is one. The
+    :class:`~link.tlog.TlogWriter` flushes each record (a system call, which lets other
+    threads take the GIL: in the loop that cost more than the link itself); the file's
+    content is the same, record for record.
+    """
+
+    def __init__(self, writer) -> None:
+        self.writer = writer
+        self._pending: list[tuple[float, bytes, int]] = []
+
+    @property
+    def records(self) -> int:
+        return self.writer.records + len(self._pending)
+
+    def write(self, now_s: float, packet: bytes, direction: int = 0) -> None:
+        self._pending.append((now_s, bytes(packet), direction))
+
+    def take(self) -> list[tuple[float, bytes, int]]:
+        out, self._pending = self._pending, []
+        return out
+
+    def write_records(self, items) -> None:
+        for now_s, packet, direction in items:
+            self.writer.write(now_s, packet, direction)
+
+    def close(self) -> None:
+        self.write_records(self.take())
+        self.writer.close()
+
+
 class _CountingTransport:
     """Wraps the app's transport: counts setpoint and gimbal packets sent after a time."""
 
@@ -228,7 +264,8 @@ class LockstepSim:
     options : SimOptions
     config : FollowConfig, optional
     tlog_path : path, optional
-        Write the app's MAVLink traffic there.
+        Write the app's MAVLink traffic there (a frame's packets at the end of the frame; on
+        the frame sink's writer thread if it has a ``call_soon``, as the recorder has).
     frame_sink : callable, optional
         ``frame_sink(image, record, truth)`` after every tick (the recorder). It must not change
         the image. If it has a ``flush()`` (a :class:`~follow.recording.RunRecorder` with its
@@ -279,7 +316,8 @@ class LockstepSim:
         # home where the vehicle starts, so the radius limit is centred on the take-off point
         self.autopilot = FakeAutopilot(options.autopilot, transport=ap_end, config=AutopilotConfig(),
                                        initial_state=initial)
-        tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        tlog = _FrameTlog(TlogWriter(tlog_path)) if tlog_path is not None else None
+        self._tlog = tlog
         self.vehicle = Vehicle(self._counting, LinkConfig(
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
@@ -362,6 +400,8 @@ class LockstepSim:
 
         self._wait(up, self.options.preflight_timeout_s, f"take-off to {height:g} m")
         self._advance(0.5)
+        if self._tlog is not None:
+            self._tlog.write_records(self._tlog.take())
 
     # -- the frame loop ------------------------------------------------------------------------
     def _render(self, t: float, world_t: float):
@@ -436,6 +476,7 @@ class LockstepSim:
             truths.append(truth)
             if self.frame_sink is not None:
                 self.frame_sink(frame.image, rec, truth)
+            self._write_tlog()
             if self.progress is not None:
                 self.progress((k + 1) / opts.fps, n_frames / opts.fps, rec)
         flush = getattr(self.frame_sink, "flush", None)
@@ -449,6 +490,20 @@ class LockstepSim:
                       self._counting.gimbal_after, self._setpoints,
                       list(self.autopilot.mode_log), t0)
 
+    def _write_tlog(self) -> None:
+        """This frame's packets to the tlog: on the recorder's writer thread if the frame sink
+        has one (``call_soon``), else here."""
+        if self._tlog is None:
+            return
+        items = self._tlog.take()
+        if not items:
+            return
+        call_soon = getattr(self.frame_sink, "call_soon", None)
+        if call_soon is not None:
+            call_soon(functools.partial(self._tlog.write_records, items))
+        else:
+            self._tlog.write_records(items)
+
     def _pilot_switched(self) -> float | None:
         for t, _mode, reason in self.autopilot.mode_log:
             if reason == "pilot":
@@ -456,4 +511,11 @@ class LockstepSim:
         return None
 
     def close(self) -> None:
+        """Close the link and the tlog (after the frame sink's queued tlog records, if any)."""
+        flush = getattr(self.frame_sink, "flush", None)
+        if flush is not None:
+            try:
+                flush()
+            except Exception as exc:  # noqa: BLE001 - reported by the run already; closing goes on
+                log.warning("the recorder could not finish before the link closed: %s", exc)
         self.vehicle.close()

@@ -139,7 +139,8 @@ class RunRecorder:
     next call, from :meth:`flush`, or logged by :meth:`close`. A process killed without
     :meth:`close` loses the ticks still queued (at most ``queue_ticks``) besides the torn last
     line that :mod:`follow.status` allows for; ``threaded=False`` writes each tick before the
-    call returns instead.
+    call returns instead. The lock-step runner also has its tlog written here
+    (:meth:`call_soon`), in order with the ticks.
 
     Parameters
     ----------
@@ -156,11 +157,12 @@ class RunRecorder:
     threaded : bool
         Write on a writer thread (True) or in the caller's thread.
     queue_ticks : int
-        Ticks the writer thread may lag behind (1..1024; each holds a reference to its frame).
+        Items the writer thread may lag behind — ticks and :meth:`call_soon` calls (1..1024;
+        a tick holds a reference to its frame: 32 ticks of 1280×720 are 88 MB).
     """
 
     def __init__(self, folder, fps: float, video: bool = True, threshold: float = 0.5, *,
-                 truth: bool = True, threaded: bool = True, queue_ticks: int = 16) -> None:
+                 truth: bool = True, threaded: bool = True, queue_ticks: int = 32) -> None:
         if not (isinstance(queue_ticks, int) and 1 <= queue_ticks <= 1024):
             raise ValueError(f"queue_ticks must be an int in 1..1024, got {queue_ticks!r}")
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
@@ -233,7 +235,10 @@ class RunRecorder:
                     return
                 if self._error is None:
                     try:
-                        self._write(*item)
+                        if callable(item):
+                            item()
+                        else:
+                            self._write(*item)
                     except BaseException as exc:  # noqa: BLE001 - handed to the loop's thread
                         log.error("recording failed: %s", exc)
                         self._error = exc
@@ -264,6 +269,21 @@ class RunRecorder:
             return
         self._raise_error()
         self._queue.put((image, rec, truth))
+
+    def call_soon(self, fn) -> None:
+        """Run ``fn()`` on the writer thread after the ticks handed over before it (in the
+        caller's thread without one) — other files of the run written in the same order, off
+        the loop's thread (the lock-step runner's tlog). Its exceptions count as writer errors."""
+        if self._closed:
+            raise RecordingError(f"the recorder of {self.folder} is closed")
+        if self._queue is None:
+            try:
+                fn()
+            except (OSError, ValueError) as exc:
+                raise RecordingError(f"recording in {self.folder} failed: {exc}") from exc
+            return
+        self._raise_error()
+        self._queue.put(fn)
 
     def flush(self) -> None:
         """Wait until every tick handed over is written; raise the writer's error if any."""

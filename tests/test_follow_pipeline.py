@@ -282,13 +282,17 @@ def test_the_writer_thread_keeps_tick_order_and_frames_under_backpressure(tmp_pa
     from follow.status import read_status
 
     rec = RunRecorder(tmp_path, 30.0, truth=False, queue_ticks=2)
+    calls = []
     for k in range(40):
         img = _index_image(k)
         # every fifth tick has no frame (a camera stall): a status line, no video frame
         rec(None if k % 5 == 4 else img, _record(k / 30.0, box=(10.0, 10.0, 8.0, 16.0),
                                                  confidence=0.9))
+        # a call handed over after tick k runs after tick k is written, before tick k + 1
+        rec.call_soon(lambda k=k: calls.append((k, rec.ticks_written)))
     rec.flush()
     assert rec.ticks_written == 40 and rec.frames_written == 32
+    assert calls == [(k, k + 1) for k in range(40)]
     rec.close()
     assert not (tmp_path / "truth.jsonl").exists()
     assert [r.t_s for r in read_status(tmp_path / "status.jsonl").records] == [k / 30.0 for k in range(40)]
