@@ -19,8 +19,8 @@ Stages:
   track       FollowApp.track (the tracker)
   decide      FollowApp.decide (geometry, estimate, state machine, control, link commands)
   record      the recorder (status line, truth line, raw + annotated video) as the loop sees it
-              (with a writer thread: the hand-over, plus any wait for a full queue)
-  close       closing the recorder after the loop (flushing a writer thread's queue)
+              (with the writer thread: the hand-over, plus any wait for a full queue)
+  close       closing the recorder after the loop (the writer thread finishing its queue)
   other       the rest of the frame loop (progress, bookkeeping)
 """
 
@@ -103,9 +103,12 @@ def main(argv=None) -> int:
     folder = Path(args.keep) if args.keep else Path(tmp.name)
     folder.mkdir(parents=True, exist_ok=True)
     timer = _Timer()
+    import inspect
+
+    has_thread = "threaded" in inspect.signature(RunRecorder).parameters  # older versions: no
+    kw = {"threaded": not args.sync_recorder} if has_thread else {}
     recorder = RunRecorder(folder, args.fps, video=not args.no_video,
-                           threshold=config.state.confidence_threshold,
-                           threaded=not args.sync_recorder)
+                           threshold=config.state.confidence_threshold, **kw)
     state = {"t": None, "c": None}
 
     def progress(done_s, total_s, rec) -> None:
@@ -141,7 +144,7 @@ def main(argv=None) -> int:
     frame_mean = float(np.mean([r["frame"] for r in rows]))
     print(f"lock-step {args.scenario}/{args.autopilot}/{args.tracker} {w}x{h} @ {args.fps:g} fps, "
           f"{run.sim_time_s:g} s simulated, video {'off' if args.no_video else 'on'}, recorder "
-          f"{'in the loop' if args.sync_recorder else 'on its writer thread'}; "
+          f"{'on its writer thread' if has_thread and not args.sync_recorder else 'in the loop'}; "
           f"{n} frames (the first, with the tracker's initialisation, left out), ms per frame:")
     print(f"  {'stage':10s} {'median':>8s} {'p99':>8s} {'mean':>8s} {'share':>7s} {'cpu mean':>9s}"
           "   (wall ms; cpu: the loop thread's CPU ms, less sensitive to other load)")
