@@ -129,6 +129,17 @@ def main(argv=None) -> int:
     trk = tracker_pkg.create(args.tracker, **app_tracker_params(args.tracker, overrides))
     warm_up_tracker(trk, frames[0], Box(*box))
     app = FollowApp(vehicle, trk, config, (w, h))
+    track_cpu_ms: list[float] = []
+    track = app.track
+
+    def timed_track(frame):  # the processing thread's CPU time in the tracker (load-robust)
+        c0 = time.thread_time()
+        try:
+            return track(frame)
+        finally:
+            track_cpu_ms.append(1000.0 * (time.thread_time() - c0))
+
+    app.track = timed_track
 
     state = {"i": 0}
 
@@ -151,7 +162,7 @@ def main(argv=None) -> int:
     tmp.cleanup()
     s = stats.summary()
     states = [r.state for r in runner.records]
-    track = np.array([r.timings_ms["track"] for r in runner.records if "track" in r.timings_ms])
+    track_wall = np.array([r.timings_ms["track"] for r in runner.records if "track" in r.timings_ms])
 
     def row(name, d):
         if not d["n"]:
@@ -168,9 +179,14 @@ def main(argv=None) -> int:
           f"{stats.frames_dropped} dropped")
     print(row("frame -> command", s["frame_to_command"]))
     print(row("frame -> setpoint", s["frame_to_setpoint"]))
-    if track.size:
-        print(f"  tracker            median {np.median(track):6.1f} ms   p99 "
-              f"{np.percentile(track, 99):6.1f} ms   max {track.max():6.1f} ms")
+    if track_wall.size:
+        print(f"  tracker (wall)     median {np.median(track_wall):6.1f} ms   p99 "
+              f"{np.percentile(track_wall, 99):6.1f} ms   max {track_wall.max():6.1f} ms")
+    cpu = np.array(track_cpu_ms[1:])
+    if cpu.size:
+        print(f"  tracker (CPU)      median {np.median(cpu):6.1f} ms   p99 "
+              f"{np.percentile(cpu, 99):6.1f} ms   max {cpu.max():6.1f} ms   (its thread's CPU time: "
+              "what the latency tends to on an idle machine)")
     gap = s["setpoint_gap_max_ms"]
     print(f"  setpoint gap max   {'-' if gap is None else f'{gap:.1f} ms'} ({s['setpoints']} setpoints); "
           f"link poll gap max {s['poll_gap_max_ms']:.1f} ms")
@@ -178,7 +194,9 @@ def main(argv=None) -> int:
     print(f"  states             {shares}")
     print(f"load average {load0:.2f} at start, {load1:.2f} at end (uptime); "
           f"{os.cpu_count()} CPUs")
-    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.1f} MB")
+    clip_mb = sum(f.nbytes for f in frames) / 2**20
+    print(f"peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.1f} MB "
+          f"(of which the clip held in memory: {clip_mb:.0f} MB)")
     if stats.error:
         print(f"error: {stats.error}")
         return 1
