@@ -1,4 +1,26 @@
-"""The link-level fault scenarios, both autopilot personalities, one table.
+"""The fault suite, both autopilot personalities, one markdown table.
+
+Default (the fault scenario library, ``follow.faults``): every scenario's full version with
+the whole application in lock-step (renderer, KAOT, geometry, estimator, control, state
+machine, MAVLink link) against the fake PX4 and ArduPilot, through
+``follow.faults.run_fault_scenario`` — the same runner as ``follow sim --fault NAME``. One
+row per scenario and personality: what was injected, the outcome per criterion, the safety
+figures checked on every tick (max commanded horizontal speed, climb, descent, yaw rate,
+height and distance from home, each against its limit), setpoints after a declared release
+(sent by the link / received by the autopilot) and after the pilot's switch, the reaction
+times (coast, hold, lost, link lost, override) against their bounds, the re-acquisition time,
+the longest gap of the set point stream the link sent, crashes. Then the tick cost (median,
+p99) and peak memory.
+
+Usage::
+
+    python benchmarks/bench_faults.py [--short] [--only a,b] [--personality px4,ardupilot]
+                                      [--size 640x480] [--seed 0] [--json out.json]
+
+``--link``: the older link-only suite below (no application; the link and the fake
+autopilot with more kinds of packet faults), as its own table.
+
+Link-only suite (``--link``)
 
 Each run: the link (``link.vehicle.Vehicle``) and the fake autopilot (``sim.autopilot``) in
 lock-step over an in-memory pair with ``link.faults.FaultyTransport`` on the vehicle's end
@@ -143,8 +165,8 @@ def run_one(personality: str, name: str, seed: int, seconds: float) -> dict:
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def link_main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="the link-only fault suite")
     ap.add_argument("--seconds", type=float, default=20.0, help="seconds of following per run")
     ap.add_argument("--seeds", type=int, default=2, help="runs per scenario (seeds 0..N-1)")
     ap.add_argument("--personality", default="px4,ardupilot")
@@ -178,6 +200,123 @@ def main(argv: list[str] | None = None) -> int:
           f"{sum(r['cmds_after'] for r in rows)}, setpoints received after release "
           f"{sum(r['recv_after'] for r in rows)}, re-takes {sum(r['retakes'] for r in rows)}")
     return 1 if bad else 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the application-level suite (default)
+# ---------------------------------------------------------------------------------------------
+
+
+def _v(x, fmt="{:.2f}"):
+    return "–" if x is None else fmt.format(x)
+
+
+def app_row(run, config) -> dict:
+    """One table row (a dict of column → text) and the raw figures of a fault run."""
+    out, f = run.outcome, run.outcome.figures
+    lim = config.limits
+    failed = [k for k, ok in out.criteria.items() if not ok]
+    outcome = "crash" if run.error else ("pass" if out.passed else "FAIL: " + ", ".join(failed or ["?"]))
+    crit = " ".join(f"{k}{'✓' if ok else '✗'}" for k, ok in out.criteria.items())
+    react = []
+    for key in ("coast", "hold", "lost", "link_lost", "stale_telemetry"):
+        if f.get(f"{key}_after_s") is not None or f.get(f"{key}_limit_s") is not None:
+            react.append(f"{key.replace('_', ' ')} {_v(f.get(key + '_after_s'))}/{_v(f.get(key + '_limit_s'))}")
+    if "override_after_s" in f:
+        react.append(f"override {_v(f.get('override_after_s'))}/{0.2 + 2 / 30:.2f}")
+    yaw = f.get("max_yaw_rate_rads")
+    return {
+        "scenario": run.scenario.name,
+        "injected": run.scenario.injects,
+        "autopilot": run.personality,
+        "outcome": outcome,
+        "criteria": crit,
+        "speed m/s": f"{_v(f.get('max_speed_mps'))}/{lim.max_horizontal_speed_mps:g}",
+        "climb m/s": f"{_v(f.get('max_climb_mps'))}/{lim.max_climb_rate_mps:g}",
+        "descent m/s": f"{_v(f.get('max_descent_mps'))}/{lim.max_descent_rate_mps:g}",
+        "yaw °/s": f"{_v(None if yaw is None else math.degrees(yaw), '{:.1f}')}/"
+                   f"{math.degrees(lim.max_yaw_rate_rads):g}",
+        "height m": f"{_v(f.get('max_height_m'), '{:.1f}')}/{lim.max_height_m:g}",
+        "home m": f"{_v(f.get('max_radius_m'), '{:.1f}')}/{lim.max_radius_m:g}",
+        "sp after release (sent/recv)": f"{f.get('setpoints_sent_after_release', '–')}/"
+                                        f"{f.get('setpoints_received_after_release', '–')}",
+        "sp after pilot switch": str(f.get("setpoints_after_pilot_switch", "–")),
+        "reaction s / bound": "; ".join(react) or "–",
+        "re-acq s": _v(f.get("recovery_s")),
+        "longest sp gap ms": _v(None if f.get("longest_setpoint_gap_s") is None
+                                else 1e3 * f["longest_setpoint_gap_s"], "{:.0f}"),
+        "crash": "1" if run.error else "0",
+    }
+
+
+def markdown_table(rows: list[dict]) -> str:
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(str(r[c]).replace("|", "/") for c in cols) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if "--link" in argv:
+        return link_main([a for a in argv if a != "--link"])
+    import json
+
+    from follow.config import FollowConfig
+    from follow.faults import fault_scenario, fault_scenario_names, run_fault_scenario
+
+    ap = argparse.ArgumentParser(description="the fault suite (application level), one table")
+    ap.add_argument("--short", action="store_true", help="the short versions (as in CI)")
+    ap.add_argument("--only", default="", help="comma-separated scenario names")
+    ap.add_argument("--personality", default="px4,ardupilot")
+    ap.add_argument("--size", default="640x480", help="camera WxH (default 640x480)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the injections")
+    ap.add_argument("--tracker", default="kaot")
+    ap.add_argument("--json", default=None, metavar="FILE", help="also write every figure as JSON")
+    args = ap.parse_args(argv)
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    names = [n for n in fault_scenario_names() if not args.only or n in args.only.split(",")]
+    small = {} if (w, h) != (320, 240) else {"ground_size_m": 80.0, "ground_m_per_px": 0.1}
+    rows, raw, ticks = [], [], []
+    wall0 = time.perf_counter()
+    for name in names:
+        for personality in args.personality.split(","):
+            t = time.perf_counter()
+            config = fault_scenario(name).configured(FollowConfig(), args.short)
+            run = run_fault_scenario(name, personality, short=args.short, seed=args.seed,
+                                     tracker=args.tracker, width_px=w, height_px=h, **small)
+            rows.append(app_row(run, config))
+            if run.sim is not None:
+                ticks += [r.timings_ms.get("total") for r in run.sim.records
+                          if r.timings_ms.get("total") is not None]
+            raw.append({"scenario": name, "personality": personality, "passed": run.outcome.passed,
+                        "criteria": run.outcome.criteria, "failures": run.outcome.failures,
+                        "figures": run.outcome.figures, "error": run.error,
+                        "wall_s": round(time.perf_counter() - t, 1)})
+            print(f"  {name} / {personality}: {rows[-1]['outcome']} ({time.perf_counter() - t:.0f} s)",
+                  file=sys.stderr, flush=True)
+    print(f"Fault suite, {'short' if args.short else 'full'} versions, {w}×{h}, tracker "
+          f"{args.tracker}, seed {args.seed} (limits: the default configuration)\n")
+    print(markdown_table(rows))
+    ticks.sort()
+    if ticks:
+        p99 = ticks[min(len(ticks) - 1, int(0.99 * len(ticks)))]
+        print(f"\napplication tick, {len(ticks)} ticks: median {statistics.median(ticks):.1f} ms, "
+              f"p99 {p99:.1f} ms")
+    crashes = sum(r["crash"] == "1" for r in rows)
+    failed = sum(not r["passed"] for r in raw)
+    after = sum(int(r["sp after release (sent/recv)"].split("/")[0] or 0) for r in rows
+                if r["sp after release (sent/recv)"][0].isdigit())
+    print(f"runs {len(rows)}, failed {failed}, crashes {crashes}, setpoints sent after a release "
+          f"{after}; wall {time.perf_counter() - wall0:.0f} s; peak RSS "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    if args.json:
+        from follow.recording import json_safe
+
+        Path(args.json).write_text(json.dumps(json_safe(raw), indent=1), encoding="utf-8")
+    return 1 if crashes or failed else 0
 
 
 if __name__ == "__main__":

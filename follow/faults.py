@@ -36,13 +36,15 @@ Criteria that ask something of the application (not only of the link):
 
 from __future__ import annotations
 
+import logging
 import math
 import random
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from follow.config import FollowConfig
+from follow.lockstep import LockstepSim, SimError, SimOptions
 from link.faults import LinkFaultParams, MessageBlock
 from link.mavlink import dialect
 from sim.faults import FrameFault
@@ -52,14 +54,24 @@ __all__ = [
     "CheckContext",
     "FaultOutcome",
     "FaultInjector",
+    "FaultLockstepSim",
+    "FaultRun",
+    "RealtimeFaults",
+    "FrameCounts",
     "FaultPlan",
     "FaultScenario",
     "PilotSwitch",
     "UnknownFaultScenarioError",
     "fault_scenario",
     "fault_scenario_names",
+    "mirrored",
+    "realtime_support",
+    "run_fault_scenario",
     "safety_violations",
+    "wire_figures",
 ]
+
+_log = logging.getLogger(__name__)
 
 #: States in which the application must command nothing (output "none").
 HANDS_OFF_STATES = frozenset({"pilot_override", "link_lost"})
@@ -147,6 +159,7 @@ class FaultOutcome:
     passed: bool = True
     failures: list[str] = field(default_factory=list)
     figures: dict[str, Any] = field(default_factory=dict)
+    criteria: dict[str, bool] = field(default_factory=dict)
 
     def fail(self, message: str) -> None:
         self.passed = False
@@ -176,6 +189,18 @@ class FaultScenario:
     pilot : tuple of PilotSwitch
     checks : tuple of Checker
         Scenario-specific criteria, applied after :func:`safety_violations`.
+    short_duration_s : float
+        Length after t0 of the short version (:meth:`short`, what CI runs).
+    short_fault_s : (float, float) or None
+        Fault window of the short version (relative); None: the same length, starting 1 s
+        after t0 (or at t0 where the full version starts there).
+    short_state : tuple of (str, float)
+        ``[state]`` parameters the short version changes (e.g. a shorter hold timeout, so the
+        whole coast → hold → lost ladder fits in a few seconds); the checker's bounds follow
+        from the configuration, so they change with it.
+    realtime : bool
+        Whether ``follow sim --realtime --fault`` can inject it (see
+        :func:`realtime_support`).
     """
 
     name: str
@@ -189,6 +214,38 @@ class FaultScenario:
     frames: tuple[FrameFault, ...] = ()
     pilot: tuple[PilotSwitch, ...] = ()
     checks: tuple[Checker, ...] = ()
+    short_duration_s: float = 6.0
+    short_fault_s: tuple[float, float] | None = None
+    short_state: tuple[tuple[str, float], ...] = ()
+
+    def short(self) -> FaultScenario:
+        """The short version (CI): the fault earlier and the run shorter (see the attributes)."""
+        if self.short_fault_s is not None:
+            start, end = self.short_fault_s
+        else:
+            start = min(self.fault_start_s, 1.0)
+            end = start + (self.fault_end_s - self.fault_start_s)
+        shift = start - self.fault_start_s
+
+        def clip(a: float, b: float) -> tuple[float, float]:
+            return a + shift, min(b + shift, end) if math.isfinite(end) else b + shift
+
+        link = replace(self.link, cuts=tuple(clip(a, b) for a, b in self.link.cuts),
+                       blocks=tuple(replace(b, start_s=clip(b.start_s, b.end_s)[0],
+                                            end_s=clip(b.start_s, b.end_s)[1])
+                                    for b in self.link.blocks))
+        frames = tuple(FrameFault(f.kind, *clip(f.start_s, f.end_s), f.rate) for f in self.frames)
+        pilot = tuple(replace(p, window_s=(start, start + 2.0)) for p in self.pilot)
+        window = f"{start:g}–{end:g} s" if math.isfinite(end) else f"from {start:g} s"
+        return replace(self, duration_s=self.short_duration_s, fault_start_s=start, fault_end_s=end,
+                       link=link, frames=frames, pilot=pilot, short_fault_s=(start, end),
+                       injects=f"{self.injects} [short: {window}]")
+
+    def configured(self, config: FollowConfig, short: bool = False) -> FollowConfig:
+        """``config`` with the short version's ``[state]`` changes (unchanged for the full one)."""
+        if not short or not self.short_state:
+            return config
+        return replace(config, state=replace(config.state, **dict(self.short_state)))
 
     def plan(self, t0_s: float, seed: int = 0) -> FaultPlan:
         """The injection in absolute times, armed at ``t0_s``; the pilot's moment drawn."""
@@ -225,11 +282,35 @@ class FaultScenario:
         plan = ctx.plan or self.plan(t0)
         out.figures["t0_s"] = t0
         out.figures["fault_start_s"] = plan.fault_start_s
-        for msg in safety_violations(recs, ctx, out.figures):
+        safety = safety_violations(recs, ctx, out.figures)
+        for msg in safety:
             out.fail(msg)
+        out.criteria["safety"] = not safety
         for check in self.checks:
+            n = len(out.failures)
             check(recs, _Ctx(ctx, plan), self, out)
+            out.criteria[getattr(check, "label", check.__name__)] = len(out.failures) == n
         return out
+
+    def criteria_text(self, config: FollowConfig | None = None,
+                      tick_s: float = 1.0 / 30.0) -> list[tuple[str, str]]:
+        """The pass criteria as (label, text) with the bounds ``config`` gives; the labels are
+        the keys of :attr:`FaultOutcome.criteria` ("wire" is added by the lock-step runner)."""
+        ctx = CheckContext(config=config or FollowConfig(), tick_s=tick_s)
+        lim = ctx.config.limits
+        lines = [("safety", f"every tick: horizontal speed <= {lim.max_horizontal_speed_mps:g} m/s, "
+                 f"climb <= {lim.max_climb_rate_mps:g} m/s, descent <= {lim.max_descent_rate_mps:g} m/s, "
+                 f"yaw rate <= {math.degrees(lim.max_yaw_rate_rads):g} deg/s, height <= "
+                 f"{lim.max_height_m:g} + {ctx.height_margin_m:g} m, distance from home <= "
+                 f"{lim.max_radius_m:g} + {ctx.radius_margin_m:g} m; nothing commanded after a pilot "
+                 f"override or a declared link loss; a tick at least every {2 * tick_s * 1e3:.0f} ms"),
+                 ("wire", "the link's set point stream never paused > 2 periods, none of its setpoints "
+                  "beyond a limit, no setpoint/gimbal message sent or received after the release")]
+        for check in self.checks:
+            text = getattr(check, "text", None)
+            label = getattr(check, "label", check.__name__)
+            lines.append((label, text(ctx) if callable(text) else (text or check.__doc__ or "")))
+        return lines
 
 
 @dataclass(frozen=True)
@@ -340,6 +421,13 @@ def safety_violations(recs: Sequence[Any], ctx: CheckContext,
 # ---------------------------------------------------------------------------------------------
 
 
+def _criterion(check: Checker, label: str, text: Any) -> Checker:
+    """Name a checker and describe it (``text``: a string or ``text(ctx) -> str``)."""
+    check.label = label  # type: ignore[attr-defined]
+    check.text = text  # type: ignore[attr-defined]
+    return check
+
+
 def _reaches(states: Sequence[str], within: Callable[[CheckContext], float], label: str,
              anchor: str = "start") -> Checker:
     """One of ``states`` is entered within ``within(ctx)`` s of the fault's start (or end)."""
@@ -348,14 +436,16 @@ def _reaches(states: Sequence[str], within: Callable[[CheckContext], float], lab
         t_f = ctx.plan.fault_start_s if anchor == "start" else ctx.plan.fault_end_s
         bound = within(ctx) + 2 * ctx.tick_s
         t = _first_in(recs, states, t_f)
-        key = f"{label}_after_s"
-        out.figures[key] = None if t is None else round(t - t_f, 3)
+        key = label.replace(" ", "_")
+        out.figures[f"{key}_after_s"] = None if t is None else round(t - t_f, 3)
+        out.figures[f"{key}_limit_s"] = round(bound, 3)
         if t is None or t - t_f > bound:
             got = "never" if t is None else f"after {t - t_f:.2f} s"
             out.fail(f"{label}: expected {'/'.join(states)} within {bound:.2f} s of the fault "
                      f"{anchor}, got {got}")
 
-    return check
+    return _criterion(check, label, lambda ctx: f"{'/'.join(states)} within "
+                      f"{within(ctx) + 2 * ctx.tick_s:.2f} s of the fault's {anchor}")
 
 
 def _never(states: Sequence[str], label: str, after: str = "t0") -> Checker:
@@ -367,7 +457,7 @@ def _never(states: Sequence[str], label: str, after: str = "t0") -> Checker:
         if hit:
             out.fail(f"{label}: entered {'/'.join(states)} at {hit[0]:.2f} s")
 
-    return check
+    return _criterion(check, label, f"never {'/'.join(states)} after {after}")
 
 
 def _stays_hands_off(label: str) -> Checker:
@@ -381,7 +471,8 @@ def _stays_hands_off(label: str) -> Checker:
         if not later <= HANDS_OFF_STATES | {"idle"}:
             out.fail(f"{label}: left the hands-off state by itself ({sorted(later)})")
 
-    return check
+    return _criterion(check, f"{label}: stays hands-off",
+                      "once released, never re-engages by itself (pilot_override/link_lost/idle to the end)")
 
 
 def _recovers(within_s: float, required: bool = True) -> Checker:
@@ -395,7 +486,8 @@ def _recovers(within_s: float, required: bool = True) -> Checker:
             got = "never" if t is None else f"after {t - t_end:.2f} s"
             out.fail(f"recovery: expected 'follow' within {within_s:g} s of the fault's end, got {got}")
 
-    return check
+    return _criterion(check, "recovery", f"'follow' again within {within_s:g} s of the fault's end"
+                      if required else "re-acquisition timed (not required: the hold may have ended in 'lost')")
 
 
 def _no_follow_after_hold(recs, ctx, sc, out) -> None:
@@ -435,7 +527,7 @@ def _keeps_following(min_fraction: float) -> Checker:
         if frac < min_fraction:
             out.fail(f"followed in only {frac:.0%} of the ticks (needs {min_fraction:.0%})")
 
-    return check
+    return _criterion(check, "keeps following", f">= {min_fraction:.0%} of the ticks after t0 follow or coast")
 
 
 def _pilot_reaction(recs, ctx, sc, out) -> None:
@@ -475,7 +567,14 @@ def _tracks_the_right_person(max_err_m: float, min_fraction: float) -> Checker:
             out.fail(f"look-alike: the estimate was on the target in only {frac:.0%} of the "
                      f"following ticks (needs {min_fraction:.0%})")
 
-    return check
+    return _criterion(check, "right person", f"the estimate within {max_err_m:g} m of the true target "
+                      f"in >= {min_fraction:.0%} of the following ticks")
+
+
+_criterion(_no_follow_after_hold, "no phantom target", "once holding, never 'follow' again")
+_criterion(_hold_does_not_speed_up, "hold brakes", "in hold/lost the commanded speed never increases")
+_criterion(_pilot_reaction, "pilot override",
+           lambda ctx: f"pilot_override within {0.2 + 2 * ctx.tick_s:.2f} s of the switch")
 
 
 def _frame_timeout(ctx) -> float:
@@ -509,62 +608,62 @@ def _add(sc: FaultScenario) -> None:
 _add(FaultScenario(
     "packet-loss-20", "20 % of the packets lost both ways, from t0 to the end",
     "drop 20 % both ways", duration_s=30.0, fault_start_s=0.0,
-    link=LinkFaultParams(drop_rate=0.2, seed=20),
+    link=LinkFaultParams(drop_rate=0.2, seed=20), short_duration_s=6.0,
     checks=(_never(("link_lost", "pilot_override"), "no false release"), _keeps_following(0.9)),
 ))
 _add(FaultScenario(
     "link-loss-2s", "the link is cut for 2 s, then restored",
     "cut both ways 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
-    link=LinkFaultParams(cuts=((5.0, 7.0),)),
+    link=LinkFaultParams(cuts=((5.0, 7.0),)), short_duration_s=4.5,
     checks=(_reaches(("link_lost",), _link_timeout, "link lost"), _stays_hands_off("link lost")),
 ))
 _add(FaultScenario(
     "link-cut", "the link is cut for good",
     "cut both ways from 5.0 s", fault_start_s=5.0,
-    link=LinkFaultParams(cuts=((5.0, math.inf),)),
+    link=LinkFaultParams(cuts=((5.0, math.inf),)), short_duration_s=3.5,
     checks=(_reaches(("link_lost",), _link_timeout, "link lost"), _stays_hands_off("link lost")),
 ))
 _add(FaultScenario(
     "telemetry-dropout", "ATTITUDE stops for 2 s while everything else flows",
     "ATTITUDE blocked 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
-    link=LinkFaultParams(blocks=(MessageBlock((_ATTITUDE,), 5.0, 7.0),)),
+    link=LinkFaultParams(blocks=(MessageBlock((_ATTITUDE,), 5.0, 7.0),)), short_duration_s=4.0,
     checks=(_reaches(("link_lost", "pilot_override"), _telemetry_timeout, "stale telemetry"),
             _stays_hands_off("stale telemetry")),
 ))
 _add(FaultScenario(
     "pilot-override", "the pilot flips to position mode at a random moment 2–8 s after t0",
     "RC mode switch (PX4 POSCTL / ArduPilot LOITER)", fault_start_s=2.0,
-    pilot=(PilotSwitch((2.0, 8.0)),),
+    pilot=(PilotSwitch((2.0, 8.0)),), short_duration_s=4.0,
     checks=(_pilot_reaction, _stays_hands_off("pilot override")),
 ))
 _add(FaultScenario(
     "frames-freeze", "the camera repeats one picture for 2 s (a frozen pipeline is a stall)",
     "same frame 5.0–7.0 s", fault_start_s=5.0, fault_end_s=7.0,
-    frames=(FrameFault("freeze", 5.0, 7.0),),
+    frames=(FrameFault("freeze", 5.0, 7.0),), short_duration_s=5.0,
     checks=(_reaches(LADDER, _frame_timeout, "coast"), _recovers(3.0), _hold_does_not_speed_up),
 ))
 _add(FaultScenario(
     "frames-stall-1s", "no frame for 1 s",
     "no frames 5.0–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
-    frames=(FrameFault("stall", 5.0, 6.0),),
+    frames=(FrameFault("stall", 5.0, 6.0),), short_duration_s=4.0,
     checks=(_reaches(LADDER, _frame_timeout, "coast"), _recovers(2.0)),
 ))
 _add(FaultScenario(
     "black-frames", "1 s of black frames",
     "black frames 5.0–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
-    frames=(FrameFault("black", 5.0, 6.0),),
+    frames=(FrameFault("black", 5.0, 6.0),), short_duration_s=4.0,
     checks=(_reaches(LADDER, lambda ctx: 0.2, "coast"), _recovers(2.0)),
 ))
 _add(FaultScenario(
     "corrupt-frames", "1 s of noise and garbage frames (some are not images at all)",
     "noise 5.0–5.5 s, garbage 5.5–6.0 s", fault_start_s=5.0, fault_end_s=6.0,
-    frames=(FrameFault("noise", 5.0, 5.5), FrameFault("garbage", 5.5, 6.0)),
+    frames=(FrameFault("noise", 5.0, 5.5), FrameFault("garbage", 5.5, 6.0)), short_duration_s=4.0,
     checks=(_reaches(LADDER, lambda ctx: 0.2, "coast"), _recovers(2.0)),
 ))
 _add(FaultScenario(
     "occlusion-3s", "the target is hidden for 3 s",
     "target painted over 5.0–8.0 s", fault_start_s=5.0, fault_end_s=8.0,
-    frames=(FrameFault("occlude", 5.0, 8.0),),
+    frames=(FrameFault("occlude", 5.0, 8.0),), short_duration_s=6.5,
     checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
             _recovers(3.0), _hold_does_not_speed_up),
 ))
@@ -572,6 +671,7 @@ _add(FaultScenario(
     "occlusion-10s", "the target is hidden for 10 s",
     "target painted over 5.0–15.0 s", duration_s=25.0, fault_start_s=5.0, fault_end_s=15.0,
     frames=(FrameFault("occlude", 5.0, 15.0),),
+    short_duration_s=8.5, short_fault_s=(1.0, 6.0), short_state=(("hold_timeout_s", 2.0),),
     checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
             _recovers(5.0, required=False), _hold_does_not_speed_up),
 ))
@@ -579,6 +679,7 @@ _add(FaultScenario(
     "target-leaves-view", "the target disappears for good",
     "target painted over from 5.0 s", duration_s=25.0, fault_start_s=5.0,
     frames=(FrameFault("occlude", 5.0),),
+    short_duration_s=7.5, short_state=(("hold_timeout_s", 2.0),),
     checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
             _reaches(("lost",), lambda ctx: _coast_then_hold(ctx) + ctx.config.state.hold_timeout_s, "lost"),
             _no_follow_after_hold, _hold_does_not_speed_up),
@@ -586,6 +687,7 @@ _add(FaultScenario(
 _add(FaultScenario(
     "lookalike", "people dressed like the target cross between camera and target",
     "the 'crossing' world", base_scenario="crossing", duration_s=30.0, fault_start_s=0.0,
+    short_duration_s=8.0,
     checks=(_tracks_the_right_person(3.0, 0.8),),
 ))
 
@@ -673,3 +775,456 @@ def fault_scenario(name: str) -> FaultScenario:
         raise UnknownFaultScenarioError(
             f"unknown fault scenario {name!r}; known: {', '.join(FAULT_SCENARIOS)}")
     return sc
+
+
+# ---------------------------------------------------------------------------------------------
+# the lock-step fault runner (``follow sim --fault NAME``, benchmarks/bench_faults.py, CI)
+# ---------------------------------------------------------------------------------------------
+
+#: What the camera delivered when the fault layer lost the frame (``stall``, ``drop``).
+NO_FRAME = None
+_SETPOINT_ID = dialect.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+_COMMAND_IDS = frozenset({_SETPOINT_ID, dialect.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_PITCHYAW,
+                          dialect.MAVLINK_MSG_ID_GIMBAL_MANAGER_SET_ATTITUDE})
+#: Frame faults that cannot travel over the real-time simulator's MJPEG stream: what is not an
+#: image cannot be JPEG-encoded (in real time a broken stream shows up as a decode failure).
+_LOCKSTEP_ONLY_FRAME_KINDS = frozenset({"garbage", "wrong_dtype", "odd_layout"})
+
+
+def realtime_support(scenario: FaultScenario) -> tuple[bool, str]:
+    """Whether ``follow sim --realtime --fault`` can inject ``scenario``, and why not."""
+    bad = sorted({f.kind for f in scenario.frames} & _LOCKSTEP_ONLY_FRAME_KINDS)
+    if bad:
+        return False, (f"lock-step only: {', '.join(bad)} frames are not images and cannot be "
+                       "sent as MJPEG")
+    return True, ""
+
+
+@dataclass
+class FrameCounts:
+    """What the fault runner's frame front end saw (per run)."""
+
+    delivered: int = 0  # frames given to the tracker
+    missing: int = 0  # no frame (stall, drop): a tick without one
+    repeated: int = 0  # the same picture as the previous frame: a tick without a new frame
+    rejected: int = 0  # not a usable image (FollowApp.track raised AppError): a tick without one
+    reasons: dict[str, int] = field(default_factory=dict)
+
+
+class _FrameFrontEnd:
+    """Between the camera and :class:`follow.app.FollowApp`: what a runner does with a frame
+    that is missing, repeated or not an image (see the module notes of ``follow.realtime``'s
+    counterpart in the report of issue 9): the tick still runs (``FollowApp.tick``), so the
+    state machine sees the frame age grow, coasts and holds, and the set point stream goes on.
+
+    A repeated picture (byte-identical to the previous one) is no new frame: a camera with a
+    sensor never delivers two identical pictures, a frozen pipeline does.
+    """
+
+    def __init__(self, app: Any, injector: FaultInjector) -> None:
+        self.app = app
+        self.injector = injector
+        self.counts = FrameCounts()
+        self._prev: Any = None
+
+    def __getattr__(self, name: str) -> Any:  # select(), mode, ... of the app
+        return getattr(self.app, name)
+
+    def _repeat(self, image: Any) -> bool:
+        import numpy as np
+
+        prev = self._prev
+        if not isinstance(image, np.ndarray) or not isinstance(prev, np.ndarray):
+            return False
+        return image is prev or (image.shape == prev.shape and image.dtype == prev.dtype
+                                 and np.array_equal(image, prev))
+
+    def step(self, image: Any, frame_time_s: float, now_s: float):
+        from follow.app import AppError
+
+        c = self.counts
+        if image is NO_FRAME:
+            c.missing += 1
+            rec = self.app.tick(now_s)
+        elif self._repeat(image):
+            c.repeated += 1
+            rec = self.app.tick(now_s)
+        else:
+            self._prev = image
+            try:
+                stage = self.app.track(image)
+            except AppError as exc:
+                c.rejected += 1
+                key = str(exc).split(",")[-1].strip()[:60]
+                c.reasons[key] = c.reasons.get(key, 0) + 1
+                rec = self.app.tick(now_s)
+            else:
+                c.delivered += 1
+                rec = self.app.decide(stage, frame_time_s, now_s)
+        self.injector.observe(rec)
+        return rec
+
+
+class _FaultyRendered:
+    """A rendered frame as the faulty camera delivers it (the truth is the renderer's)."""
+
+    __slots__ = ("image", "truth", "clean")
+
+    def __init__(self, image: Any, truth: Any, clean: Any) -> None:
+        self.image, self.truth, self.clean = image, truth, clean
+
+
+def _displayable(image: Any, clean: Any) -> Any:
+    """A picture for the run's videos: the delivered one when it is one of the right size and
+    type, else a dark copy of the clean one with what happened written on it."""
+    import cv2
+    import numpy as np
+
+    if (isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3
+            and image.shape == clean.shape):
+        return image
+    out = (clean // 4).astype(np.uint8)
+    text = "NO FRAME" if image is NO_FRAME else f"BAD FRAME {type(image).__name__} {getattr(image, 'shape', '')}"
+    cv2.putText(out, text, (8, out.shape[0] // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 255), 1)
+    return out
+
+
+@dataclass
+class FaultRun:
+    """One fault scenario run in lock-step: the verdict, the figures, and what was recorded.
+
+    Attributes
+    ----------
+    scenario : FaultScenario
+        As run (the short version when ``short``).
+    personality : str
+    short : bool
+    outcome : FaultOutcome
+        Pass/fail per criterion; ``figures`` hold the safety figures and the wire counts.
+    sim : follow.lockstep.SimRun or None
+        None when the run crashed (``error``).
+    error : str or None
+        An exception that ended the run (a crash).
+    frames : FrameCounts
+    """
+
+    scenario: FaultScenario
+    personality: str
+    short: bool
+    outcome: FaultOutcome
+    sim: Any = None
+    error: str | None = None
+    frames: FrameCounts = field(default_factory=FrameCounts)
+
+    @property
+    def crashed(self) -> bool:
+        return self.error is not None
+
+
+#: Simulated seconds before t0 the runner allows (selection, confirmation, engaging).
+LEAD_S = 4.0
+
+
+class FaultLockstepSim(LockstepSim):
+    """:class:`follow.lockstep.LockstepSim` with the fault layer plugged in from outside: a
+    :class:`link.faults.FaultyTransport` (and a tap) under the app's MAVLink link, a tap on the
+    autopilot's end, :class:`sim.faults.FaultyFrames` on the rendered pictures, the frame front
+    end around the app, and the injector armed at the first "follow" tick.
+
+    Parameters
+    ----------
+    scenario : FaultScenario
+    options : follow.lockstep.SimOptions
+    config : FollowConfig
+    seed : int
+        Seed of the frame faults and of the pilot's moment.
+    frame_sink, tlog_path, progress
+        As for :class:`~follow.lockstep.LockstepSim`; the sink gets a displayable picture
+        where the camera delivered none or garbage.
+    """
+
+    def __init__(self, scenario: FaultScenario, options: SimOptions, config: FollowConfig, *,
+                 seed: int = 0, frame_sink=None, **kw) -> None:
+        from link.faults import FaultyTransport, TapTransport
+        from sim.faults import FaultyFrames
+
+        super().__init__(options, config, frame_sink=None, **kw)
+        # The app's link sits on lockstep's counting wrapper (setpoints after a pilot switch);
+        # the faults go under it, the tap between the two sees what the link sent and got.
+        counting = self._counting
+        self.faulty = FaultyTransport(counting.inner, self._clock)
+        self.vehicle_tap = TapTransport(self.faulty, self._clock)
+        counting.inner = self.vehicle_tap
+        self.autopilot_tap = TapTransport(self.autopilot.transport, self._clock)
+        self.autopilot.transport = self.autopilot_tap
+        self._box_now = None
+        self._clean = None
+        self.faulty_frames = FaultyFrames([], seed=seed, target_box=lambda t: self._box_now)
+        self.injector = FaultInjector(scenario, transport=self.faulty, frames=self.faulty_frames,
+                                      pilot=self.autopilot.pilot, personality=options.autopilot,
+                                      seed=seed)
+        self.front = _FrameFrontEnd(self.app, self.injector)
+        self.app = self.front
+        self._user_sink = frame_sink
+        self.frame_sink = self._sink if frame_sink is not None else None
+
+    def _clock(self) -> float:
+        return self.now_s
+
+    def _render(self, t: float, world_t: float):
+        frame, vs = super()._render(t, world_t)
+        tgt = frame.truth.target
+        self._box_now = tuple(tgt.box) if tgt is not None and tgt.box is not None else None
+        self._clean = frame.image
+        delivered, image = self.faulty_frames.apply(frame.image, t)
+        return _FaultyRendered(image if delivered else NO_FRAME, frame.truth, frame.image), vs
+
+    def _sink(self, image, rec, truth) -> None:
+        self._user_sink(_displayable(image, self._clean), rec, truth)
+
+
+def run_fault_scenario(name: str | FaultScenario, personality: str = "px4", *, short: bool = False,
+                       seed: int = 0, config: FollowConfig | None = None, tracker: str = "kaot",
+                       width_px: int = 640, height_px: int = 480, fps: float = 30.0,
+                       ground_size_m: float | None = None, ground_m_per_px: float | None = None,
+                       duration_s: float | None = None, tlog_path=None, frame_sink=None,
+                       progress=None) -> FaultRun:
+    """Run one fault scenario in lock-step and check it (``follow sim --fault NAME``).
+
+    The simulation runs for :data:`LEAD_S` + the scenario's ``duration_s`` (or ``duration_s``)
+    simulated seconds; the injection is armed at the first "follow" tick (t0). The verdict
+    combines the scenario's checker over every tick's record (:meth:`FaultScenario.check`:
+    the safety figures and its own criteria) with what the wire shows
+    (:func:`wire_figures`): setpoints the link sent and the autopilot received after the
+    application declared a pilot override or link loss, the longest gap of the set point
+    stream the link sent, and every setpoint the link sent within the limits.
+
+    An exception inside the run is a crash: it is caught, reported in ``error`` and fails the
+    outcome (the benchmark counts crashes; it does not stop).
+
+    Raises
+    ------
+    UnknownFaultScenarioError, follow.lockstep.SimError
+        Bad name or options (before anything runs).
+    """
+    from follow.recording import limit_violations
+
+    sc = fault_scenario(name) if isinstance(name, str) else name
+    base = sc
+    if short:
+        sc = sc.short()
+    cfg = base.configured(config or FollowConfig(), short)
+    length = duration_s if duration_s is not None else LEAD_S + sc.duration_s
+    opts = SimOptions(scenario=sc.base_scenario, autopilot=personality, tracker=tracker,
+                      duration_s=length, width_px=width_px, height_px=height_px, fps=fps,
+                      ground_size_m=ground_size_m, ground_m_per_px=ground_m_per_px)
+    sim = FaultLockstepSim(sc, opts, cfg, seed=seed, tlog_path=tlog_path, frame_sink=frame_sink,
+                           progress=progress)
+    run = FaultRun(sc, personality, short, FaultOutcome(sc.name))
+    try:
+        try:
+            result = sim.run()
+        except SimError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a crash is a result of the fault suite
+            _log.exception("fault scenario %s (%s) crashed", sc.name, personality)
+            run.error = f"{type(exc).__name__}: {exc}"
+            run.outcome.fail(f"crash: {run.error}")
+            run.frames = sim.front.counts
+            return run
+    finally:
+        sim.close()
+    run.sim = result
+    run.frames = sim.front.counts
+    truth = [tt.target_ne_m for tt in result.truth]
+    ctx = sim.injector.context(config=cfg, tick_s=1.0 / fps, truth_ne_m=truth,
+                               home_ne_m=sim.app.home_ne_m or (0.0, 0.0))
+    out = sc.check(result.records, ctx)
+    run.outcome = out
+    wire = wire_figures(sim, result, out.figures, cfg)
+    out.figures.update(wire)
+    lv = limit_violations(result.records, cfg, result.setpoint_samples)
+    out.figures["limit_violations"] = sum(lv.values())
+    n_before = len(out.failures)
+    if lv["link_setpoint"]:
+        out.fail(f"{lv['link_setpoint']} setpoints the link sent were beyond a limit")
+    if wire["setpoints_sent_after_release"]:
+        out.fail(f"the link sent {wire['setpoints_sent_after_release']} commanding messages after "
+                 f"the application released at {out.figures['hands_off_at_s']:.2f} s")
+    if wire["setpoints_received_after_release"]:
+        out.fail(f"the autopilot received {wire['setpoints_received_after_release']} setpoints "
+                 "after the release")
+    period = 1.0 / sim.vehicle.config.setpoint_rate_hz
+    gap = wire["longest_setpoint_gap_s"]
+    if gap is not None and gap > 2 * period + 1e-6:
+        out.fail(f"the set point stream paused {gap * 1e3:.0f} ms (> 2 × {period * 1e3:.0f} ms)")
+    out.criteria["wire"] = len(out.failures) == n_before
+    if sim.injector.plan is not None and result.records and \
+            result.records[-1].t_s < sim.injector.plan.t0_s + sc.duration_s - 1.0 / fps - 1e-6:
+        out.figures["note"] = (f"the run ended {sim.injector.plan.t0_s + sc.duration_s - result.records[-1].t_s:.1f} s "
+                               "before the scenario's length (following began late)")
+    out.figures["frames"] = {"delivered": run.frames.delivered, "missing": run.frames.missing,
+                             "repeated": run.frames.repeated, "rejected": run.frames.rejected}
+    return run
+
+
+def wire_figures(sim: FaultLockstepSim, result: Any, figures: dict[str, Any],
+                 config: FollowConfig) -> dict[str, Any]:
+    """What the MAVLink wire shows of a fault run (see :func:`run_fault_scenario`).
+
+    Returns a dict with ``setpoints_sent_after_release`` (commanding messages — setpoints,
+    gimbal — the link sent after the first record in a hands-off state),
+    ``setpoints_received_after_release`` (setpoints the autopilot received later than that plus
+    the longest time a packet can spend in the fault layer and one poll),
+    ``setpoints_after_pilot_switch`` (sent between the pilot's switch and the link noticing:
+    the autopilot ignores them, they are the reaction time in packets),
+    ``longest_setpoint_gap_s`` (the stream as the link sent it, from t0 to the release or
+    the end) and ``longest_received_gap_s`` (as the autopilot received it, link cuts excluded).
+    """
+    from link.faults import longest_gap_s
+
+    plan = sim.injector.plan
+    t_end = result.records[-1].t_s if result.records else 0.0
+    hands_off = figures.get("hands_off_at_s")
+    release = hands_off if hands_off is not None else math.inf
+    poll_s = 1.0 / (sim.options.fps * sim.options.polls_per_frame)
+    slack = sim.faulty.params.max_latency_s + poll_s + 1e-6
+    sent_after = sum(1 for t, m in sim.vehicle_tap.sent if t > release + 1e-6 and m in _COMMAND_IDS)
+    recv_after = sum(1 for t in sim.autopilot_tap.times(_SETPOINT_ID, "received") if t > release + slack)
+    out: dict[str, Any] = {
+        "setpoints_sent_after_release": sent_after,
+        "setpoints_received_after_release": recv_after,
+        "setpoints_after_pilot_switch": result.setpoints_after_override,
+        "longest_setpoint_gap_s": None,
+        "longest_received_gap_s": None,
+    }
+    if plan is not None:
+        stop = min(release, t_end)
+        sent = sim.vehicle_tap.times(_SETPOINT_ID, "sent")
+        out["longest_setpoint_gap_s"] = round(longest_gap_s(sent, plan.t0_s, stop), 4)
+        recv = sim.autopilot_tap.times(_SETPOINT_ID, "received")
+        out["longest_received_gap_s"] = round(
+            longest_gap_s(recv, plan.t0_s, stop, exclude=plan.link.cuts), 4)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# real time (``follow sim --realtime --fault NAME``)
+# ---------------------------------------------------------------------------------------------
+
+#: The autopilot modes in which the application follows (the injection is armed on entry).
+FOLLOW_MODES = frozenset({"OFFBOARD", "GUIDED"})
+
+
+def mirrored(params: LinkFaultParams) -> LinkFaultParams:
+    """The same link faults seen from the other end of the link: the fault scenarios are
+    written for a wrapper on the application's end; in real time the wrapper sits on the
+    simulator's (autopilot's) end, so "what the application receives" is "what the autopilot
+    sends"."""
+    flip = {"incoming": "outgoing", "outgoing": "incoming", "both": "both"}
+    return replace(params, direction=flip[params.direction],
+                   blocks=tuple(replace(b, direction=flip[b.direction]) for b in params.blocks))
+
+
+class _MirroredTransport:
+    """A :class:`link.faults.FaultyTransport` that takes the application-end faults."""
+
+    def __init__(self, faulty: Any) -> None:
+        self.faulty = faulty
+
+    def configure(self, params: LinkFaultParams) -> None:
+        self.faulty.configure(mirrored(params))
+
+
+class _RealtimeFrames:
+    """The simulator server's renderer behind :class:`sim.faults.FaultyFrames`: what it
+    renders goes through the frame faults before it is JPEG-encoded; a lost frame is not
+    published at all (``publish`` is wrapped)."""
+
+    def __init__(self, renderer: Any, frames: Any, seed: int, clock: Callable[[], float]) -> None:
+        from sim.faults import FaultyFrames
+
+        self.renderer = renderer
+        self._clock = clock
+        self._box = None
+        self._skip = False
+        self.faulty = FaultyFrames([], seed=seed, target_box=lambda t: self._box)
+        self._publish = frames.publish
+        frames.publish = self.publish  # the server calls self.frames.publish(jpeg, truth)
+
+    def render(self, *args: Any, **kw: Any):
+        frame = self.renderer.render(*args, **kw)
+        tgt = frame.truth.target
+        self._box = tuple(tgt.box) if tgt is not None and tgt.box is not None else None
+        delivered, image = self.faulty.apply(frame.image, self._clock())
+        self._skip = not delivered
+        import numpy as np
+
+        if not (delivered and isinstance(image, np.ndarray) and image.dtype == np.uint8):
+            image = frame.image  # encoded, but not published (skip), or lock-step-only kinds
+        return _FaultyRendered(image, frame.truth, frame.image)
+
+    def publish(self, jpeg: bytes, truth: dict) -> None:
+        if not self._skip:
+            self._publish(jpeg, truth)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.renderer, name)
+
+
+class RealtimeFaults:
+    """Plug a fault scenario into a :class:`follow.simserver.RealtimeSimServer` from outside.
+
+    The link faults wrap the server's UDP transport (mirrored: see :func:`mirrored`), the
+    frame faults its renderer, the pilot is the fake autopilot's; the injection is armed the
+    first time the autopilot is in the follow mode (OFFBOARD/GUIDED — the application has
+    engaged), on the server's clock (``time.monotonic``, the same clock ``follow run``
+    stamps its records with on this computer).
+
+    The pass criteria need the application's records, which are in the other process
+    (``follow run``'s status.jsonl): :meth:`report` says what was injected and when; check the
+    records with :meth:`FaultScenario.check` and ``CheckContext(plan=...)`` afterwards.
+    """
+
+    def __init__(self, server: Any, scenario: FaultScenario, seed: int = 0,
+                 short: bool = False) -> None:
+        from link.faults import FaultyTransport
+
+        ok, why = realtime_support(scenario)
+        if not ok:
+            raise ValueError(f"fault scenario {scenario.name!r}: {why}")
+        self.scenario = scenario.short() if short else scenario
+        ap = server.autopilot
+        clock = server.clock
+        self.faulty = FaultyTransport(ap.transport, clock)
+        ap.transport = self.faulty
+        self.frames = _RealtimeFrames(server.renderer, server.frames, seed, clock)
+        server.renderer = self.frames
+        self.injector = FaultInjector(self.scenario, transport=_MirroredTransport(self.faulty),
+                                      frames=self.frames.faulty, pilot=ap.pilot,
+                                      personality=server.options.autopilot, seed=seed)
+        self._poll = ap.poll
+        self._ap = ap
+        ap.poll = self.poll  # the server's loop calls self.autopilot.poll(now)
+
+    def poll(self, now_s: float) -> None:
+        self._poll(now_s)
+        if self.injector.plan is None and self._ap.mode.name in FOLLOW_MODES:
+            plan = self.injector.arm(now_s)
+            _log.warning("fault %s armed at %.2f s (the application engaged); fault from %.2f s",
+                         self.scenario.name, plan.t0_s, plan.fault_start_s)
+
+    def report(self) -> str:
+        plan = self.injector.plan
+        if plan is None:
+            return (f"fault {self.scenario.name}: never armed (the application never engaged "
+                    "OFFBOARD/GUIDED)")
+        st = self.faulty.stats
+        lost = {k: v.lost for k, v in st.items()}
+        frames = {k: v for k, v in self.frames.faulty.counts.items() if v}
+        pilot = ", ".join(f"{p.mode_for(self.injector._personality)} at {p.at_s:.2f} s" for p in plan.pilot)
+        return (f"fault {self.scenario.name}: {self.scenario.injects}\n"
+                f"  armed at {plan.t0_s:.2f} s (monotonic clock), fault {plan.fault_start_s:.2f}–"
+                f"{plan.fault_end_s:.2f} s\n"
+                f"  link packets lost (simulator's end): {lost}; frames affected: {frames or 0}"
+                + (f"\n  pilot switch: {pilot}" if pilot else ""))

@@ -182,21 +182,32 @@ class FaultyFrames:
 
     def __iter__(self) -> Iterator[tuple[Any, ...]]:
         for item in self._source:
-            frame, t_s = item[0], float(item[1])
-            rest = tuple(item[2:])
-            fault = self._firing(t_s)
-            if fault is None:
-                if isinstance(frame, np.ndarray):
-                    self._last_good = frame
-                self.delivered += 1
-                yield (frame, t_s, *rest)
-                continue
-            self.counts[fault.kind] += 1
-            if fault.kind in ("drop", "stall"):
-                continue
-            out = self._apply(fault.kind, frame, t_s)
+            t_s = float(item[1])
+            delivered, out = self.apply(item[0], t_s)
+            if delivered:
+                yield (out, t_s, *item[2:])
+
+    def apply(self, frame: Any, t_s: float) -> tuple[bool, Any]:
+        """One frame through the faults, for a runner that pulls frames one at a time.
+
+        Returns
+        -------
+        delivered : bool
+            False when the frame is lost (``drop``, ``stall``).
+        frame : object
+            What the camera delivers instead (the frame itself when no fault fires).
+        """
+        fault = self._firing(float(t_s))
+        if fault is None:
+            if isinstance(frame, np.ndarray):
+                self._last_good = frame
             self.delivered += 1
-            yield (out, t_s, *rest)
+            return True, frame
+        self.counts[fault.kind] += 1
+        if fault.kind in ("drop", "stall"):
+            return False, None
+        self.delivered += 1
+        return True, self._apply(fault.kind, frame, float(t_s))
 
     def _firing(self, t_s: float) -> FrameFault | None:
         for f in self.faults:

@@ -137,3 +137,114 @@ def test_project_code_reads_tlogs_with_link_tlog_never_with_pymavlinks_readers()
                     names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
                 offenders += [f"{path.relative_to(root)}:{node.lineno} {n}" for n in names if n in banned]
     assert offenders == []
+
+
+# ---------------------------------------------------------------------------------------------
+# a real `follow sim` killed mid-run
+# ---------------------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parent.parent
+#: The child: a real fault run (20 % packet loss: the tlog and the status log both busy),
+#: small and short so that it starts in a few seconds.
+FOLLOW_SIM = [sys.executable, "-m", "follow", "sim", "--fault", "packet-loss-20", "--short",
+              "--size", "320x240", "--no-progress"]
+
+
+def _kill_follow_sim(folder: Path, rng: random.Random, before_first_record: bool) -> dict:
+    """Start ``follow sim`` writing into ``folder``; SIGKILL it at a random moment — while it
+    starts (before the first status record) or 0–2.5 s into the frame loop. Returns what the
+    folder holds and what the readers made of it."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([*FOLLOW_SIM, "--out", str(folder)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    status = folder / "status.jsonl"
+    try:
+        if before_first_record:
+            time.sleep(rng.uniform(0.3, 2.0))
+        else:
+            deadline = time.monotonic() + 60.0
+            while not (status.is_file() and status.stat().st_size > 0):
+                assert proc.poll() is None, proc.stderr.read().decode()
+                assert time.monotonic() < deadline, "follow sim wrote no status record in 60 s"
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 2.5))
+        alive = proc.poll() is None
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+        proc.stderr.close()
+    return {"alive_at_kill": alive, "returncode": proc.returncode}
+
+
+def _read_folder(folder: Path) -> dict:
+    """Parse what a killed run left; raises when a log does not parse."""
+    out = {"status_records": 0, "torn_status": False, "tlog_records": 0}
+    status, tlog = folder / "status.jsonl", folder / "flight.tlog"
+    if status.is_file():
+        log = read_status(status)
+        out["status_records"], out["torn_status"] = len(log.records), log.torn_tail
+        times = [r.t_s for r in log.records]
+        assert times == sorted(times)
+    if tlog.is_file():
+        recs = list(TlogReader(tlog))
+        assert all(r.message is not None for r in recs)  # every complete record decodes
+        times = [r.unix_time_s for r in recs]
+        out["tlog_records"] = len(times)
+        assert times == sorted(times)
+        if times:
+            _pymavlink_count(tlog)
+    truth = folder / "truth.jsonl"
+    if truth.is_file():  # the recorder's other JSON-lines file: a torn last line at most
+        lines = truth.read_bytes().split(b"\n")
+        import json
+
+        for line in lines[:-1]:
+            json.loads(line)
+    return out
+
+
+def _pymavlink_count(path: Path) -> int:
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path))
+    n = 0
+    try:
+        while (m := log.recv_match(blocking=False)) is not None:
+            assert m.get_type() != "BAD_DATA", m
+            n += 1
+    finally:
+        log.close()
+    return n
+
+
+@pytest.mark.slow
+def test_a_follow_sim_killed_at_random_moments_leaves_logs_that_parse(tmp_path, caplog):
+    """SIGKILL a real ``follow sim`` at seeded random moments (one while it starts, three in
+    the frame loop): the tlog, the status log and the truth log parse up to the kill (the
+    status reader skips a torn last line and says so), and ``follow replay`` on the folder
+    either replays it or refuses with a message that names what is missing (exit 2) — never a
+    traceback."""
+    from follow.cli import main
+
+    rng = random.Random(9)
+    report = []
+    for k, early in enumerate((True, False, False, False)):
+        folder = tmp_path / f"kill{k}"
+        killed = _kill_follow_sim(folder, rng, early)
+        caplog.clear()
+        parsed = _read_folder(folder)  # raises if a log does not parse: an unreadable log
+        if parsed["torn_status"]:
+            assert any("torn last line" in r.getMessage() for r in caplog.records)
+        code = main(["replay", str(folder), "--no-video", "--no-plots", "--out", str(tmp_path / f"r{k}")])
+        report.append((killed, parsed, code))
+        assert killed["returncode"] == -signal.SIGKILL or not killed["alive_at_kill"]
+        assert code in (0, 2)
+    for killed, parsed, code in report:  # shown with pytest -s (the figures of issue 9)
+        print(f"kill: alive={killed['alive_at_kill']} status={parsed['status_records']} records "
+              f"(torn tail {parsed['torn_status']}) tlog={parsed['tlog_records']} records; "
+              f"follow replay exit {code}")
+    loop_kills = [p for _k, p, _c in report[1:]]
+    assert all(p["status_records"] > 0 and p["tlog_records"] > 0 for p in loop_kills), report

@@ -27,8 +27,16 @@ examples:
   follow sim --list                           # scenarios
   follow sim --print-config > my.toml         # every parameter, documented
   follow sim --config my.toml --pilot-override 12
+  follow sim --list-faults                    # the fault scenarios and their criteria
+  follow sim --fault link-loss-2s --autopilot ardupilot   # one fault scenario, checked
+  follow sim --fault occlusion-3s --short     # its short version (what CI runs)
 
-exit status: 0 ok, 1 the run failed, 2 bad input.
+With --fault NAME the run is the fault scenario NAME (on its own simulator scenario): the
+fault is armed when the application first follows, the run lasts the scenario's length, and
+the end of the output lists every pass criterion with its outcome (exit status 1 when one
+fails). --seed then seeds the injection (pilot's moment, frame faults).
+
+exit status: 0 ok, 1 the run failed (or a fault criterion failed), 2 bad input.
 """
 
 DEFAULT_DURATION_S = 20.0
@@ -60,7 +68,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="--realtime: UDP port of the fake autopilot (default 14600)")
     parser.add_argument("--http-port", type=int, default=8090, metavar="PORT",
                         help="--realtime: HTTP port of the MJPEG camera stream (default 8090)")
-    parser.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    parser.add_argument("--list", action="store_true",
+                        help="list the scenarios and the fault scenarios and exit")
+    parser.add_argument("--fault", default=None, metavar="NAME",
+                        help="run the fault scenario NAME and check its pass criteria (--list-faults)")
+    parser.add_argument("--list-faults", action="store_true",
+                        help="list the fault scenarios with what they inject and their criteria")
+    parser.add_argument("--short", action="store_true",
+                        help="--fault: the short version (fault 1 s after following begins, "
+                             "shorter run; what CI runs)")
     parser.add_argument("--print-config", action="store_true",
                         help="print the (default or --config) configuration as TOML and exit")
     parser.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
@@ -82,11 +98,15 @@ def _parse_size(text: str) -> tuple[int, int] | None:
 def run(args: argparse.Namespace) -> int:
     from follow.config import ConfigError, default_config_toml, load_config
 
-    if args.list:
-        from sim.scenarios import SCENARIOS, make_scenario  # noqa: F401
+    if args.list or args.list_faults:
+        if args.list:
+            from sim.scenarios import SCENARIOS
 
-        for name, spec in SCENARIOS.items():
-            print(f"{name:12s} {spec.description}")
+            print("scenarios (--scenario):")
+            for name, spec in SCENARIOS.items():
+                print(f"  {name:12s} {spec.description}")
+            print()
+        print(_list_faults(verbose=args.list_faults))
         return 0
     try:
         config = load_config(args.config)
@@ -99,6 +119,26 @@ def run(args: argparse.Namespace) -> int:
     import tracker as tracker_pkg
     from sim.scenarios import SCENARIOS
 
+    fault = None
+    if args.fault is not None:
+        from follow.faults import UnknownFaultScenarioError, fault_scenario, realtime_support
+
+        try:
+            fault = fault_scenario(args.fault)
+        except UnknownFaultScenarioError as exc:
+            return _err(str(exc))
+        if args.scenario != "walk" and args.scenario != fault.base_scenario:
+            return _err(f"--fault {fault.name} runs on the scenario {fault.base_scenario!r}; "
+                        f"drop --scenario {args.scenario}")
+        args.scenario = fault.base_scenario
+        if args.realtime:
+            ok, why = realtime_support(fault)
+            if not ok:
+                return _err(f"--fault {fault.name} cannot run with --realtime: {why}")
+        if args.pilot_override is not None:
+            return _err("--pilot-override and --fault do not combine (use --fault pilot-override)")
+    elif args.short:
+        return _err("--short needs --fault NAME")
     if args.scenario not in SCENARIOS:
         return _err(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIOS)}")
     try:
@@ -135,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
     except SimError as exc:
         return _err(str(exc))
     if args.realtime:
-        return _serve_realtime(args, opts, config)
+        return _serve_realtime(args, opts, config, fault)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     try:
         if args.out is not None:
@@ -170,8 +210,12 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"follow sim: scenario {args.scenario}, {args.autopilot}, tracker {args.tracker}, "
           f"{size[0]}x{size[1]} @ {args.fps:g} fps -> {folder}", file=sys.stderr)
+    if fault is not None:
+        config = fault.configured(config, args.short)
     recorder = RunRecorder(folder, args.fps, video=not args.no_video,
                            threshold=config.state.confidence_threshold)
+    if fault is not None:
+        return _run_fault(args, fault, config, size, folder, recorder, progress, show)
     sim = None
     try:
         sim = LockstepSim(opts, config, tlog_path=recorder.tlog_path, frame_sink=recorder,
@@ -198,7 +242,117 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _serve_realtime(args, opts, config) -> int:
+def _list_faults(verbose: bool) -> str:
+    from follow.faults import FAULT_SCENARIOS, realtime_support
+
+    lines = ["fault scenarios (--fault NAME; * = lock-step only):"]
+    for name, sc in FAULT_SCENARIOS.items():
+        ok, why = realtime_support(sc)
+        lines.append(f"  {name:19s}{' ' if ok else '*'} {sc.description}")
+        if verbose:
+            lines.append(f"      injects   {sc.injects} (times after following begins; "
+                         f"run {sc.duration_s:g} s, short {sc.short_duration_s:g} s)")
+            for label, text in sc.criteria_text():
+                lines.append(f"      criterion {label}: {text}")
+            if not ok:
+                lines.append(f"      realtime  {why}")
+    return "\n".join(lines)
+
+
+def _run_fault(args, fault, config, size, folder, recorder, progress, show) -> int:
+    from follow.faults import run_fault_scenario
+    from follow.lockstep import SimError
+    from follow.recording import (
+        RecordingError,
+        json_safe,
+        scenario_metrics,
+        write_plots,
+        write_summary,
+    )
+
+    sc = fault.short() if args.short else fault
+    try:
+        try:
+            run = run_fault_scenario(fault, args.autopilot, short=args.short, seed=args.seed or 0,
+                                     config=config, tracker=args.tracker, width_px=size[0],
+                                     height_px=size[1], fps=args.fps,
+                                     duration_s=(args.duration if args.duration != DEFAULT_DURATION_S
+                                                 and args.duration > 0 else None),
+                                     tlog_path=recorder.tlog_path, frame_sink=recorder,
+                                     progress=progress)
+        finally:
+            recorder.close()
+    except (SimError, RecordingError) as exc:
+        print(file=sys.stderr)
+        print(f"follow sim: the run failed: {exc}", file=sys.stderr)
+        return 1
+    if show:
+        print(file=sys.stderr)
+    out = run.outcome
+    if run.sim is not None:
+        result = run.sim
+        metrics = scenario_metrics(
+            result.records, result.truth, config, size[0], size[1],
+            setpoints=result.setpoint_samples, override_at_s=result.override_at_s,
+            setpoints_after_override=result.setpoints_after_override,
+            gimbal_after_override=result.gimbal_msgs_after_override)
+        metrics["fault"] = {"name": sc.name, "short": args.short, "injects": sc.injects,
+                            "passed": out.passed, "criteria": out.criteria,
+                            "failures": out.failures, "figures": json_safe(out.figures)}
+        write_summary(folder, result, metrics)
+        write_plots(folder, result.records, result.truth, config,
+                    title=f"fault {sc.name} / {args.autopilot} / {args.tracker}")
+        print(format_summary(metrics, result, folder))
+    else:
+        print(f"run folder       {folder}")
+    print(format_fault(run, config, 1.0 / args.fps))
+    return 0 if out.passed else 1
+
+
+def format_fault(run, config, tick_s: float) -> str:
+    """The fault scenario's criteria and their outcome, as the user reads them."""
+    sc, out, f = run.scenario, run.outcome, run.outcome.figures
+    lines = [f"fault            {sc.name}{' (short)' if run.short else ''}: {sc.description}",
+             f"injected         {sc.injects}; armed at t0 = {_f(f.get('t0_s'), '{:.2f}')} s "
+             f"(fault from {_f(f.get('fault_start_s'), '{:.2f}')} s)"]
+    for key, text in sc.criteria_text(config, tick_s):
+        ok = out.criteria.get(key)
+        mark = "PASS" if ok else ("FAIL" if ok is not None else "n/a ")
+        lines.append(f"  {mark}  {key}: {text}")
+    lim = config.limits
+    lines.append(f"figures          max speed {_f(f.get('max_speed_mps'), '{:.2f}')}/"
+                 f"{lim.max_horizontal_speed_mps:g} m/s, climb {_f(f.get('max_climb_mps'), '{:.2f}')}/"
+                 f"{lim.max_climb_rate_mps:g}, descent {_f(f.get('max_descent_mps'), '{:.2f}')}/"
+                 f"{lim.max_descent_rate_mps:g}, yaw {_f(_deg(f.get('max_yaw_rate_rads')))}/"
+                 f"{math.degrees(lim.max_yaw_rate_rads):g} deg/s, height {_f(f.get('max_height_m'))}/"
+                 f"{lim.max_height_m:g} m, from home {_f(f.get('max_radius_m'))}/{lim.max_radius_m:g} m")
+    lines.append(f"                 setpoints after release: sent {f.get('setpoints_sent_after_release')}, "
+                 f"received {f.get('setpoints_received_after_release')}; longest setpoint gap "
+                 f"{_f(_ms(f.get('longest_setpoint_gap_s')), '{:.0f}')} ms; re-acquisition "
+                 f"{_f(f.get('recovery_s'), '{:.2f}')} s; frames {f.get('frames')}")
+    ladder = [f"{k[:-8]} {f[k]:.2f}/{f.get(k[:-8] + '_limit_s', 0):.2f} s" for k in f
+              if k.endswith("_after_s") and k != "override_after_s" and f[k] is not None]
+    if f.get("override_after_s") is not None:
+        ladder.append(f"pilot override noticed {f['override_after_s']:.2f} s after the switch")
+    if ladder:
+        lines.append("                 reaction after the fault: " + ", ".join(ladder))
+    if run.error:
+        lines.append(f"crash            {run.error}")
+    for msg in out.failures:
+        lines.append(f"  failed: {msg}")
+    lines.append(f"outcome          {'PASS' if out.passed else 'FAIL'}")
+    return "\n".join(lines)
+
+
+def _deg(v):
+    return None if v is None else math.degrees(v)
+
+
+def _ms(v):
+    return None if v is None else 1e3 * v
+
+
+def _serve_realtime(args, opts, config, fault=None) -> int:
     import signal
 
     from follow.simserver import RealtimeSimServer
@@ -210,6 +364,11 @@ def _serve_realtime(args, opts, config) -> int:
                                    time.monotonic, time.sleep)
     except OSError as exc:
         return _err(f"cannot open the ports on 127.0.0.1: {exc}")
+    faults = None
+    if fault is not None:
+        from follow.faults import RealtimeFaults
+
+        faults = RealtimeFaults(server, fault, seed=args.seed or 0, short=args.short)
     signal.signal(signal.SIGINT, lambda *_: server.stop())
     signal.signal(signal.SIGTERM, lambda *_: server.stop())
     host, mport = server.mavlink_address
@@ -224,8 +383,15 @@ def _serve_realtime(args, opts, config) -> int:
               f"  follow it with:\n"
               f"  follow run --video http://127.0.0.1:{hport}/video.mjpg "
               f"--mavlink udpout:127.0.0.1:{mport}{sel}", flush=True)
+        if faults is not None:
+            sc = faults.scenario
+            print(f"  fault    {sc.name}: {sc.injects} — armed when the app engages "
+                  f"({'OFFBOARD' if args.autopilot == 'px4' else 'GUIDED'}); its pass criteria "
+                  "are checked on the app's records (lock-step: follow sim --fault)", flush=True)
 
     server.serve(args.duration or None, on_ready=ready)
+    if faults is not None:
+        print(faults.report(), flush=True)
     print("follow sim --realtime: stopped", file=sys.stderr)
     return 0
 

@@ -1,0 +1,300 @@
+"""Load: the real-time loop (``follow.realtime.RealtimeRunner``) for minutes at 30 or 60 frames/s
+of 1280×720 simulator input — does the set point stream ever pause, does memory stay flat?
+
+What runs is what ``follow run`` runs, in one process: the capture thread (``LatestFrame``,
+paced at ``--fps`` like a camera), the processing thread (``FollowApp.track`` + ``decide``:
+KAOT, geometry, estimator, state machine, control), the link loop (``Vehicle.poll`` at
+100 Hz: telemetry in, the 20 Hz set point stream out), the status log and the tlog written as
+it goes (``follow.status.StatusWriter``, ``link.tlog.TlogWriter``). The autopilot is the fake
+PX4 (``sim.autopilot``) on an in-memory link, polled in the link loop's call (its physics at
+100 Hz); it starts airborne in Hold, as ``follow sim --realtime`` does, and the app engages
+OFFBOARD itself.
+
+The camera (``--source``):
+
+ring (default)
+    The simulator's frames of the walk scenario, pre-rendered from the start pose
+    (``--ring`` frames, played forwards and backwards), so the camera delivers exactly
+    ``--fps`` whatever the computer does — rendering 1280×720 live costs about 16 ms a frame
+    here, the whole period at 60 frames/s. The picture does not follow the vehicle's motion
+    (open loop); the tracker, the app and the link do all their work. The ring's memory
+    (``--ring`` × 2.7 MB) is in the RSS and is printed.
+live
+    Rendered on the fly from the simulated vehicle's pose (closed loop) — as fast as the
+    renderer allows, at most ``--fps``; the delivered rate is printed.
+
+Figures: the longest gap between setpoints (budget: 2 × the 20 Hz period = 100 ms) and how
+many gaps exceeded it (a pause), frames captured / processed / dropped, frame → command and
+frame → setpoint latency (median, p99), peak RSS and its growth (mean RSS of the first
+minute vs the last minute; for runs under 3 minutes the first vs the last third), the
+machine's load average at the start and the end.
+
+Usage::
+
+    python benchmarks/bench_load.py [--fps 30] [--minutes 10] [--size 1280x720]
+                                    [--source ring|live] [--ring 40] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import resource
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+SETPOINT_PERIOD_S = 0.05  # LinkConfig.setpoint_rate_hz = 20
+
+
+def rss_mib() -> float:
+    """Resident set size now (MiB), from /proc/self/statm."""
+    with open("/proc/self/statm") as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def loadavg() -> str:
+    try:
+        with open("/proc/loadavg") as f:
+            return " ".join(f.read().split()[:3])
+    except OSError:
+        return "n/a"
+
+
+class _PolledTogether:
+    """The app's Vehicle with the fake autopilot stepped in the same poll (one process)."""
+
+    def __init__(self, vehicle, autopilot) -> None:
+        self._v, self.autopilot = vehicle, autopilot
+
+    def poll(self, now_s: float) -> None:
+        self.autopilot.poll(now_s)
+        self._v.poll(now_s)
+
+    def __getattr__(self, name):
+        return getattr(self._v, name)
+
+
+class _RssMonitor(threading.Thread):
+    def __init__(self, clock, period_s: float = 1.0) -> None:
+        super().__init__(name="rss", daemon=True)
+        self.samples: list[tuple[float, float]] = []
+        self._clock, self._period = clock, period_s
+        self._stop = threading.Event()
+
+    def run(self) -> None:
+        while not self._stop.is_set():
+            self.samples.append((self._clock(), rss_mib()))
+            self._stop.wait(self._period)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.join(timeout=2.0)
+
+
+def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int] = (1280, 720),
+             source: str = "ring", ring_frames: int = 40, tracker: str = "kaot",
+             out_dir: str | None = None, clock=time.monotonic, sleep=time.sleep) -> dict:
+    """Run the real-time loop for ``duration_s`` and return the figures (see the module notes)."""
+    import cv2
+
+    import tracker as tracker_pkg
+    from follow.app import FollowApp, app_tracker_params
+    from follow.config import FollowConfig
+    from follow.lockstep import SimOptions, build_scenario
+    from follow.realtime import LatestFrame, RealtimeRunner
+    from follow.status import StatusWriter
+    from link.camera import CameraConfig
+    from link.tlog import TlogWriter
+    from link.transport import memory_pair
+    from link.vehicle import LinkConfig, Vehicle
+    from sim.autopilot import FakeAutopilot
+    from sim.camera import CameraMount, PinholeCamera, camera_pose
+    from sim.render import Renderer, RenderParams
+    from sim.vehicle import GimbalCommand, GimbalState, MulticopterState
+    from tracker.base import Box
+
+    cv2.setNumThreads(1)  # as follow run does
+    w, h = size
+    config = FollowConfig()
+    t_setup = time.perf_counter()
+    scenario = build_scenario(SimOptions(scenario="walk", width_px=w, height_px=h, fps=fps))
+    camera = PinholeCamera(w, h, config.camera.hfov_rad)
+    renderer = Renderer(camera, scenario.world, RenderParams(noise_seed=scenario.seed))
+    height = config.control.follow_height_m
+    start = scenario.start
+    pos = (start.position_ned_m[0], start.position_ned_m[1], -height)
+    pitch = -math.atan2(height - 1.0, scenario.follow_distance_m)
+
+    ours, theirs = memory_pair()
+    ap = FakeAutopilot("px4", transport=theirs, initial_state=MulticopterState.hovering(pos, start.yaw_rad))
+    t0 = clock()
+    ap.poll(t0)
+    ap.set_armed(True, "load benchmark")
+    ap.enter_mode(ap.personality.mode("AUTO.LOITER"), "load benchmark")
+    ap.gimbal_manager.target = GimbalCommand(pitch_rad=pitch)
+    ap.gimbal_state = GimbalState(t_s=t0, pitch_rad=pitch)
+
+    folder = Path(out_dir or tempfile.mkdtemp(prefix="bench_load_"))
+    folder.mkdir(parents=True, exist_ok=True)
+    tlog = TlogWriter(folder / "flight.tlog", unix_offset_s=time.time() - time.monotonic())
+    vehicle = Vehicle(ours, LinkConfig(camera=CameraConfig(resolution_px=(w, h))), tlog)
+    polled = _PolledTogether(vehicle, ap)
+    trk = tracker_pkg.create(tracker, **app_tracker_params(tracker))
+    app = FollowApp(polled, trk, config, (w, h))
+    status = StatusWriter(folder / "status.jsonl")
+
+    def render_at(world_t: float, vs=None):
+        if vs is None:
+            p, roll, pit, yaw, vel = np.asarray(pos, float), 0.0, 0.0, start.yaw_rad, np.zeros(3)
+            gp, gy = pitch, 0.0
+        else:
+            p, roll, pit, yaw, vel = vs.position_ned_m, vs.roll_rad, vs.pitch_rad, vs.yaw_rad, vs.velocity_ned_mps
+            gs = ap.gimbal_state
+            gp, gy = (gs.pitch_rad, gs.yaw_rad) if gs is not None else (pitch, 0.0)
+        pose = camera_pose(p, roll, pit, yaw, max(gp, -math.pi / 2), gy, CameraMount.gimbal())
+        return renderer.render(pose, world_t, np.zeros(3), vel)
+
+    first = render_at(0.0)
+    box0 = first.truth.target.box
+    ring: list[np.ndarray] = []
+    if source == "ring":
+        ring = [first.image] + [render_at(k / fps).image for k in range(1, ring_frames)]
+    elif source != "live":
+        raise ValueError(f"source must be 'ring' or 'live', got {source!r}")
+    ring_mib = sum(f.nbytes for f in ring) / 2**20
+    state = {"k": 0, "t0": None}
+
+    def read():
+        k = state["k"]
+        state["k"] = k + 1
+        if ring:
+            n = len(ring)
+            i = k % (2 * n - 2) if n > 1 else 0
+            return True, ring[i if i < n else 2 * n - 2 - i]
+        if state["t0"] is None:
+            state["t0"] = clock()
+        return True, render_at(clock() - state["t0"], ap.vehicle).image
+
+    def sink(frame, rec) -> None:
+        status.write(rec)
+
+    source_obj = LatestFrame(read, clock, sleep, pace_fps=fps)
+    runner = RealtimeRunner(app, polled, source_obj, clock, sleep, sink=sink,
+                            on_first_frame=lambda f: app.select(Box(*box0)))
+    setup_s = time.perf_counter() - t_setup
+    load_start = loadavg()
+    monitor = _RssMonitor(clock)
+    monitor.start()
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        stats = runner.run(duration_s)
+    finally:
+        monitor.stop()
+        status.close()
+        vehicle.close()
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    load_end = loadavg()
+    s = stats.summary()
+    gaps = np.asarray(stats.setpoint_gaps_s)
+    samples = monitor.samples
+    span = samples[-1][0] - samples[0][0] if len(samples) > 1 else 0.0
+    win = 60.0 if span >= 180.0 else span / 3.0
+    first_rss = [r for t, r in samples if t - samples[0][0] <= win]
+    last_rss = [r for t, r in samples if samples[-1][0] - t <= win]
+    states = [r.state for r in runner.records]
+    share = {st: round(100.0 * states.count(st) / len(states), 1) for st in dict.fromkeys(states)}
+    # the stream "paused": a gap over 2 periods while the app was commanding
+    return {
+        "fps": fps, "size": f"{w}x{h}", "source": source, "ring_frames": len(ring),
+        "ring_mib": round(ring_mib, 1), "duration_s": round(stats.duration_s, 1),
+        "setup_s": round(setup_s, 1), "error": stats.error,
+        "frames_captured": stats.frames_captured, "frames_processed": stats.frames_processed,
+        "frames_dropped": stats.frames_dropped, "stall_ticks": stats.stall_ticks,
+        "input_fps": round(stats.frames_captured / stats.duration_s, 2) if stats.duration_s else None,
+        "processed_fps": round(stats.frames_processed / stats.duration_s, 2) if stats.duration_s else None,
+        "setpoints": s["setpoints"],
+        "setpoint_gap_max_ms": s["setpoint_gap_max_ms"],
+        "setpoint_gap_p99_ms": float(np.percentile(gaps, 99) * 1e3) if gaps.size else None,
+        "setpoint_gap_median_ms": float(np.median(gaps) * 1e3) if gaps.size else None,
+        "pauses_over_2_periods": int(np.sum(gaps > 2 * SETPOINT_PERIOD_S + 1e-9)),
+        "poll_gap_max_ms": s["poll_gap_max_ms"],
+        "frame_to_command": s["frame_to_command"], "frame_to_setpoint": s["frame_to_setpoint"],
+        "rss_peak_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_first_mib": round(float(np.mean(first_rss)), 1) if first_rss else None,
+        "rss_last_mib": round(float(np.mean(last_rss)), 1) if last_rss else None,
+        "rss_window_s": round(win, 1),
+        "records_in_memory": len(runner.records),
+        "state_share_pct": share,
+        "cpu_s": round((cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime), 1),
+        "load_start": load_start, "load_end": load_end,
+        "folder": str(folder),
+    }
+
+
+def _ms(v) -> str:
+    return "n/a" if v is None else f"{v:.1f}"
+
+
+def format_result(r: dict) -> str:
+    growth = (None if r["rss_first_mib"] is None or r["rss_last_mib"] is None
+              else r["rss_last_mib"] - r["rss_first_mib"])
+    f2c, f2s = r["frame_to_command"], r["frame_to_setpoint"]
+    rows = [
+        ("input", f"{r['size']} @ {r['fps']:g} fps, source {r['source']}"
+                  + (f" ({r['ring_frames']} frames, {r['ring_mib']} MiB)" if r["ring_frames"] else "")),
+        ("duration", f"{r['duration_s']} s (set-up {r['setup_s']} s), CPU {r['cpu_s']} s"),
+        ("frames", f"{r['frames_captured']} captured ({r['input_fps']} /s), {r['frames_processed']} "
+                   f"processed ({r['processed_fps']} /s), {r['frames_dropped']} dropped, "
+                   f"{r['stall_ticks']} stall ticks"),
+        ("setpoint stream", f"{r['setpoints']} setpoints; gap median {_ms(r['setpoint_gap_median_ms'])} "
+                            f"ms, p99 {_ms(r['setpoint_gap_p99_ms'])} ms, longest "
+                            f"{_ms(r['setpoint_gap_max_ms'])} ms (budget 100); gaps > 100 ms: "
+                            f"{r['pauses_over_2_periods']}; longest poll gap {_ms(r['poll_gap_max_ms'])} ms"),
+        ("frame → command", f"median {_ms(f2c['median_ms'])} ms, p99 {_ms(f2c['p99_ms'])} ms"),
+        ("frame → setpoint", f"median {_ms(f2s['median_ms'])} ms, p99 {_ms(f2s['p99_ms'])} ms "
+                             f"(n {f2s['n']})"),
+        ("memory", f"peak RSS {r['rss_peak_mib']} MiB; mean RSS first {r['rss_window_s']:g} s "
+                   f"{r['rss_first_mib']} MiB, last {r['rss_window_s']:g} s {r['rss_last_mib']} MiB "
+                   f"(growth {_ms(growth)} MiB); {r['records_in_memory']} status records kept "
+                   "in memory by the runner"),
+        ("states", ", ".join(f"{k} {v} %" for k, v in r["state_share_pct"].items())),
+        ("load average", f"{r['load_start']} at the start, {r['load_end']} at the end "
+                         f"({os.cpu_count()} CPUs)"),
+    ]
+    if r["error"]:
+        rows.append(("error", r["error"]))
+    return "\n".join(f"| {k} | {v} |" for k, v in [("figure", "value"), ("---", "---"), *rows])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--fps", type=float, default=30.0)
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--size", default="1280x720")
+    ap.add_argument("--source", default="ring", choices=("ring", "live"))
+    ap.add_argument("--ring", type=int, default=40, help="ring frames (default 40)")
+    ap.add_argument("--tracker", default="kaot")
+    ap.add_argument("--out", default=None, help="folder for status.jsonl and flight.tlog (default: a temp dir)")
+    ap.add_argument("--json", default=None, metavar="FILE")
+    args = ap.parse_args(argv)
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    r = run_load(args.fps, args.minutes * 60.0, (w, h), args.source, args.ring, args.tracker, args.out)
+    print(format_result(r))
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=1), encoding="utf-8")
+    ok = r["error"] is None and r["pauses_over_2_periods"] == 0
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

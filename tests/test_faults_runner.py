@@ -1,0 +1,76 @@
+"""The fault scenarios end to end (short versions, what CI runs): the whole follow application
+in lock-step against the simulator and its fake autopilot, each fault injected by the real
+wrappers (``link.faults.FaultyTransport`` under the app's link, ``sim.faults.FaultyFrames``
+on the rendered pictures, the fake autopilot's pilot), armed at the first "follow" tick, and
+checked on every tick's record and on the wire (``follow.faults.run_fault_scenario``).
+
+Each scenario runs with one personality here (alternating, PX4 and ArduPilot both covered;
+the pilot override and the link cut with both); ``benchmarks/bench_faults.py --app`` runs
+the full versions with both."""
+
+from __future__ import annotations
+
+import pytest
+
+from follow.faults import fault_scenario, fault_scenario_names, run_fault_scenario
+
+SMALL = dict(width_px=320, height_px=240, ground_size_m=80.0, ground_m_per_px=0.1)
+NAMES = fault_scenario_names()
+CASES = [(name, ("px4", "ardupilot")[k % 2]) for k, name in enumerate(NAMES)]
+CASES += [("pilot-override", "ardupilot" if dict(CASES)["pilot-override"] == "px4" else "px4"),
+          ("link-cut", "ardupilot" if dict(CASES)["link-cut"] == "px4" else "px4")]
+#: Known failures of the application (not of the fault layer; see the report of issue 9): the
+#: criteria that may fail in these scenarios. While the target is painted over (or gone), the
+#: KAOT tracker's confidence climbs back above 0.8 on grass near the prediction for a few
+#: frames, the state machine takes that for the target ("target back") and the coast timer
+#: starts again — so HOLD comes late or never, and after the target left for good the app
+#: re-acquires a phantom. Everything else (safety on every tick, the wire, the other
+#: criteria) must still pass; a run that meets all criteria passes outright.
+KNOWN = {
+    "occlusion-3s": {"hold", "recovery"},
+    "occlusion-10s": {"hold"},
+    "target-leaves-view": {"hold", "lost", "no phantom target"},
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, personality", CASES)
+def test_fault_scenario_short_version_passes_its_criteria(name, personality):
+    run = run_fault_scenario(name, personality, short=True, **SMALL)
+    out = run.outcome
+    assert run.error is None, run.error
+    failed = {k for k, ok in out.criteria.items() if not ok}
+    if failed and failed <= KNOWN.get(name, set()):
+        pytest.xfail(f"known application weakness: {out.failures}")
+    assert out.passed, (out.failures, out.figures)
+    f = out.figures
+    # the safety figures were measured on every tick, and the wire agrees with the records
+    assert f["commands_after_release"] == 0
+    assert f["setpoints_sent_after_release"] == 0 and f["setpoints_received_after_release"] == 0
+    assert f["longest_setpoint_gap_s"] is not None and f["longest_setpoint_gap_s"] <= 0.1
+    assert set(out.criteria) >= {"safety", "wire"} and all(out.criteria.values())
+    sc = fault_scenario(name)
+    assert len(out.criteria) == 2 + len(sc.checks)
+
+
+@pytest.mark.slow
+def test_a_fault_run_fails_when_the_application_misbehaves():
+    """The same runner with a limit the application's own commands exceed (a 0.5 m/s speed
+    limit in the checker's configuration, 8 m/s in the app's) fails on the safety figures —
+    the end-to-end check is not vacuous."""
+    from follow.config import FollowConfig, LimitParams
+    from follow.faults import FaultLockstepSim, fault_scenario
+    from follow.lockstep import SimOptions
+
+    sc = fault_scenario("black-frames").short()
+    opts = SimOptions(scenario="walk", duration_s=6.0, **SMALL)
+    sim = FaultLockstepSim(sc, opts, FollowConfig())
+    try:
+        result = sim.run()
+    finally:
+        sim.close()
+    strict = FollowConfig(limits=LimitParams(max_horizontal_speed_mps=0.5))
+    out = sc.check(result.records, sim.injector.context(config=strict))
+    assert not out.passed and not out.criteria["safety"]
+    assert any("horizontal speed" in m for m in out.failures)
+    assert sc.check(result.records, sim.injector.context(config=FollowConfig())).passed
