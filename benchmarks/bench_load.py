@@ -17,7 +17,9 @@ ring (default)
     (``--ring`` frames, played forwards and backwards), so the camera delivers exactly
     ``--fps`` whatever the computer does — rendering 1280×720 live costs about 16 ms a frame
     here, the whole period at 60 frames/s. The picture does not follow the vehicle's motion
-    (open loop); the tracker, the app and the link do all their work. The ring's memory
+    (open loop), so the simulated vehicle is tethered at the start pose (its motion undone
+    after every physics step; the autopilot still takes and checks every setpoint) and the
+    telemetry matches the pictures; the tracker, the app and the link do all their work. The ring's memory
     (``--ring`` × 2.7 MB) is in the RSS and is printed.
 live
     Rendered on the fly from the simulated vehicle's pose (closed loop) — as fast as the
@@ -32,7 +34,7 @@ machine's load average at the start and the end.
 Usage::
 
     python benchmarks/bench_load.py [--fps 30] [--minutes 10] [--size 1280x720]
-                                    [--source ring|live] [--ring 40] [--json out.json]
+                                    [--source ring|live] [--ring 24] [--json out.json]
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -71,13 +74,26 @@ def loadavg() -> str:
 
 
 class _PolledTogether:
-    """The app's Vehicle with the fake autopilot stepped in the same poll (one process)."""
+    """The app's Vehicle with the fake autopilot stepped in the same poll (one process).
 
-    def __init__(self, vehicle, autopilot) -> None:
-        self._v, self.autopilot = vehicle, autopilot
+    With ``pin`` (``(pos_ned_m, yaw_rad, gimbal_pitch_rad)``) the simulated vehicle and gimbal
+    are put back there after every step — a tethered vehicle whose telemetry matches the
+    pre-rendered ring of pictures (the autopilot still takes, checks and acknowledges every
+    setpoint; only its motion is undone)."""
+
+    def __init__(self, vehicle, autopilot, pin=None) -> None:
+        self._v, self.autopilot, self._pin = vehicle, autopilot, pin
 
     def poll(self, now_s: float) -> None:
-        self.autopilot.poll(now_s)
+        ap = self.autopilot
+        ap.poll(now_s)
+        if self._pin is not None:
+            from sim.vehicle import GimbalState, MulticopterState
+
+            pos, yaw, pitch = self._pin
+            ap.vehicle = replace(MulticopterState.hovering(pos, yaw), t_s=ap.vehicle.t_s)
+            if ap.gimbal_state is not None:
+                ap.gimbal_state = GimbalState(t_s=ap.gimbal_state.t_s, pitch_rad=pitch)
         self._v.poll(now_s)
 
     def __getattr__(self, name):
@@ -89,20 +105,20 @@ class _RssMonitor(threading.Thread):
         super().__init__(name="rss", daemon=True)
         self.samples: list[tuple[float, float]] = []
         self._clock, self._period = clock, period_s
-        self._stop = threading.Event()
+        self._halt = threading.Event()
 
     def run(self) -> None:
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             self.samples.append((self._clock(), rss_mib()))
-            self._stop.wait(self._period)
+            self._halt.wait(self._period)
 
-    def stop(self) -> None:
-        self._stop.set()
+    def halt(self) -> None:
+        self._halt.set()
         self.join(timeout=2.0)
 
 
 def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int] = (1280, 720),
-             source: str = "ring", ring_frames: int = 40, tracker: str = "kaot",
+             source: str = "ring", ring_frames: int = 24, tracker: str = "kaot",
              out_dir: str | None = None, clock=time.monotonic, sleep=time.sleep) -> dict:
     """Run the real-time loop for ``duration_s`` and return the figures (see the module notes)."""
     import cv2
@@ -148,7 +164,7 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     folder.mkdir(parents=True, exist_ok=True)
     tlog = TlogWriter(folder / "flight.tlog", unix_offset_s=time.time() - time.monotonic())
     vehicle = Vehicle(ours, LinkConfig(camera=CameraConfig(resolution_px=(w, h))), tlog)
-    polled = _PolledTogether(vehicle, ap)
+    polled = _PolledTogether(vehicle, ap, pin=(pos, start.yaw_rad, pitch) if source == "ring" else None)
     trk = tracker_pkg.create(tracker, **app_tracker_params(tracker))
     app = FollowApp(polled, trk, config, (w, h))
     status = StatusWriter(folder / "status.jsonl")
@@ -199,7 +215,7 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     try:
         stats = runner.run(duration_s)
     finally:
-        monitor.stop()
+        monitor.halt()
         status.close()
         vehicle.close()
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
@@ -282,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--minutes", type=float, default=10.0)
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--source", default="ring", choices=("ring", "live"))
-    ap.add_argument("--ring", type=int, default=40, help="ring frames (default 40)")
+    ap.add_argument("--ring", type=int, default=24, help="ring frames (default 24)")
     ap.add_argument("--tracker", default="kaot")
     ap.add_argument("--out", default=None, help="folder for status.jsonl and flight.tlog (default: a temp dir)")
     ap.add_argument("--json", default=None, metavar="FILE")
