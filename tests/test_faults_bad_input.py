@@ -404,3 +404,49 @@ def test_rectangles_narrower_than_the_trackers_minimum_are_denied_and_counted(wi
         assert ack.result == mav.MAV_RESULT_DENIED and requests == []
         assert cam.rectangles_too_small == 1 and cam.commands_denied == 1
 
+
+
+# ---------------------------------------------------------------------------------------------
+# follow sim (with --fault) and follow replay command lines
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["sim", "--size", "10x10"], "--size must be WxH with 16..4096 px"),
+        (["sim", "--size", "big"], "--size must be WxH"),
+        (["sim", "--fps", "0"], "--fps must be in 1..120"),
+        (["sim", "--fps", "nan"], "--fps must be in 1..120"),
+        (["sim", "--duration", "-1"], "--duration must be >= 0 s"),
+        (["sim", "--duration", "inf"], "--duration must be >= 0 s"),
+        (["sim", "--scenario", "moon"], "unknown scenario 'moon'"),
+        (["sim", "--tracker", "nope"], "tracker 'nope' cannot be used"),
+        (["sim", "--config", "/nonexistent/follow.toml"], "/nonexistent/follow.toml"),
+        (["sim", "--fault", "meteor-strike"], "unknown fault scenario 'meteor-strike'; known: packet-loss-20"),
+        (["sim", "--short"], "--short needs --fault NAME"),
+        (["sim", "--fault", "corrupt-frames", "--realtime"], "lock-step only"),
+        (["sim", "--fault", "lookalike", "--scenario", "run"], "runs on the scenario 'crossing'"),
+        (["sim", "--fault", "pilot-override", "--pilot-override", "3"], "do not combine"),
+        (["sim", "--realtime", "--mavlink-port", "70000"], "ports must be in 0..65535"),
+        (["replay", "some-run", "--time-offset", "nan"], "--time-offset must be a finite number"),
+        (["replay", "some-run", "--frames", "a:b"], "--frames must be A:B with whole numbers"),
+        (["replay", "/nonexistent/run"], "does not exist"),
+    ],
+)
+def test_follow_sim_and_replay_bad_values_exit_2_naming_the_problem(capsys, argv, message):
+    assert cli.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_follow_sim_lists_the_fault_scenarios_with_criteria(capsys):
+    from follow.faults import fault_scenario_names
+
+    assert cli.main(["sim", "--list-faults"]) == 0
+    out = capsys.readouterr().out
+    for name in fault_scenario_names():
+        assert name in out
+    assert "criterion safety" in out and "lock-step only" in out
+    assert cli.main(["sim", "--list"]) == 0
+    out = capsys.readouterr().out
+    assert "crossing" in out and "packet-loss-20" in out

@@ -74,3 +74,31 @@ def test_a_fault_run_fails_when_the_application_misbehaves():
     assert not out.passed and not out.criteria["safety"]
     assert any("horizontal speed" in m for m in out.failures)
     assert sc.check(result.records, sim.injector.context(config=FollowConfig())).passed
+
+
+@pytest.mark.slow
+def test_follow_sim_fault_prints_its_criteria_and_exits_1_when_one_fails(tmp_path, capsys):
+    """``follow sim --fault``: a run folder and summary like any ``follow sim``, the criteria
+    with their outcome at the end, exit 0 when all pass — and 1 when one fails (here: a
+    configuration that counts any confidence as tracked, so black frames are "tracked" and
+    the application never coasts)."""
+    import json
+
+    from follow import cli
+    from follow.status import read_status
+
+    base = ["sim", "--fault", "black-frames", "--short", "--size", "320x240", "--no-video",
+            "--no-progress"]
+    assert cli.main([*base, "--out", str(tmp_path / "ok")]) == 0
+    out = capsys.readouterr().out
+    assert "PASS  coast:" in out and "PASS  safety:" in out and out.rstrip().endswith("PASS")
+    summary = json.loads((tmp_path / "ok" / "summary.json").read_text())
+    assert summary["metrics"]["fault"]["passed"] is True
+    assert summary["metrics"]["fault"]["criteria"] == {"safety": True, "coast": True, "recovery": True,
+                                                       "wire": True}
+    assert read_status(tmp_path / "ok" / "status.jsonl").records
+    bad = tmp_path / "blind.toml"
+    bad.write_text("[state]\nconfidence_threshold = 0.0\n")
+    assert cli.main([*base, "--config", str(bad), "--out", str(tmp_path / "blind")]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL  coast:" in out and out.rstrip().endswith("FAIL")
