@@ -1208,8 +1208,9 @@ class RealtimeFaults:
         ap.poll = self.poll  # the server's loop calls self.autopilot.poll(now)
 
     def poll(self, now_s: float) -> None:
+        engaged = self._ap.mode.name in FOLLOW_MODES  # entered in the previous poll
         self._poll(now_s)
-        if self.injector.plan is None and self._ap.mode.name in FOLLOW_MODES:
+        if self.injector.plan is None and (engaged or self._ap.mode.name in FOLLOW_MODES):
             plan = self.injector.arm(now_s)
             _log.warning("fault %s armed at %.2f s (the application engaged); fault from %.2f s",
                          self.scenario.name, plan.t0_s, plan.fault_start_s)
