@@ -6,7 +6,10 @@ pilot's mode switch (:class:`PilotSwitch`), all timed **relative to the moment t
 armed** (``t0``: the runner arms it once the application first follows the target) — and a
 checker, a pure function of the run's per-tick :class:`follow.status.StatusRecord` list.
 
-A runner does four things (``follow sim --fault NAME``)::
+The lock-step runner (:func:`run_fault_scenario`, :class:`FaultLockstepSim`; ``follow sim
+--fault NAME``, ``benchmarks/bench_faults.py``, ``tests/test_faults_runner.py``) and the
+real-time one (:class:`RealtimeFaults` inside ``follow sim --realtime --fault NAME``) plug the
+wrappers in from outside the application and do four things::
 
     scenario = fault_scenario(NAME)
     plan = scenario.plan(t0_s, seed)       # absolute times, the pilot's moment drawn
@@ -198,9 +201,8 @@ class FaultScenario:
         ``[state]`` parameters the short version changes (e.g. a shorter hold timeout, so the
         whole coast → hold → lost ladder fits in a few seconds); the checker's bounds follow
         from the configuration, so they change with it.
-    realtime : bool
-        Whether ``follow sim --realtime --fault`` can inject it (see
-        :func:`realtime_support`).
+
+    Whether ``follow sim --realtime --fault`` can inject it: :func:`realtime_support`.
     """
 
     name: str
@@ -813,9 +815,11 @@ class FrameCounts:
 
 class _FrameFrontEnd:
     """Between the camera and :class:`follow.app.FollowApp`: what a runner does with a frame
-    that is missing, repeated or not an image (see the module notes of ``follow.realtime``'s
-    counterpart in the report of issue 9): the tick still runs (``FollowApp.tick``), so the
-    state machine sees the frame age grow, coasts and holds, and the set point stream goes on.
+    that is missing, repeated or not an image — the tick still runs (``FollowApp.tick``), so
+    the state machine sees the frame age grow, coasts and holds, and the set point stream goes
+    on. (``follow.realtime.RealtimeRunner`` does this for a missing frame only: a repeated
+    picture is processed as new, and a frame ``FollowApp.track`` refuses ends its processing
+    thread — see the report of issue 9.)
 
     A repeated picture (byte-identical to the previous one) is no new frame: a camera with a
     sensor never delivers two identical pictures, a frozen pipeline does.
