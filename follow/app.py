@@ -55,7 +55,7 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["APP_TRACKER_PARAMS", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
+__all__ = ["APP_TRACKER_PARAMS", "STATUSTEXT_REPEAT_S", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
            "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,10 @@ def app_tracker_params(name: str, overrides: dict | None = None) -> dict:
     params = dict(APP_TRACKER_PARAMS.get(name, {}))
     params.update(overrides or {})
     return params
+
+
+#: The same status text is sent to the ground station at most once in this many seconds.
+STATUSTEXT_REPEAT_S = 5.0
 
 
 class AppError(ValueError):
@@ -270,6 +274,7 @@ class FollowApp:
         self._last_near = True
         self._last_frame_s = math.nan
         self.home_ne_m: tuple[float, float] | None = None
+        self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
 
     # -- operator input ----------------------------------------------------------------------
     def select(self, box) -> None:
@@ -520,6 +525,7 @@ class FollowApp:
             log.info("%s -> %s%s: %s", prev_mode.value, self.machine.mode.value, after, act.reason)
         if act.statustext:
             log.info("%s", act.statustext)
+            self._announce(act.statustext, act.severity, now_s)
         return StatusRecord(
             t_s=float(now_s),
             frame_index=self.frame_index if new_frame else None,
@@ -599,6 +605,23 @@ class FollowApp:
                 log.warning("could not request %s: %s", act.request_mode, exc)
         if act.request_follow_mode:
             v.request_follow_mode()
+
+    def _announce(self, text: str, severity: int, now_s: float) -> None:
+        """Tell the ground station (``Vehicle.send_statustext``) — the same text at most once
+        per :data:`STATUSTEXT_REPEAT_S` (a target flickering between FOLLOW and COAST must not
+        flood the operator's console). A vehicle without the method (a replay, a test double)
+        and a link not connected yet are skipped."""
+        send = getattr(self.vehicle, "send_statustext", None)
+        if send is None:
+            return
+        last = self._last_texts.get(text)
+        if last is not None and now_s - last < STATUSTEXT_REPEAT_S:
+            return
+        self._last_texts[text] = now_s
+        try:
+            send(text, int(severity))
+        except Exception as exc:  # noqa: BLE001 - telling the operator must never stop the loop
+            log.warning("status text not sent (%s): %s", exc, text)
 
     def _send(self, cmd: FollowCommand, now_s: float) -> None:
         from link.vehicle import VelocityNed

@@ -45,7 +45,7 @@ import math
 from dataclasses import dataclass, replace
 
 from follow.config import StateParams
-from link.vehicle import ReleaseReason, VehicleProtocol
+from link.vehicle import ReleaseReason, StatusSeverity, VehicleProtocol
 
 __all__ = [
     "Mode",
@@ -183,6 +183,7 @@ class Actions:
     release: bool = False  # Vehicle.release(): stop commanding
     request_mode: str | None = None  # "loiter" | "rtl" | "land": ask the autopilot for it
     statustext: str | None = None  # tell the ground station (STATUSTEXT)
+    severity: int = StatusSeverity.INFO  # of that text (MAV_SEVERITY)
     start_tracker: bool = False  # (re)initialise the tracker on the selected box
     stop_tracker: bool = False
     reset_estimator: bool = False
@@ -275,7 +276,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         elif 0 <= base < seen:
             return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
                 release=mode is Mode.ENGAGE,
-                statustext="follow: mode changed by pilot or GCS, not engaging",
+                statustext="follow: mode changed by pilot or GCS, not engaging", severity=StatusSeverity.WARNING,
                 reason=f"vehicle mode changed by someone else during {mode.value}: engagement cancelled")
 
     # 3. the link released control by itself (its reason is fresh once it was asked to command)
@@ -284,30 +285,32 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
     if link_reason and (owns or asked):
         if link_reason == "link_lost":
             return _fresh(Mode.LINK_LOST, now), Actions(
-                release=True, statustext="follow: link lost, stopped commanding",
+                release=True, statustext="follow: link lost, stopped commanding", severity=StatusSeverity.WARNING,
                 reason="the link declared the vehicle lost")
         if link_reason == "engage_failed" and mode is Mode.ENGAGE:
             return _fresh(Mode.IDLE, now), Actions(
                 release=True, stop_tracker=True,
                 statustext="follow: autopilot did not enter OFFBOARD/GUIDED, not following",
+                severity=StatusSeverity.ERROR,
                 reason="the link's follow-mode request failed")
         return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
-            release=True, statustext="follow: control taken over, released",
+            release=True, statustext="follow: control taken over, released", severity=StatusSeverity.WARNING,
             reason=f"the link released control ({link_reason})")
 
     # 4. losing the link or the vehicle stops all commanding at once
     if in_control or mode is Mode.ENGAGE:
         if not link_ok:
             return _fresh(Mode.LINK_LOST, now), Actions(
-                release=True, statustext="follow: telemetry lost, stopped commanding",
+                release=True, statustext="follow: telemetry lost, stopped commanding", severity=StatusSeverity.WARNING,
                 reason=f"telemetry age {age:.2f} s > {params.link_timeout_s:g} s")
         if not inp.airborne:
             return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
-                release=True, statustext="follow: vehicle landed or disarmed, stopped",
+                release=True, statustext="follow: vehicle landed or disarmed, stopped", severity=StatusSeverity.WARNING,
                 reason="vehicle not airborne")
     if owns and not inp.follow_mode_active:
         return _fresh(Mode.PILOT_OVERRIDE, now), Actions(
             release=True, statustext="follow: mode changed by pilot or GCS, released control",
+            severity=StatusSeverity.WARNING,
             reason="vehicle left the follow mode")
 
     # 5. the states
@@ -351,6 +354,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             return _fresh(Mode.IDLE, now), Actions(
                 release=True, stop_tracker=True,
                 statustext="follow: autopilot did not enter OFFBOARD/GUIDED, not following",
+                severity=StatusSeverity.ERROR,
                 reason="engage timed out")
         return state, Actions(output=Output.HOVER, reason="waiting for the follow mode")
 
@@ -359,7 +363,9 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             return state, Actions(output=Output.FOLLOW, reason="following")
         why = ("not near the prediction" if healthy else
                f"no frame for {inp.frame_age_s:.2f} s" if not fresh else "tracker unsure or no result")
-        return _fresh(Mode.COAST, now), Actions(output=Output.COAST, reason=f"coasting: {why}")
+        return _fresh(Mode.COAST, now), Actions(
+            output=Output.COAST, statustext="follow: target unsure, coasting",
+            severity=StatusSeverity.NOTICE, reason=f"coasting: {why}")
 
     if mode is Mode.COAST:
         if good:
@@ -367,6 +373,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         if now - state.since_s >= params.coast_timeout_s or not inp.estimate_valid:
             return _fresh(Mode.HOLD, now, hold_since_s=now), Actions(
                 output=Output.HOVER, reset_controller=True, statustext="follow: target lost, holding",
+                severity=StatusSeverity.WARNING,
                 reason="coast timed out" if inp.estimate_valid else "estimate invalid")
         return state, Actions(output=Output.COAST, reason="coasting")
 
@@ -407,7 +414,8 @@ def _lost(now: float, hold_since: float, params: StateParams) -> tuple[MachineSt
     state = _fresh(Mode.LOST, now, hold_since_s=hold_since)
     if action == "hold":
         return state, Actions(output=Output.HOVER, statustext="follow: target lost, holding position",
+                              severity=StatusSeverity.WARNING,
                               reason="hold timed out: holding")
     return state, Actions(release=True, request_mode=action, stop_tracker=False,
-                          statustext=f"follow: target lost, switching to {action.upper()}",
+                          statustext=f"follow: target lost, switching to {action.upper()}", severity=StatusSeverity.WARNING,
                           reason=f"hold timed out: {action}")

@@ -90,14 +90,17 @@ from link.tlog import DIRECTION_RECEIVED, DIRECTION_SENT, TlogWriter
 from link.transport import Transport, open_transport
 
 __all__ = [
+    "STATUSTEXT_CHUNK_BYTES",
     "FollowState",
     "LinkConfig",
     "LinkStats",
     "ReleaseReason",
     "SigningConfig",
+    "StatusSeverity",
     "Vehicle",
     "VehicleProtocol",
     "VelocityNed",
+    "statustext_chunks",
 ]
 
 _log = logging.getLogger(__name__)
@@ -125,6 +128,16 @@ _GIMBAL_MESSAGES = frozenset(
 _PROVISIONAL_SYSTEM_ID = 1
 
 _COMMANDS = frozenset({dialect.MAVLINK_MSG_ID_COMMAND_LONG, dialect.MAVLINK_MSG_ID_COMMAND_INT})
+
+#: Bytes of text in one STATUSTEXT (``char text[50]``, no terminator when full) [common.xml].
+STATUSTEXT_CHUNK_BYTES = 50
+#: A long text is at most this many chunks (``chunk_seq`` is a uint8 that counts from 0).
+_STATUSTEXT_MAX_CHUNKS = 256
+#: STATUSTEXT chunks sent per second at most (common.xml: "buffered … sent only at a limited
+#: rate (e.g. 10 Hz)"); more wait in a queue of at most ``_STATUSTEXT_QUEUE`` chunks, and the
+#: oldest whole messages are dropped (and counted) when it overflows.
+_STATUSTEXT_RATE_HZ = 10.0
+_STATUSTEXT_QUEUE = 64
 
 
 def _is_int(value: object) -> bool:
@@ -401,6 +414,38 @@ class LinkConfig:
         return cls(**kwargs)
 
 
+class StatusSeverity(enum.IntEnum):
+    """MAV_SEVERITY of a STATUSTEXT (RFC 5424 levels; lower is more severe) [common.xml]."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+def statustext_chunks(text: str) -> list[bytes]:
+    """Split ``text`` into STATUSTEXT payloads of at most 50 bytes each.
+
+    MAVLink ``char`` fields are ASCII (pymavlink, MAVProxy and others decode them so): a
+    character outside ASCII becomes ``?``. A text that fills its last chunk exactly gets an
+    empty final chunk, because a receiver takes a chunk with a NUL in it (a short one) as the
+    last [common.xml chunk_seq]. A text of at most 50 bytes is one chunk (sent with ``id`` 0:
+    nothing to reassemble).
+    """
+    data = text.encode("ascii", errors="replace")
+    if len(data) <= STATUSTEXT_CHUNK_BYTES:
+        return [data]
+    n = STATUSTEXT_CHUNK_BYTES
+    chunks = [data[i:i + n] for i in range(0, len(data), n)]
+    if len(chunks[-1]) == n:
+        chunks.append(b"")
+    return chunks
+
+
 class FollowState(enum.Enum):
     """Whether the link is commanding the vehicle."""
 
@@ -443,6 +488,8 @@ class LinkStats:
     stale_heartbeats : int
         Vehicle heartbeats that arrived after a newer one (by sequence number: delayed,
         reordered or duplicated on the way); ignored for mode and arming decisions.
+    statustexts_sent, statustexts_dropped : int
+        STATUSTEXT messages (not chunks) sent, and dropped because the send queue was full.
     """
 
     parser: ParserStats
@@ -452,6 +499,8 @@ class LinkStats:
     ignored_heartbeats: int = 0
     commands_to_companion: int = 0
     stale_heartbeats: int = 0
+    statustexts_sent: int = 0
+    statustexts_dropped: int = 0
 
     @property
     def signature_rejected(self) -> int:
@@ -557,6 +606,12 @@ class VehicleProtocol:
         self._streams_requested = False
         self._autopilot_seq = _SequenceTracker(cfg.sequence_window_s)
         self._autopilot_rx_s: float | None = None  # newest valid message from the autopilot
+        # STATUSTEXT: queued whole messages (severity, id, chunks), a token bucket of chunks
+        self._statustexts: list[tuple[int, int, list[bytes]]] = []
+        self._statustext_id = 0
+        self._statustext_tokens = _STATUSTEXT_RATE_HZ
+        self._statustext_t_s: float | None = None
+        self._statustext_seq = 0  # chunk_seq of the next chunk of the message in front
 
     # ------------------------------------------------------------------------------------------
     # sans-I/O surface
@@ -594,6 +649,7 @@ class VehicleProtocol:
         if self.follow_state is not FollowState.RELEASED:
             for msg in self.gimbal.due(now_s):
                 self._send(msg, now_s)
+        self._send_statustexts(now_s)
         for msg in self._sender.due(now_s):
             self._send(msg, now_s)
         if self.camera is not None:
@@ -716,6 +772,41 @@ class VehicleProtocol:
         (PX4: offboard-loss action after COM_OF_LOSS_T; ArduPilot: brake after GUID_TIMEOUT).
         Sends no mode change: never fights the pilot."""
         self._stop_commanding(FollowState.IDLE, ReleaseReason.APP, "released by the application")
+
+    def send_statustext(self, text: str, severity: int = StatusSeverity.INFO) -> None:
+        """Tell the operator something: a STATUSTEXT from our component (the ground station
+        shows it; QGroundControl and Mission Planner show companion texts too).
+
+        A text longer than 50 characters (ASCII; others become ``?``) goes as chunks sharing one non-zero ``id``,
+        ``chunk_seq`` counting from 0, the last one shorter than 50 bytes (MAVLink 2 rules);
+        a shorter text is one message with ``id`` 0. Texts are queued and sent from
+        :meth:`update` at most 10 chunks a second, once the vehicle's system id is known
+        (also after a release: a text is no command). When the queue overflows the oldest
+        texts are dropped and counted in ``stats.statustexts_dropped``.
+
+        Raises
+        ------
+        ValueError
+            ``text`` not a non-empty string, longer than 256 chunks (12 800 bytes), or a
+            severity outside 0..7.
+        """
+        if not isinstance(text, str) or not text:
+            raise ValueError(f"status text must be a non-empty string, got {text!r}")
+        if isinstance(severity, bool) or not isinstance(severity, int) or not 0 <= severity <= 7:
+            raise ValueError(f"status text severity must be 0..7 (MAV_SEVERITY), got {severity!r}")
+        chunks = statustext_chunks(text.replace("\x00", " "))
+        if len(chunks) > _STATUSTEXT_MAX_CHUNKS:
+            raise ValueError(f"status text of {len(text.encode())} bytes needs more than "
+                             f"{_STATUSTEXT_MAX_CHUNKS} chunks of {STATUSTEXT_CHUNK_BYTES}")
+        msg_id = 0
+        if len(chunks) > 1:
+            self._statustext_id = self._statustext_id % 0xFFFF + 1  # 1..65535, 0 = single
+            msg_id = self._statustext_id
+        self._statustexts.append((int(severity), msg_id, chunks))
+        while sum(len(c) for _, _, c in self._statustexts) > _STATUSTEXT_QUEUE and len(self._statustexts) > 1:
+            self._statustexts.pop(0)
+            self.stats.statustexts_dropped += 1
+        _log.debug("status text queued (severity %d): %s", severity, text)
 
     # -- commands ------------------------------------------------------------------------------
     def arm(self) -> PendingCommand:
@@ -885,6 +976,28 @@ class VehicleProtocol:
         self.stats.packets_sent += 1
         if self._packet_observer is not None:
             self._packet_observer(now_s, raw, DIRECTION_SENT)
+
+    def _send_statustexts(self, now_s: float) -> None:
+        """Send queued STATUSTEXT chunks as the rate allows (a token bucket of 10 per second,
+        burst 10); a message's chunks go in order, whole messages first in, first out."""
+        last = self._statustext_t_s
+        self._statustext_t_s = now_s
+        if last is not None and now_s > last:
+            self._statustext_tokens = min(_STATUSTEXT_RATE_HZ, self._statustext_tokens
+                                          + (now_s - last) * _STATUSTEXT_RATE_HZ)
+        while self._statustexts and self._statustext_tokens >= 1.0:
+            severity, msg_id, chunks = self._statustexts[0]
+            seq = self._statustext_seq if msg_id else 0
+            self._send(dialect.MAVLink_statustext_message(severity=severity, text=chunks[0],
+                                                          id=msg_id, chunk_seq=seq), now_s)
+            self._statustext_tokens -= 1.0
+            chunks.pop(0)
+            if chunks:
+                self._statustext_seq += 1
+            else:
+                self._statustexts.pop(0)
+                self._statustext_seq = 0
+                self.stats.statustexts_sent += 1
 
     def _command_autopilot(self, command: int, params: tuple[float, ...]) -> PendingCommand:
         self._require_autopilot()

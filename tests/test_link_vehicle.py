@@ -19,11 +19,14 @@ from link.mavlink import MavParser
 from link.modes import Autopilot, UnknownAutopilotError
 from link.transport import memory_pair
 from link.vehicle import (
+    STATUSTEXT_CHUNK_BYTES,
     FollowState,
     LinkConfig,
     ReleaseReason,
+    StatusSeverity,
     Vehicle,
     VelocityNed,
+    statustext_chunks,
 )
 from tests.link_peer import (
     AP_GUIDED,
@@ -514,3 +517,116 @@ def test_config_from_a_toml_table_and_unknown_keys_are_named():
 def test_config_values_are_validated(field, value, match):
     with pytest.raises(ValueError, match=match):
         LinkConfig(**{field: value})
+
+
+# ------------------------------------------------------------------------------------------------
+# STATUSTEXT to the ground station
+# ------------------------------------------------------------------------------------------------
+
+
+def _texts(rig):
+    return [r.msg for r in rig.peer.received if r.msg.get_type() == "STATUSTEXT"]
+
+
+def _reassemble(msgs):
+    """Texts as a ground station shows them: id 0 alone, else chunks by id in chunk_seq order
+    until a chunk shorter than 50 bytes."""
+    out, parts = [], {}
+    for m in msgs:
+        if m.id == 0:
+            out.append(m.text)
+            continue
+        parts.setdefault(m.id, []).append((m.chunk_seq, m.text))
+        if len(m.text) < STATUSTEXT_CHUNK_BYTES:
+            out.append("".join(t for _, t in sorted(parts.pop(m.id))))
+    return out
+
+
+def test_short_status_text_is_one_message_with_id_0_from_the_companion():
+    rig = Rig().connect()
+    rig.vehicle.send_statustext("follow: target lost, holding", StatusSeverity.WARNING)
+    rig.run(0.05)
+    (m,) = _texts(rig)
+    assert m.text == "follow: target lost, holding"
+    assert m.severity == mav.MAV_SEVERITY_WARNING
+    assert (m.id, m.chunk_seq) == (0, 0)
+    assert m.get_srcComponent() == 191
+    assert rig.vehicle.stats.statustexts_sent == 1
+
+
+@pytest.mark.parametrize("length", [51, 100, 149, 150, 260])
+def test_long_status_text_is_chunked_with_one_id_and_a_short_last_chunk(length):
+    text = "".join(chr(ord("a") + i % 26) for i in range(length))
+    rig = Rig().connect()
+    rig.vehicle.send_statustext(text, StatusSeverity.NOTICE)
+    rig.run(1.0)
+    msgs = _texts(rig)
+    assert len(msgs) == length // 50 + 1  # a text filling its last chunk gets an empty one
+    assert {m.id for m in msgs} == {msgs[0].id} and msgs[0].id != 0
+    assert [m.chunk_seq for m in msgs] == list(range(len(msgs)))
+    assert all(len(m.text) == 50 for m in msgs[:-1]) and len(msgs[-1].text) < 50
+    assert _reassemble(msgs) == [text]
+
+
+def test_non_ascii_becomes_a_question_mark_and_successive_long_texts_get_new_ids():
+    assert statustext_chunks("Höhe 8 m") == [b"H?he 8 m"]  # MAVLink char fields are ASCII
+    text = "x" * 80
+    rig = Rig().connect()
+    rig.vehicle.send_statustext(text)
+    rig.vehicle.send_statustext(text + "!")
+    rig.run(1.0)
+    msgs = _texts(rig)
+    assert _reassemble(msgs) == [text, text + "!"]
+    assert len({m.id for m in msgs}) == 2
+
+
+def test_status_texts_are_rate_limited_queued_and_the_oldest_dropped_on_overflow():
+    rig = Rig().connect()
+    for i in range(80):
+        rig.vehicle.send_statustext(f"text {i}")
+    rig.run(0.05)
+    assert len(_texts(rig)) <= 11  # a burst of 10 (+ one refilled within 50 ms)
+    rig.run(8.0)
+    got = [m.text for m in _texts(rig)]
+    stats = rig.vehicle.stats
+    assert stats.statustexts_dropped == 80 - 64  # the queue holds 64 chunks
+    assert got == [f"text {i}" for i in range(16, 80)]  # in order, the oldest went
+    times = [r.t_s for r in rig.peer.received if r.msg.get_type() == "STATUSTEXT"]
+    assert (times[-1] - times[0]) >= (len(times) - 10) / 10.0 - 0.1  # ≤ 10 per second
+
+
+def test_status_text_queued_before_the_vehicle_is_known_goes_out_once_it_is():
+    ours, theirs = memory_pair()
+    vehicle = Vehicle(ours, LinkConfig(camera=None))
+    vehicle.send_statustext("follow: waiting for the vehicle")
+    for i in range(50):
+        vehicle.poll(i * 0.01)
+    assert [m.get_type() for m in MavParser().feed_all(theirs.receive())] == ["HEARTBEAT"]
+    rig = Rig().connect()
+    rig.vehicle.send_statustext("follow: waiting for the vehicle")
+    rig.run(0.05)
+    assert [m.text for m in _texts(rig)] == ["follow: waiting for the vehicle"]
+
+
+def test_status_text_still_goes_out_after_a_pilot_override():
+    rig = _engaged(PX4)
+    rig.peer.custom_mode = PX4_POSCTL
+    rig.peer.heartbeat()
+    rig.run(0.05)
+    assert rig.vehicle.follow_state is FollowState.RELEASED
+    rig.vehicle.send_statustext("follow: mode changed by pilot or GCS, released control",
+                                StatusSeverity.WARNING)
+    t = rig.t
+    rig.run(0.5)
+    assert _reassemble(_texts(rig)) == ["follow: mode changed by pilot or GCS, released control"]
+    assert not rig.setpoints(since_s=t)
+
+
+@pytest.mark.parametrize("text, severity, match", [
+    ("", 6, "non-empty"), (None, 6, "non-empty"), ("x", 8, "0..7"), ("x", -1, "0..7"),
+    ("x", True, "0..7"), ("x" * (256 * 50 + 1), 6, "chunks"),
+])
+def test_bad_status_texts_raise_value_error(text, severity, match):
+    rig = Rig().connect()
+    with pytest.raises(ValueError, match=match):
+        rig.vehicle.send_statustext(text, severity)

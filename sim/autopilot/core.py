@@ -10,6 +10,10 @@ The rules in which PX4 and ArduPilot differ live in a :class:`~sim.autopilot.per
 Personality`; this module is what both share: identity, telemetry streams and
 SET_MESSAGE_INTERVAL, COMMAND_ACK (exactly one per command, addressed to the sender), the
 parameter and mission protocols, the gimbal manager, auto-disarm, and the simulated pilot.
+STATUSTEXT from other components (the companion's follow application) is received, long texts
+reassembled from their chunks (MAVLink 2: one ``id``, ``chunk_seq`` from 0, the last chunk
+shorter than 50 bytes), logged and kept in :attr:`FakeAutopilot.received_statustexts` — what a
+ground station would show.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from sim.vehicle import (
     step_gimbal,
 )
 
-__all__ = ["AutopilotConfig", "FakeAutopilot", "SimulatedPilot"]
+__all__ = ["AutopilotConfig", "FakeAutopilot", "ReceivedStatusText", "SimulatedPilot"]
 
 _log = logging.getLogger(__name__)
 
@@ -143,6 +147,36 @@ class _Stream:
         self.next_s = 0.0
 
 
+@dataclass(frozen=True)
+class ReceivedStatusText:
+    """A STATUSTEXT received from another component (reassembled when it came in chunks).
+
+    Attributes
+    ----------
+    t_s : float
+        Time its last chunk arrived (s, the autopilot's clock).
+    system_id, component_id : int
+        Its sender.
+    severity : int
+        MAV_SEVERITY (0 emergency … 7 debug).
+    text : str
+    complete : bool
+        False when chunks were missing (the text has what arrived, "…" where the gap was).
+    """
+
+    t_s: float
+    system_id: int
+    component_id: int
+    severity: int
+    text: str
+    complete: bool = True
+
+
+#: Chunks of one long STATUSTEXT must arrive within this of each other, or the partial text
+#: is given up as incomplete.
+_STATUSTEXT_CHUNK_TIMEOUT_S = 2.0
+
+
 class FakeAutopilot:
     """A PX4- or ArduPilot-like autopilot on a MAVLink 2 link, flying the kinematic vehicle.
 
@@ -199,6 +233,9 @@ class FakeAutopilot:
         self.ignored_messages = 0
         self.internal_errors = 0
         self.statustexts: list[tuple[int, str]] = []
+        self.received_statustexts: list[ReceivedStatusText] = []
+        # (sysid, compid, id) -> (t of last chunk, severity, next chunk_seq, parts, complete)
+        self._partial_texts: dict[tuple[int, int, int], tuple[float, int, int, list[str], bool]] = {}
         self.mode_log: list[tuple[float, str, str]] = []
 
         defaults = self.personality.default_stream_hz()
@@ -502,6 +539,38 @@ class FakeAutopilot:
     def _on_heartbeat(self, msg: Message) -> None:
         pass                                        # peers need no bookkeeping here
 
+    def _on_statustext(self, msg: Message) -> None:
+        now = self.now_s or 0.0
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("ascii", "replace")
+        text = text.split("\x00", 1)[0]
+        severity = int(msg.severity)
+        msg_id, seq = int(getattr(msg, "id", 0) or 0), int(getattr(msg, "chunk_seq", 0) or 0)
+        for key, (t_last, sev, _n, parts, _ok) in list(self._partial_texts.items()):
+            if now - t_last > _STATUSTEXT_CHUNK_TIMEOUT_S:  # its last chunk never came
+                del self._partial_texts[key]
+                self._show_statustext(ReceivedStatusText(t_last, key[0], key[1], sev,
+                                                         "".join(parts) + "…", False))
+        if msg_id == 0:
+            self._show_statustext(ReceivedStatusText(now, sysid, compid, severity, text))
+            return
+        key = (sysid, compid, msg_id)
+        _t, sev, expected, parts, complete = self._partial_texts.pop(key, (now, severity, 0, [], True))
+        if seq != expected:
+            complete = False
+            parts.append("…")
+        parts.append(text)
+        if len(text) < 50:                             # a short chunk is the last one
+            self._show_statustext(ReceivedStatusText(now, sysid, compid, sev, "".join(parts), complete))
+        else:
+            self._partial_texts[key] = (now, sev, seq + 1, parts, complete)
+
+    def _show_statustext(self, st: ReceivedStatusText) -> None:
+        self.received_statustexts.append(st)
+        level = logging.WARNING if st.severity <= R.MAV_SEVERITY_WARNING else logging.INFO
+        _log.log(level, "STATUSTEXT from %d/%d (severity %d): %s", st.system_id, st.component_id,
+                 st.severity, st.text)
+
     def _on_request_data_stream(self, msg: Message) -> None:
         # Legacy rate request (no ACK). Stream ALL (0) sets every group.
         groups = self.personality.data_stream_groups()
@@ -518,6 +587,7 @@ class FakeAutopilot:
 
     _handlers: dict[int, Callable[[FakeAutopilot, Message], None]] = {
         R.MAVLINK_MSG_ID_HEARTBEAT: _on_heartbeat,
+        R.MAVLINK_MSG_ID_STATUSTEXT: _on_statustext,
         R.MAVLINK_MSG_ID_COMMAND_LONG: _on_command_long,
         R.MAVLINK_MSG_ID_COMMAND_INT: _on_command_int,
         R.MAVLINK_MSG_ID_SET_MODE: _on_set_mode,
