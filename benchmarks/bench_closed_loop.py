@@ -4,7 +4,15 @@ lock-step simulator, with the issue's metrics and the speed factor against real 
     python benchmarks/bench_closed_loop.py                       # everything, full length
     python benchmarks/bench_closed_loop.py --scenarios walk,occlusion --trackers kaot \
         --duration 30 --jobs 2
-    python benchmarks/bench_closed_loop.py --override 15          # + a pilot-override run each
+    python benchmarks/bench_closed_loop.py --override 15          # override at 15 s (default 12)
+    python benchmarks/bench_closed_loop.py --json a.json          # also keep the rows
+    /tmp/venv-contrib/bin/python benchmarks/bench_closed_loop.py --trackers csrt --json b.json
+    python benchmarks/bench_closed_loop.py --merge a.json b.json  # one markdown table of both
+
+By default every scenario runs its full length, and a ``walk`` run per personality and
+tracker has a pilot override at 12 s (``--override -1``: none). After the per-run lines it
+prints a markdown table (paste-ready for the README / the issue) with the issue's criteria
+marked: **bold** = not met.
 
 Each run is a fresh process (spawned), so its peak RSS is its own. Columns:
 
@@ -12,7 +20,7 @@ Each run is a fresh process (spawned), so its peak RSS is its own. Columns:
   dist%     after 5 s, distance within ±2 m of the set distance, % time  (done: >= 95)
   ctr%      median image-centre error, % of the image width              (done: <= 10)
   viol      commands/setpoints beyond a limit                            (done: 0)
-  reacq     re-acquisitions after a hold (coast recoveries after '/')
+  reacq     re-acquisitions after a hold / coast recoveries (COAST -> FOLLOW)
   ovr       setpoints + gimbal/command packets after a pilot override    (done: 0)
   x_rt      simulated seconds per wall second of the frame loop          (done: >= 3 at 640x480)
   tick      FollowApp.step median / p99 (ms)
@@ -22,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import json
 import multiprocessing
 import os
 import resource
@@ -60,6 +69,59 @@ def _one(job: dict) -> dict:
             "sim_s": run.sim_time_s, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
+#: The issue's criteria (issue 6, "Done means").
+IN_IMAGE_MIN, DISTANCE_OK_MIN, CENTRE_ERR_MAX = 99.0, 95.0, 10.0
+
+
+def _cell(v, ok: bool, f="{:.1f}") -> str:
+    if v is None:
+        return "-"
+    text = f.format(v)
+    return text if ok else f"**{text}**"
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The issue's table: one line per scenario × autopilot × tracker (override runs last),
+    criteria not met in bold. ``rows``: what :func:`_one` returned (or read back from --json)."""
+    head = ("| scenario | autopilot | tracker | sim s | in image % [≥ 99] | ±2 m % [≥ 95] | "
+            "centre err % width [≤ 10] | limit violations [0] | re-acquired (hold / coast) | "
+            "commands after override [0] | × real time |")
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    from sim.scenarios import scenario_names
+
+    sc = {n: i for i, n in enumerate(scenario_names())}
+    order = {"kaot": 0, "bacf": 1, "csrt": 2}
+    rows = sorted(rows, key=lambda r: (r.get("override") is not None, sc.get(r["scenario"], 99),
+                                       r["autopilot"] != "px4", order.get(r["tracker"], 9)))
+    for r in rows:
+        name = r["scenario"] + (f" + pilot override at {r['override']:g} s" if r.get("override") is not None else "")
+        if "error" in r:
+            out.append(f"| {name} | {r['autopilot']} | {r['tracker']} | error: {r['error']} |"
+                       + " |" * 7)
+            continue
+        m = r["metrics"]
+        lv = m["limit_violations"]["total"]
+        if r["scenario"] == "occlusion" or m["reacquisitions"] or m["coast_recoveries"]:
+            reacq = f"{m['reacquisitions']} / {m['coast_recoveries']}"
+            if r["scenario"] == "occlusion":
+                got = m["reacquisitions"] + m["coast_recoveries"] > 0 and m["final_state"] == "follow"
+                reacq = (f"yes ({reacq})" if got else f"**no** ({reacq}, ends {m['final_state']})")
+        else:
+            reacq = "0 / 0"
+        ovr = "-"
+        if r.get("override") is not None:
+            c = m["commands_after_override"]
+            n = c["setpoints_sent"] + c["gimbal_or_command_packets"]
+            ovr = _cell(n, n == 0, "{:d}")
+        out.append(
+            f"| {name} | {r['autopilot']} | {r['tracker']} | {r['sim_s']:.0f} | "
+            f"{_cell(m['in_image_pct'], (m['in_image_pct'] or 0) >= IN_IMAGE_MIN)} | "
+            f"{_cell(m['distance_ok_pct'], (m['distance_ok_pct'] or 0) >= DISTANCE_OK_MIN)} | "
+            f"{_cell(m['centre_err_median_pct'], (m['centre_err_median_pct'] or 99) <= CENTRE_ERR_MAX)} | "
+            f"{_cell(lv, lv == 0, '{:d}')} | {reacq} | {ovr} | {r['speed']:.2f} |")
+    return "\n".join(out)
+
+
 def _fmt(v, f="{:.1f}"):
     return "-" if v is None else f.format(v)
 
@@ -77,11 +139,23 @@ def main(argv=None) -> int:
     p.add_argument("--duration", type=float, default=0.0,
                    help="simulated seconds per run (0: each scenario's full length)")
     p.add_argument("--size", default="640x480")
-    p.add_argument("--override", type=float, default=None, metavar="S",
-                   help="also a walk run per personality/tracker with a pilot override at S")
+    p.add_argument("--override", type=float, default=12.0, metavar="S",
+                   help="also a walk run per personality/tracker with a pilot override at S "
+                        "seconds (negative: none; default 12)")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the rows to FILE")
+    p.add_argument("--merge", nargs="+", default=None, metavar="FILE",
+                   help="print the markdown table of rows written by --json runs, run nothing")
     p.add_argument("--config", default=None)
     p.add_argument("--jobs", type=int, default=1)
     args = p.parse_args(argv)
+    if args.merge:
+        rows = []
+        for f in args.merge:
+            rows.extend(json.loads(Path(f).read_text()))
+        print(markdown_table(rows))
+        return 0
+    if args.override is not None and args.override < 0:
+        args.override = None
     w, h = (int(v) for v in args.size.split("x"))
     jobs = []
     for sc in args.scenarios.split(","):
@@ -123,6 +197,10 @@ def main(argv=None) -> int:
                   f"{res['speed']:5.2f} {_fmt(m['tick_ms_median']):>5s}/{_fmt(m['tick_ms_p99']):<5s} "
                   f"{res['rss_mb']:6.0f}  {m['final_state']}", flush=True)
     ok = [r for r in rows if "error" not in r]
+    print()
+    print(markdown_table(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
     if ok:
         import numpy as np
 

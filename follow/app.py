@@ -24,7 +24,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -275,6 +275,7 @@ class FollowApp:
         self._last_frame_s = math.nan
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
+        self._person_height_m = self.config.camera.person_height_m  # learned apparent height
 
     # -- operator input ----------------------------------------------------------------------
     def select(self, box) -> None:
@@ -465,6 +466,7 @@ class FollowApp:
             self._tracking = True
         if command is UserCommand.SELECT:
             self._last_box = box_sel
+            self._person_height_m = cfg.camera.person_height_m  # a new person
         est_update = "none"
         nis = None
         t0 = self._perf()
@@ -473,6 +475,8 @@ class FollowApp:
             upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
             est_update = upd.outcome
             nis = _finite_or_none(upd.nis)
+            if upd.outcome == "accepted" and self.machine.mode is Mode.FOLLOW:
+                self._calibrate_person_height(fix)
         elif new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
             est_update = "coast"
@@ -505,6 +509,10 @@ class FollowApp:
                 bearing_ned_rad=fix.bearing_ned_rad if seen else math.nan,
                 elevation_ned_rad=fix.elevation_ned_rad if seen else math.nan,
                 speed_scale=scale)
+        elif (act.output is Output.HOVER and self.machine.mode is not Mode.ENGAGE
+              and self.estimator.initialised and est_cmd.valid):
+            # HOLD / REACQUIRE / LOST (hold): stay, but keep the camera on the prediction
+            cmd = self.controller.step(vstate, est_cmd.pos_ne_m, est_cmd.vel_ne_mps, dt, hover=True)
         elif act.output is not Output.NONE:
             cmd = self.controller.hold(vstate, dt)
         if cmd is not None:
@@ -575,8 +583,33 @@ class FollowApp:
     def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
         from follow.geometry import locate_target
 
+        params = self.config.camera
+        if self._person_height_m != params.person_height_m:
+            params = replace(params, person_height_m=self._person_height_m)
         return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
-                             snap.height_agl_m, self.config.camera)
+                             snap.height_agl_m, params)
+
+    def _calibrate_person_height(self, fix: TargetFix) -> None:
+        """Learn the person's apparent height from a fix the estimator accepted, where the
+        ground intersection is at least as precise as the size range (larger eigenvalues of
+        their covariances): the size range is proportional to the assumed height, so the height that makes
+        it agree with the ground range is ``H · ρ_ground / ρ_size``. An exponential average
+        over ``height_calibration_frames`` such frames, within ``height_calibration_max_frac``
+        of the configured height (``GeometryParams``); restarted on each selection."""
+        cam = self.config.camera
+        n = cam.height_calibration_frames
+        g, z = fix.ground, fix.size
+        if n <= 0 or not (g.valid and z.valid) or not (z.range_m > 0.0):
+            return
+        var_g = float(np.max(np.linalg.eigvalsh(np.asarray(g.cov_ne_m2))))
+        var_z = float(np.max(np.linalg.eigvalsh(np.asarray(z.cov_ne_m2))))
+        if not var_g <= var_z:
+            return
+        observed = self._person_height_m * g.range_m / z.range_m
+        h = self._person_height_m + (observed - self._person_height_m) / n
+        lim = cam.height_calibration_max_frac * cam.person_height_m
+        self._person_height_m = float(min(max(h, cam.person_height_m - lim, 0.3),
+                                          cam.person_height_m + lim, 2.5))
 
     def _in_follow_mode(self, mode) -> bool:
         try:

@@ -174,6 +174,18 @@ class GeometryParams(_Validated):
         0.12, "relative standard deviation of that assumption (stature, posture, box fit)",
         unit="1", lo=0.0, hi=1.0, source="stature s.d. ~4 % plus box fit; our estimate",
     )
+    height_calibration_frames: int = _param(
+        90, "learn the person's apparent height (what the size range assumes) from frames "
+        "whose ground intersection is at least as precise as the size range: an exponential average over about this many "
+        "such frames; 0: always use person_height_m", unit="frames", lo=0, hi=100000,
+        source="a box is taller than an upright line of the person's height (body depth, feet, "
+        "stride seen from above; stature varies 1.5-1.95 m): in the simulator the size range "
+        "was 15-18 % short at 8 m and pulled the fused range 0.3-0.4 m short",
+    )
+    height_calibration_max_frac: float = _param(
+        0.35, "the learned apparent height stays within this fraction of person_height_m",
+        unit="1", lo=0.0, hi=1.0,
+    )
     box_std_px: float = _param(
         2.0, "standard deviation of the tracker's box edges and centre",
         unit="px", lo=0.0, hi=100.0, source="our estimate for correlation-filter trackers",
@@ -202,11 +214,17 @@ class EstimatorParams(_Validated):
     _section = "estimator"
 
     accel_std_mps2: float = _param(
-        2.0, "white-acceleration process noise of the person (standard deviation)",
-        unit="m/s^2", lo=0.01, hi=20.0,
-        source="tuned in the simulator: sigma_a about the largest acceleration of a person "
-        "starting or stopping (simulator 2 m/s^2; Bar-Shalom's 0.5-1 x a_max); 1.5 lagged "
-        "behind starts, 4.0 lets a 3 s prediction accept a detection 40 m away",
+        2.0, "typical acceleration of the person when starting, stopping or turning "
+        "(standard deviation per axis); with accel_time_s it sets the filter's process noise "
+        "q = accel_std^2 * accel_time_s", unit="m/s^2", lo=0.01, hi=20.0,
+        source="a walker or runner starting or stopping: 1.5-3 m/s^2 (simulator 2 m/s^2)",
+    )
+    accel_time_s: float = _param(
+        0.5, "how long such an acceleration typically lasts: the velocity changes by about "
+        "accel_std * accel_time_s in accel_time_s (continuous white-acceleration model, the "
+        "same whatever the frame rate)", unit="s", lo=0.01, hi=10.0,
+        source="tuned in the simulator (closed loop 'stop-and-go', 'run', 'occlusion'); a start "
+        "from standing to a jog lasts 1-2.5 s",
     )
     init_vel_std_mps: float = _param(
         2.0, "standard deviation of the velocity at a (re)start of the filter",

@@ -444,8 +444,13 @@ class FollowController:
         bearing_ned_rad: float = math.nan,
         elevation_ned_rad: float = math.nan,
         speed_scale: float = 1.0,
+        hover: bool = False,
     ) -> FollowCommand:
         """Commands for one tick of following (FOLLOW) or coasting (COAST, ``speed_scale`` < 1).
+        ``hover``: no horizontal velocity at all (HOLD, REACQUIRE) — the vehicle stays where it
+        is, holds its height and keeps turning and tilting the camera toward the estimate, so
+        that the person walking on behind an occluder is still in the picture when they
+        reappear; the distance loop does not run (nothing winds up).
 
         Parameters
         ----------
@@ -485,9 +490,12 @@ class FollowController:
         # distance along the line of sight + feed-forward of the target's velocity
         h = vehicle.height_agl_m
         d_set = self.distance_setpoint_m(h)
-        v_los = self.distance.step(-d_set, -dist, dt_s)  # error = dist − d_set: positive → close in
-        ff = tv if c.lateral_feedforward else (tv @ u) * u
-        v_h = (u * v_los + c.feedforward_gain * ff) * _clamp(speed_scale, 0.0, 1.0)
+        if hover:
+            v_h = np.zeros(2)
+        else:
+            v_los = self.distance.step(-d_set, -dist, dt_s)  # error = dist − d_set: positive → close in
+            ff = tv if c.lateral_feedforward else (tv @ u) * u
+            v_h = (u * v_los + c.feedforward_gain * ff) * _clamp(speed_scale, 0.0, 1.0)
 
         # height above ground
         if math.isfinite(h):

@@ -4,12 +4,21 @@ State ``x = [n, e, v_n, v_e]ᵀ`` (m, m, m/s, m/s), shape (4, 1); measurement ``
 shape (2, 1) — always a column (filterpy 2.0.0 silently mis-broadcasts a 1-D ``z``; see
 performance-notes.md).
 
-Model, for a step of ``dt`` seconds (piecewise-constant white acceleration of standard
-deviation σ_a per axis)::
+Model, for a step of ``dt`` seconds (continuous white acceleration of spectral density
+``q = σ_a² · τ_a`` per axis: a person accelerates at about σ_a for about τ_a — a start from
+standing, a stop — so the velocity changes by about σ_a·τ_a in τ_a)::
 
     F = [[1, 0, dt, 0], [0, 1, 0, dt], [0, 0, 1, 0], [0, 0, 0, 1]]
-    Q = σ_a² · [[dt⁴/4, dt³/2], [dt³/2, dt²]]   per axis (positions first, then velocities)
+    Q = q · [[dt³/3, dt²/2], [dt²/2, dt]]   per axis (positions first, then velocities)
     H = [[1, 0, 0, 0], [0, 1, 0, 0]]
+
+The continuous model's covariance over a time T does not depend on how often the filter is
+stepped (Bar-Shalom, Li & Kirubarajan 2001, §6.2.2): 30 steps of 1/30 s add the same velocity
+variance (q·T) as one step of 1 s. The piecewise-constant model (``white_accel_q``, Q ∝ σ²dt²
+in velocity) that this filter used before adds 30× less per second at 30 frames/s than at
+1 Hz, so at the camera's rate it trusted a constant velocity far too much and lagged a person
+starting to walk or run by about a second (closed loop ``stop-and-go``: 2.5–3 m behind the set
+distance at each start).
 
 Measurement noise: the geometry's covariance of the fix, divided by the squared tracker
 confidence (floored), plus an isotropic ``(σ_floor + k·range)²``: it grows with range and with
@@ -39,6 +48,7 @@ __all__ = [
     "TargetEstimator",
     "cv_transition",
     "white_accel_q",
+    "continuous_accel_q",
     "measurement_covariance",
     "H_POS",
 ]
@@ -68,6 +78,23 @@ def white_accel_q(dt: float, accel_std_mps2: float) -> np.ndarray:
     """
     var = accel_std_mps2**2
     q_pp, q_pv, q_vv = var * dt**4 / 4.0, var * dt**3 / 2.0, var * dt**2
+    q = np.zeros((4, 4))
+    for i in (0, 1):
+        q[i, i] = q_pp
+        q[i, i + 2] = q[i + 2, i] = q_pv
+        q[i + 2, i + 2] = q_vv
+    return q
+
+
+def continuous_accel_q(dt: float, psd_m2ps3: float) -> np.ndarray:
+    """Process noise Q (4×4) of continuous white acceleration of spectral density ``q``
+    (m²/s³) over ``dt`` seconds, state [n, e, v_n, v_e]: per axis ``q·[[dt³/3, dt²/2],
+    [dt²/2, dt]]``.
+
+    Equals ``filterpy.common.Q_continuous_white_noise(2, dt, q, block_size=2,
+    order_by_dim=False)``.
+    """
+    q_pp, q_pv, q_vv = psd_m2ps3 * dt**3 / 3.0, psd_m2ps3 * dt**2 / 2.0, psd_m2ps3 * dt
     q = np.zeros((4, 4))
     for i in (0, 1):
         q[i, i] = q_pp
@@ -186,6 +213,15 @@ class TargetEstimator:
         self.consecutive_rejects = 0
         self.resets = 0
 
+    @property
+    def accel_psd_m2ps3(self) -> float:
+        """Spectral density of the target's acceleration, ``q = σ_a² · τ_a`` (m²/s³)."""
+        return self.params.accel_std_mps2**2 * self.params.accel_time_s
+
+    def process_noise(self, dt: float) -> np.ndarray:
+        """Q (4×4) for a step of ``dt`` seconds (:func:`continuous_accel_q`)."""
+        return continuous_accel_q(dt, self.accel_psd_m2ps3)
+
     # -- state changes ---------------------------------------------------------------------
 
     def reset(self, z_ne_m, r_ne_m2, t_s: float) -> None:
@@ -220,7 +256,7 @@ class TargetEstimator:
         dt = t_s - self.t_s
         if dt <= 0.0:
             return
-        self.kf.predict(F=cv_transition(dt), Q=white_accel_q(dt, self.params.accel_std_mps2))
+        self.kf.predict(F=cv_transition(dt), Q=self.process_noise(dt))
         self.t_s = float(t_s)
 
     def innovation(self, z_ne_m, r_ne_m2) -> tuple[np.ndarray, np.ndarray, float]:
@@ -282,7 +318,7 @@ class TargetEstimator:
         dt = max(t_s - self.t_s, 0.0)
         f = cv_transition(dt)
         x = f @ self.kf.x
-        p = f @ self.kf.P @ f.T + white_accel_q(dt, self.params.accel_std_mps2)
+        p = f @ self.kf.P @ f.T + self.process_noise(dt)
         age = t_s - self.last_update_s
         return TargetEstimate(
             float(t_s), x[:2, 0].copy(), x[2:, 0].copy(), p, float(age),

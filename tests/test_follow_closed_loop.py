@@ -95,6 +95,11 @@ def test_after_a_pilot_override_nothing_is_commanded(autopilot, tmp_path):
               if rec.direction == 3 and rec.message is not None
               and rec.unix_time_s < result.override_at_s]
     assert "SET_POSITION_TARGET_LOCAL_NED" in before
+    # the operator was told, through the autopilot (as a ground station would see it)
+    texts = [st.text for st in sim.autopilot.received_statustexts]
+    assert "follow: following target" in texts
+    assert any(t.startswith("follow:") and "released" in t for t in texts), texts
+    assert all(st.component_id == 191 for st in sim.autopilot.received_statustexts)
 
 
 @pytest.mark.slow

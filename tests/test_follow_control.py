@@ -303,6 +303,26 @@ def test_coasting_scales_the_horizontal_speed_down():
     assert full.vn_mps > 0 and slow.vn_mps == pytest.approx(0.25 * full.vn_mps)
 
 
+def test_hover_stays_put_but_keeps_the_camera_on_the_predicted_target():
+    """Given a hold with the person predicted ahead-right and below the camera's aim, when the
+    controller hovers, then it commands no horizontal velocity (braking within the
+    acceleration limit from the previous command), turns right and tilts the gimbal down, and
+    its distance loop does not run (nothing to wind up)."""
+    c = controller()
+    v = level(yaw=0.0, gimbal=math.radians(-10))
+    moving = c.step(v, (20.0, 0.0), (1.5, 0.0), 0.05)
+    assert moving.vn_mps > 0
+    integral = c.distance.state.integral
+    cmds = [c.step(v, (15.0, 6.0), (1.5, 0.0), 0.05, hover=True) for _ in range(100)]
+    first = cmds[0]
+    assert math.hypot(first.vn_mps - moving.vn_mps, first.ve_mps - moving.ve_mps) <= (
+        LIM.max_horizontal_accel_mps2 * 0.05 + 1e-9)  # brakes, within the limit
+    assert cmds[-1].vn_mps == pytest.approx(0.0, abs=1e-9) and cmds[-1].ve_mps == pytest.approx(0.0, abs=1e-9)
+    assert all(cmd.yaw_rate_rads > 0 for cmd in cmds[5:])
+    assert cmds[-1].gimbal_pitch_rad < math.radians(-10)
+    assert c.distance.state.integral == integral
+
+
 def test_coast_speed_scale_decays_from_one():
     assert coast_speed_scale(0.0, 1.0) == 1.0 and coast_speed_scale(math.nan, 1.0) == 1.0
     assert coast_speed_scale(1.0, 1.0) == pytest.approx(math.exp(-1.0))

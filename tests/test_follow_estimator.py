@@ -6,13 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from filterpy.common import Q_discrete_white_noise
+from filterpy.common import Q_continuous_white_noise, Q_discrete_white_noise
 
 from follow.config import EstimatorParams
 from follow.estimator import (
     H_POS,
     EstimatorError,
     TargetEstimator,
+    continuous_accel_q,
     cv_transition,
     measurement_covariance,
     white_accel_q,
@@ -37,8 +38,29 @@ def test_process_noise_matches_filterpy_white_noise_model():
         assert np.allclose(white_accel_q(dt, 1.5), expected)
 
 
+def test_continuous_process_noise_matches_filterpy_continuous_white_noise_model():
+    for dt in (0.01, 0.1, 0.7):
+        expected = Q_continuous_white_noise(2, dt=dt, spectral_density=3.0, block_size=2,
+                                            order_by_dim=False)
+        assert np.allclose(continuous_accel_q(dt, 3.0), expected)
+
+
+def test_process_noise_per_second_does_not_depend_on_the_frame_rate():
+    """Given the same span of time, when it is predicted in 1 step or in 30 (a camera at
+    30 frames/s), then the velocity variance added is the same (the continuous model) — the
+    filter does not trust a constant velocity more because frames come more often."""
+    est = TargetEstimator(EstimatorParams(accel_std_mps2=2.0, accel_time_s=0.5))
+    p = np.zeros((4, 4))
+    f = cv_transition(1.0 / 30.0)
+    for _ in range(30):
+        p = f @ p @ f.T + est.process_noise(1.0 / 30.0)
+    one = est.process_noise(1.0)
+    assert np.allclose(p, one)
+    assert p[2, 2] == pytest.approx(2.0**2 * 0.5 * 1.0)  # q·T, q = σ_a²·τ_a
+
+
 def test_predict_and_update_follow_the_kalman_equations_by_hand():
-    params = EstimatorParams(accel_std_mps2=0.8, init_vel_std_mps=1.5)
+    params = EstimatorParams(accel_std_mps2=0.8, accel_time_s=0.7, init_vel_std_mps=1.5)
     est = TargetEstimator(params)
     est.update([2.0, -1.0], R0, 0.0)
     x = np.array([[2.0], [-1.0], [0.0], [0.0]])
@@ -48,7 +70,7 @@ def test_predict_and_update_follow_the_kalman_equations_by_hand():
     z = np.array([[2.3], [-0.8]])
     r = np.array([[0.3, 0.05], [0.05, 0.2]])
     result = est.update(z.ravel(), r, 0.2)
-    f, q = cv_transition(0.2), white_accel_q(0.2, 0.8)
+    f, q = cv_transition(0.2), continuous_accel_q(0.2, 0.8**2 * 0.7)
     x, p = f @ x, f @ p @ f.T + q
     y = z - H_POS @ x
     s = H_POS @ p @ H_POS.T + r
@@ -92,12 +114,12 @@ def test_filter_on_simulated_walk_converges_and_is_consistent():
     """Given a target moving with white acceleration exactly as modelled and noisy fixes, the
     error is smaller than the measurement noise and NEES/NIS average near their degrees of
     freedom (4 and 2)."""
-    params = EstimatorParams(accel_std_mps2=0.7, init_vel_std_mps=2.0)
+    params = EstimatorParams(accel_std_mps2=0.7, accel_time_s=1.0, init_vel_std_mps=2.0)
     rng = np.random.default_rng(42)
     dt, steps, runs = 0.1, 150, 30
     r = np.array([[0.5, 0.1], [0.1, 0.3]])
     chol = np.linalg.cholesky(r)
-    q = white_accel_q(dt, params.accel_std_mps2)
+    q = continuous_accel_q(dt, params.accel_std_mps2**2 * params.accel_time_s)
     q_chol = np.linalg.cholesky(q + 1e-15 * np.eye(4))
     nees, nis, pos_err = [], [], []
     for _ in range(runs):
@@ -121,7 +143,7 @@ def test_filter_on_simulated_walk_converges_and_is_consistent():
 
 def test_velocity_of_a_steady_walker_is_learned():
     # A steady walker's process noise (the default is sized for starts and stops, 2 m/s^2).
-    est, t = converged(EstimatorParams(accel_std_mps2=1.5), vel=(1.2, -0.6), steps=100)
+    est, t = converged(EstimatorParams(accel_std_mps2=0.3, accel_time_s=1.0), vel=(1.2, -0.6), steps=100)
     e = est.predicted(t)
     assert np.allclose(e.vel_ne_mps, [1.2, -0.6], atol=0.25)
 

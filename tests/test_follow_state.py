@@ -21,6 +21,7 @@ from follow.state import (
     tracking_status,
     transition,
 )
+from link.vehicle import StatusSeverity
 
 P = StateParams()  # confirm 10, reacquire 3, stream 0 s, engage timeout 5 s, coast 2 s, hold 10 s
 P_RTL = replace(P, lost_action="rtl")
@@ -407,3 +408,102 @@ def test_the_reference_count_carries_from_confirm_into_engage():
     s, a = transition(s, Inputs(1.0, external_mode_changes=5, **LIVE), P)
     assert s.mode is Mode.PILOT_OVERRIDE
 
+
+
+# The link's side of the inputs, for every state --------------------------------------------
+# "others_changed_mode": a mode change nobody here asked for since the selection (the count
+# one above the reference); "released_<reason>": the link stopped commanding by itself.
+LINK_EVENTS = ["others_changed_mode", "released_pilot_override", "released_link_lost",
+               "released_engage_failed"]
+GOOD = {s: TABLE[s][EVENTS.index("good")] for s in TABLE}
+LINK_TABLE = {
+    #                 others_changed_mode released_pilot_override released_link_lost released_engage_failed
+    "IDLE":           [GOOD["IDLE"],       GOOD["IDLE"],       GOOD["IDLE"],       GOOD["IDLE"]],
+    "CONFIRM":        [PO,                 GOOD["CONFIRM"],    GOOD["CONFIRM"],    GOOD["CONFIRM"]],
+    "ENGAGE":         [PO,                 PO,                 LL,                 I],
+    "FOLLOW":         [F,                  PO,                 LL,                 PO],
+    "COAST":          [GOOD["COAST"],      PO,                 LL,                 PO],
+    "HOLD":           [GOOD["HOLD"],       PO,                 LL,                 PO],
+    "REACQUIRE":      [GOOD["REACQUIRE"],  PO,                 LL,                 PO],
+    "LOST_HOLD":      [GOOD["LOST_HOLD"],  PO,                 LL,                 PO],
+    "LOST_RTL":       [L,                  L,                  L,                  L],
+    "PILOT_OVERRIDE": [PO,                 PO,                 PO,                 PO],
+    "LINK_LOST":      [LL,                 LL,                 LL,                 LL],
+}
+LINK_CASES = [(s, e, LINK_TABLE[s][i]) for s in LINK_TABLE for i, e in enumerate(LINK_EVENTS)]
+
+
+def link_event(state_name: str, event: str) -> tuple[MachineState, Inputs]:
+    state, _ = STATES[state_name]
+    state = replace(state, mode_changes_at_select=0)
+    inp = replace(event_inputs(state_name, "good"), external_mode_changes=0)
+    if event == "others_changed_mode":
+        return state, replace(inp, external_mode_changes=1)
+    return state, replace(inp, link_release_reason=event.removeprefix("released_"))
+
+
+def test_the_link_table_covers_every_state():
+    assert set(LINK_TABLE) == set(TABLE) and all(len(r) == len(LINK_EVENTS) for r in LINK_TABLE.values())
+
+
+@pytest.mark.parametrize("state_name, event, expected", LINK_CASES)
+def test_every_state_reacts_to_the_link_as_defined(state_name, event, expected):
+    state, inp = link_event(state_name, event)
+    params = STATES[state_name][1]
+    new, actions = transition(state, inp, params)
+    assert new.mode.name == expected, actions.reason
+    if new.mode in (Mode.PILOT_OVERRIDE, Mode.LINK_LOST) and state.mode is not new.mode:
+        assert actions.output is Output.NONE and not actions.request_follow_mode
+        assert actions.statustext and actions.severity == StatusSeverity.WARNING
+        assert actions.release or state.mode is Mode.CONFIRM  # nothing to release before ENGAGE
+
+
+# Status texts to the ground station: what, and how severe ------------------------------------
+IN_MODE = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+
+
+@pytest.mark.parametrize("state, inputs, mode, text, severity", [
+    (MachineState(Mode.FOLLOW, 0.0), Inputs(1.0, track_confidence=0.1, **IN_MODE),
+     Mode.COAST, "coasting", StatusSeverity.NOTICE),
+    (MachineState(Mode.COAST, 0.0), Inputs(P.coast_timeout_s, track_confidence=0.1, **IN_MODE),
+     Mode.HOLD, "target lost, holding", StatusSeverity.WARNING),
+    (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0),
+     Inputs(P.hold_timeout_s, track_confidence=0.1, **IN_MODE),
+     Mode.LOST, "target lost, holding position", StatusSeverity.WARNING),
+    (MachineState(Mode.REACQUIRE, 1.0, healthy_frames=P.reacquire_frames - 1,
+                  needed_frames=P.reacquire_frames, hold_since_s=0.0),
+     Inputs(1.2, track_confidence=0.9, **IN_MODE), Mode.FOLLOW, "re-acquired", StatusSeverity.INFO),
+    (MachineState(Mode.ENGAGE, 0.0, stream_since_s=0.0, requested_s=0.0),
+     Inputs(P.engage_timeout_s, track_confidence=0.9, telemetry_age_s=0.1, airborne=True),
+     Mode.IDLE, "did not enter OFFBOARD/GUIDED", StatusSeverity.ERROR),
+    (MachineState(Mode.ENGAGE, 0.0, stream_since_s=0.0, requested_s=0.0),
+     Inputs(0.5, track_confidence=0.9, **IN_MODE), Mode.FOLLOW, "following target", StatusSeverity.INFO),
+    (MachineState(Mode.FOLLOW, 0.0), Inputs(1.0, track_confidence=0.9, telemetry_age_s=0.1,
+                                            airborne=True, follow_mode_active=False),
+     Mode.PILOT_OVERRIDE, "mode changed by pilot or GCS", StatusSeverity.WARNING),
+])
+def test_transitions_tell_the_ground_station_with_a_severity(state, inputs, mode, text, severity):
+    new, a = transition(state, inputs, P)
+    assert new.mode is mode, a.reason
+    assert a.statustext and text in a.statustext and a.severity == severity
+
+
+def test_staying_in_a_state_sends_no_status_text():
+    for state, inp in [(MachineState(Mode.FOLLOW, 0.0), Inputs(1.0, track_confidence=0.9, **IN_MODE)),
+                       (MachineState(Mode.COAST, 0.0), Inputs(0.5, track_confidence=0.1, **IN_MODE)),
+                       (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0),
+                        Inputs(1.0, track_confidence=0.1, **IN_MODE))]:
+        new, a = transition(state, inp, P)
+        assert new.mode is state.mode and a.statustext is None
+
+
+@pytest.mark.parametrize("action", ["loiter", "rtl", "land"])
+def test_every_handing_over_lost_action_requests_its_mode_and_releases(action):
+    params = replace(P, lost_action=action)
+    s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
+    s, a = transition(s, Inputs(P.hold_timeout_s, track_confidence=0.1, **IN_MODE), params)
+    assert s.mode is Mode.LOST and a.request_mode == action and a.release
+    assert a.output is Output.NONE and action.upper() in a.statustext
+    # handed over: a good frame later is not followed on the machine's own initiative
+    s, a = transition(s, Inputs(P.hold_timeout_s + 5.0, track_confidence=0.9, **IN_MODE), params)
+    assert s.mode is Mode.LOST and a.output is Output.NONE and not a.request_follow_mode
