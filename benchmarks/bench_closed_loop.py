@@ -113,12 +113,16 @@ def markdown_table(rows: list[dict]) -> str:
             c = m["commands_after_override"]
             n = c["setpoints_sent"] + c["gimbal_or_command_packets"]
             ovr = _cell(n, n == 0, "{:d}")
+        if r.get("override") is not None:
+            # after the override the vehicle is the pilot's: framing and distance are not ours
+            img = dist = ctr = "-"
+        else:
+            img = _cell(m["in_image_pct"], (m["in_image_pct"] or 0) >= IN_IMAGE_MIN)
+            dist = _cell(m["distance_ok_pct"], (m["distance_ok_pct"] or 0) >= DISTANCE_OK_MIN)
+            ctr = _cell(m["centre_err_median_pct"], (m["centre_err_median_pct"] or 99) <= CENTRE_ERR_MAX)
         out.append(
-            f"| {name} | {r['autopilot']} | {r['tracker']} | {r['sim_s']:.0f} | "
-            f"{_cell(m['in_image_pct'], (m['in_image_pct'] or 0) >= IN_IMAGE_MIN)} | "
-            f"{_cell(m['distance_ok_pct'], (m['distance_ok_pct'] or 0) >= DISTANCE_OK_MIN)} | "
-            f"{_cell(m['centre_err_median_pct'], (m['centre_err_median_pct'] or 99) <= CENTRE_ERR_MAX)} | "
-            f"{_cell(lv, lv == 0, '{:d}')} | {reacq} | {ovr} | {r['speed']:.2f} |")
+            f"| {name} | {r['autopilot']} | {r['tracker']} | {r['sim_s']:.0f} | {img} | {dist} | "
+            f"{ctr} | {_cell(lv, lv == 0, '{:d}')} | {reacq} | {ovr} | {r['speed']:.2f} |")
     return "\n".join(out)
 
 

@@ -477,9 +477,12 @@ class FollowApp:
             nis = _finite_or_none(upd.nis)
             if upd.outcome == "accepted" and self.machine.mode is Mode.FOLLOW:
                 self._calibrate_person_height(fix)
-        elif new_frame and self.estimator.initialised:
+        if (self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW
+                and self.estimator.rollback(cfg.estimator.coast_rollback_s)):
+            est_update = "rollback"  # coast from before the frames that lost the target
+        if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
-            est_update = "coast"
+            est_update = "coast" if est_update == "none" else est_update
         timings["estimate"] += 1000.0 * (self._perf() - t0)
         self._apply_link_actions(act)
 

@@ -262,6 +262,14 @@ class EstimatorParams(_Validated):
         10.0, "the estimate is invalid after this long without an accepted measurement",
         unit="s", lo=0.1, hi=120.0,
     )
+    coast_rollback_s: float = _param(
+        0.4, "when the target is lost, coasting starts from the estimate as it was this long "
+        "before: the last frames before a loss are the least trustworthy (an occluder is "
+        "already entering the box and drags position and velocity); 0: from the latest",
+        unit="s", lo=0.0, hi=3.0,
+        source="tuned in the simulator ('occlusion': the box slid onto a post for about 0.3 s "
+        "before the tracker's confidence fell, turning the velocity 80 deg off)",
+    )
 
 
 @dataclass(frozen=True)
@@ -305,8 +313,26 @@ class ControlParams(_Validated):
         "person); false: only the component along the line of sight (turning does the rest)",
     )
     coast_decay_s: float = _param(
-        1.0, "time constant with which horizontal speed decays while coasting",
-        unit="s", lo=0.05, hi=30.0, source="mavlink-reference 9.2: decay forward velocity",
+        3.0, "time constant with which horizontal speed decays while coasting: the vehicle "
+        "goes on along the predicted track, slowing down, rather than stopping hard (at the "
+        "2 s coast timeout it still has half its speed; HOLD then brakes within "
+        "max_horizontal_accel_mps2)", unit="s", lo=0.05, hi=30.0,
+        source="mavlink-reference 9.2 (decay forward velocity); 1 s stopped within the coast "
+        "and the person walked 3 m out of the set distance before being seen again",
+    )
+    brake_decel_mps2: float = _param(
+        2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
+        "limited so that it can brake to a stop before brake_margin_m inside the set "
+        "distance if the person stops (credited with stopping at the same rate)",
+        unit="m/s^2", lo=0.1, hi=20.0,
+        source="below the slower autopilot's horizontal acceleration (ArduPilot 2.5 m/s^2 in the "
+        "simulator, PX4 MPC_ACC_HOR 3 m/s^2) and within max_horizontal_accel_mps2; without it "
+        "ArduPilot overshot a runner stopping by 4.5 m ('stop-and-go')",
+    )
+    brake_margin_m: float = _param(
+        3.0, "how far inside the set distance the braking limit lets the vehicle come at most",
+        unit="m", lo=0.0, hi=100.0, source="our choice: a runner at 5 m/s is still followed at "
+        "full speed at the set distance (sqrt(2*2*3 + 5^2) = 6.1 m/s)",
     )
     fence_brake_s: float = _param(
         2.0, "near the radius and height limits, the outward speed is at most the remaining "

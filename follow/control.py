@@ -427,6 +427,17 @@ class FollowController:
         aim = max(height_agl_m - 0.5 * self.camera.person_height_m, 0.0)
         return _clamp(aim / math.tan(depression), 1.0, 4.0 * d)
 
+    def approach_speed_limit_mps(self, dist_m: float, d_set_m: float, target_away_mps: float) -> float:
+        """Largest speed toward the person (m/s) from which the vehicle can still stop
+        ``brake_margin_m`` inside the set distance at ``brake_decel_mps2``, if the person
+        (moving away at ``target_away_mps``) stops at the same rate:
+        ``sqrt(2·a·max(d − (d_set − margin), 0) + max(v_t, 0)²)``."""
+        c = self.control
+        a = c.brake_decel_mps2
+        room = max(dist_m - max(d_set_m - c.brake_margin_m, 1.0), 0.0)
+        v_t = max(target_away_mps, 0.0) if math.isfinite(target_away_mps) else 0.0
+        return math.hypot(math.sqrt(2.0 * a * room), v_t)  # hypot: no overflow for huge v_t
+
     def hold(self, vehicle: VehicleState, dt_s: float) -> FollowCommand:
         """Hover: zero velocity and yaw rate, gimbal where it is (through the limits)."""
         cmd = FollowCommand(gimbal_pitch_rad=math.nan)
@@ -495,7 +506,14 @@ class FollowController:
         else:
             v_los = self.distance.step(-d_set, -dist, dt_s)  # error = dist − d_set: positive → close in
             ff = tv if c.lateral_feedforward else (tv @ u) * u
-            v_h = (u * v_los + c.feedforward_gain * ff) * _clamp(speed_scale, 0.0, 1.0)
+            v_h = u * v_los + c.feedforward_gain * ff
+            # braking limit: never toward the person faster than it can stop before
+            # d_set − margin should they stop (they need v_t²/2a themselves)
+            v_max = self.approach_speed_limit_mps(dist, d_set, float(tv @ u))
+            along = float(v_h @ u)
+            if along > v_max:
+                v_h = v_h - (along - v_max) * u
+            v_h = v_h * _clamp(speed_scale, 0.0, 1.0)
 
         # height above ground
         if math.isfinite(h):

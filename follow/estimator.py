@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -212,6 +213,8 @@ class TargetEstimator:
         self.rejected_total = 0
         self.consecutive_rejects = 0
         self.resets = 0
+        # (t, x, P, last_update_s) after each accepted measurement, for :meth:`rollback`
+        self._history: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque(maxlen=256)
 
     @property
     def accel_psd_m2ps3(self) -> float:
@@ -240,6 +243,29 @@ class TargetEstimator:
         self.initialised = True
         self.consecutive_rejects = 0
         self.resets += 1
+        self._history.clear()
+        self._remember()
+
+    def _remember(self) -> None:
+        self._history.append((self.t_s, self.kf.x.copy(), self.kf.P.copy(), self.last_update_s))
+
+    def rollback(self, age_s: float) -> bool:
+        """Go back to the estimate as it was after the last measurement at least ``age_s``
+        before the latest one (forgetting the measurements since; the filter's time goes back
+        with it — predict forward again). Used when the target is lost: the frames just before
+        a loss are the least trustworthy. Returns whether anything was undone (False: no
+        measurement that old since the last (re)start, or ``age_s`` ≤ 0)."""
+        if not self.initialised or not (age_s > 0.0) or not self._history:
+            return False
+        newest = self._history[-1][0]
+        while self._history and self._history[-1][0] > newest - age_s:
+            if len(self._history) == 1:
+                return False  # nothing older than the window: keep what there is
+            self._history.pop()
+        t, x, p, last = self._history[-1]
+        self.kf.x, self.kf.P = x.copy(), p.copy()
+        self.t_s, self.last_update_s = t, last
+        return True
 
     def clear(self) -> None:
         """Forget the target (a new target is being selected)."""
@@ -306,6 +332,7 @@ class TargetEstimator:
         self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)
         self.last_update_s = float(t_s)
         self.consecutive_rejects = 0
+        self._remember()
         return UpdateResult("accepted", nis)
 
     # -- read-outs -------------------------------------------------------------------------

@@ -323,6 +323,27 @@ def test_hover_stays_put_but_keeps_the_camera_on_the_predicted_target():
     assert c.distance.state.integral == integral
 
 
+def test_approach_speed_lets_the_vehicle_stop_short_of_the_person_should_they_stop():
+    """Given a person far ahead, when the distance loop asks for full speed, then the speed
+    toward them is at most what brakes (at brake_decel) to a stop brake_margin inside the set
+    distance, credited with the person's own stopping distance; a runner at the set distance
+    is still matched."""
+    c = controller(distance_ki=0.0)
+    cp = c.control
+    for dist, v_t in [(10.0, 0.0), (12.0, 4.5), (8.5, 1.0), (6.0, 0.0)]:
+        cmd = None
+        for _ in range(300):
+            cmd = c.step(level(), (dist, 0.0), (v_t, 0.0), 0.05)
+        room = max(dist - (cp.follow_distance_m - cp.brake_margin_m), 0.0)
+        limit = math.sqrt(2 * cp.brake_decel_mps2 * room + v_t**2)
+        assert cmd.vn_mps <= limit + 1e-9
+        assert c.approach_speed_limit_mps(dist, cp.follow_distance_m, v_t) == pytest.approx(limit)
+    run = controller(distance_ki=0.0)
+    for _ in range(300):
+        cmd = run.step(level(), (8.0, 0.0), (5.0, 0.0), 0.05)
+    assert cmd.vn_mps == pytest.approx(5.0, abs=1e-6)  # not limited while matching a runner
+
+
 def test_coast_speed_scale_decays_from_one():
     assert coast_speed_scale(0.0, 1.0) == 1.0 and coast_speed_scale(math.nan, 1.0) == 1.0
     assert coast_speed_scale(1.0, 1.0) == pytest.approx(math.exp(-1.0))

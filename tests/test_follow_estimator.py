@@ -228,3 +228,30 @@ def test_clear_forgets_the_target():
     est, _ = converged()
     est.clear()
     assert not est.initialised and est.update([1.0, 1.0], R0, 100.0).outcome == "init"
+
+
+def test_rollback_undoes_the_measurements_of_the_last_moments_before_a_loss():
+    """Given a walker east at 1.4 m/s whose last 0.3 s of fixes slid onto a post (standing
+    still), when the estimator rolls back 0.4 s, then its velocity is the walker's again and
+    predicting forward continues the walk; without enough history nothing is undone."""
+    est = TargetEstimator(EstimatorParams())
+    dt = 1.0 / 30.0
+    t = 0.0
+    for k in range(90):
+        t = k * dt
+        est.update([0.0, 1.4 * t], R0 * 0.04, t)
+    post = 1.4 * t
+    for k in range(1, 10):  # 0.3 s on the post
+        est.update([0.0, post], R0 * 0.04, t + k * dt)
+    dragged = est.predicted(t + 9 * dt).vel_ne_mps[1]
+    assert dragged < 1.1
+    assert est.rollback(0.4)
+    assert est.t_s <= t + 9 * dt - 0.4 + 1e-9
+    est.predict_to(t + 9 * dt)
+    assert est.predicted(t + 9 * dt).vel_ne_mps[1] == pytest.approx(1.4, abs=0.15)
+    assert est.predicted(t + 2.0).pos_ne_m[1] == pytest.approx(1.4 * (t + 2.0), abs=0.5)
+    fresh = TargetEstimator(EstimatorParams())
+    fresh.update([0.0, 0.0], R0, 0.0)
+    fresh.update([0.0, 0.1], R0, 0.1)
+    assert not fresh.rollback(0.4) and fresh.t_s == 0.1
+    assert not fresh.rollback(0.0)
