@@ -24,7 +24,7 @@ import logging
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -55,7 +55,7 @@ from follow.state import (
 )
 from follow.status import StatusRecord
 
-__all__ = ["APP_TRACKER_PARAMS", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
+__all__ = ["APP_TRACKER_PARAMS", "STATUSTEXT_REPEAT_S", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
            "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
@@ -80,6 +80,10 @@ def app_tracker_params(name: str, overrides: dict | None = None) -> dict:
     params = dict(APP_TRACKER_PARAMS.get(name, {}))
     params.update(overrides or {})
     return params
+
+
+#: The same status text is sent to the ground station at most once in this many seconds.
+STATUSTEXT_REPEAT_S = 5.0
 
 
 class AppError(ValueError):
@@ -270,6 +274,8 @@ class FollowApp:
         self._last_near = True
         self._last_frame_s = math.nan
         self.home_ne_m: tuple[float, float] | None = None
+        self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
+        self._person_height_m = self.config.camera.person_height_m  # learned apparent height
 
     # -- operator input ----------------------------------------------------------------------
     def select(self, box) -> None:
@@ -460,6 +466,7 @@ class FollowApp:
             self._tracking = True
         if command is UserCommand.SELECT:
             self._last_box = box_sel
+            self._person_height_m = cfg.camera.person_height_m  # a new person
         est_update = "none"
         nis = None
         t0 = self._perf()
@@ -468,9 +475,14 @@ class FollowApp:
             upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
             est_update = upd.outcome
             nis = _finite_or_none(upd.nis)
-        elif new_frame and self.estimator.initialised:
+            if upd.outcome == "accepted" and self.machine.mode is Mode.FOLLOW:
+                self._calibrate_person_height(fix)
+        if (self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW
+                and self.estimator.rollback(cfg.estimator.coast_rollback_s)):
+            est_update = "rollback"  # coast from before the frames that lost the target
+        if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
-            est_update = "coast"
+            est_update = "coast" if est_update == "none" else est_update
         timings["estimate"] += 1000.0 * (self._perf() - t0)
         self._apply_link_actions(act)
 
@@ -500,6 +512,10 @@ class FollowApp:
                 bearing_ned_rad=fix.bearing_ned_rad if seen else math.nan,
                 elevation_ned_rad=fix.elevation_ned_rad if seen else math.nan,
                 speed_scale=scale)
+        elif (act.output is Output.HOVER and self.machine.mode is not Mode.ENGAGE
+              and self.estimator.initialised and est_cmd.valid):
+            # HOLD / REACQUIRE / LOST (hold): stay, but keep the camera on the prediction
+            cmd = self.controller.step(vstate, est_cmd.pos_ne_m, est_cmd.vel_ne_mps, dt, hover=True)
         elif act.output is not Output.NONE:
             cmd = self.controller.hold(vstate, dt)
         if cmd is not None:
@@ -520,6 +536,7 @@ class FollowApp:
             log.info("%s -> %s%s: %s", prev_mode.value, self.machine.mode.value, after, act.reason)
         if act.statustext:
             log.info("%s", act.statustext)
+            self._announce(act.statustext, act.severity, now_s)
         return StatusRecord(
             t_s=float(now_s),
             frame_index=self.frame_index if new_frame else None,
@@ -569,8 +586,33 @@ class FollowApp:
     def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
         from follow.geometry import locate_target
 
+        params = self.config.camera
+        if self._person_height_m != params.person_height_m:
+            params = replace(params, person_height_m=self._person_height_m)
         return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
-                             snap.height_agl_m, self.config.camera)
+                             snap.height_agl_m, params)
+
+    def _calibrate_person_height(self, fix: TargetFix) -> None:
+        """Learn the person's apparent height from a fix the estimator accepted, where the
+        ground intersection is at least as precise as the size range (larger eigenvalues of
+        their covariances): the size range is proportional to the assumed height, so the height that makes
+        it agree with the ground range is ``H · ρ_ground / ρ_size``. An exponential average
+        over ``height_calibration_frames`` such frames, within ``height_calibration_max_frac``
+        of the configured height (``GeometryParams``); restarted on each selection."""
+        cam = self.config.camera
+        n = cam.height_calibration_frames
+        g, z = fix.ground, fix.size
+        if n <= 0 or not (g.valid and z.valid) or not (z.range_m > 0.0):
+            return
+        var_g = float(np.max(np.linalg.eigvalsh(np.asarray(g.cov_ne_m2))))
+        var_z = float(np.max(np.linalg.eigvalsh(np.asarray(z.cov_ne_m2))))
+        if not var_g <= var_z:
+            return
+        observed = self._person_height_m * g.range_m / z.range_m
+        h = self._person_height_m + (observed - self._person_height_m) / n
+        lim = cam.height_calibration_max_frac * cam.person_height_m
+        self._person_height_m = float(min(max(h, cam.person_height_m - lim, 0.3),
+                                          cam.person_height_m + lim, 2.5))
 
     def _in_follow_mode(self, mode) -> bool:
         try:
@@ -599,6 +641,23 @@ class FollowApp:
                 log.warning("could not request %s: %s", act.request_mode, exc)
         if act.request_follow_mode:
             v.request_follow_mode()
+
+    def _announce(self, text: str, severity: int, now_s: float) -> None:
+        """Tell the ground station (``Vehicle.send_statustext``) — the same text at most once
+        per :data:`STATUSTEXT_REPEAT_S` (a target flickering between FOLLOW and COAST must not
+        flood the operator's console). A vehicle without the method (a replay, a test double)
+        and a link not connected yet are skipped."""
+        send = getattr(self.vehicle, "send_statustext", None)
+        if send is None:
+            return
+        last = self._last_texts.get(text)
+        if last is not None and now_s - last < STATUSTEXT_REPEAT_S:
+            return
+        self._last_texts[text] = now_s
+        try:
+            send(text, int(severity))
+        except Exception as exc:  # noqa: BLE001 - telling the operator must never stop the loop
+            log.warning("status text not sent (%s): %s", exc, text)
 
     def _send(self, cmd: FollowCommand, now_s: float) -> None:
         from link.vehicle import VelocityNed

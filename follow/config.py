@@ -174,6 +174,18 @@ class GeometryParams(_Validated):
         0.12, "relative standard deviation of that assumption (stature, posture, box fit)",
         unit="1", lo=0.0, hi=1.0, source="stature s.d. ~4 % plus box fit; our estimate",
     )
+    height_calibration_frames: int = _param(
+        90, "learn the person's apparent height (what the size range assumes) from frames "
+        "whose ground intersection is at least as precise as the size range: an exponential average over about this many "
+        "such frames; 0: always use person_height_m", unit="frames", lo=0, hi=100000,
+        source="a box is taller than an upright line of the person's height (body depth, feet, "
+        "stride seen from above; stature varies 1.5-1.95 m): in the simulator the size range "
+        "was 15-18 % short at 8 m and pulled the fused range 0.3-0.4 m short",
+    )
+    height_calibration_max_frac: float = _param(
+        0.35, "the learned apparent height stays within this fraction of person_height_m",
+        unit="1", lo=0.0, hi=1.0,
+    )
     box_std_px: float = _param(
         2.0, "standard deviation of the tracker's box edges and centre",
         unit="px", lo=0.0, hi=100.0, source="our estimate for correlation-filter trackers",
@@ -202,11 +214,17 @@ class EstimatorParams(_Validated):
     _section = "estimator"
 
     accel_std_mps2: float = _param(
-        2.0, "white-acceleration process noise of the person (standard deviation)",
-        unit="m/s^2", lo=0.01, hi=20.0,
-        source="tuned in the simulator: sigma_a about the largest acceleration of a person "
-        "starting or stopping (simulator 2 m/s^2; Bar-Shalom's 0.5-1 x a_max); 1.5 lagged "
-        "behind starts, 4.0 lets a 3 s prediction accept a detection 40 m away",
+        2.0, "typical acceleration of the person when starting, stopping or turning "
+        "(standard deviation per axis); with accel_time_s it sets the filter's process noise "
+        "q = accel_std^2 * accel_time_s", unit="m/s^2", lo=0.01, hi=20.0,
+        source="a walker or runner starting or stopping: 1.5-3 m/s^2 (simulator 2 m/s^2)",
+    )
+    accel_time_s: float = _param(
+        0.5, "how long such an acceleration typically lasts: the velocity changes by about "
+        "accel_std * accel_time_s in accel_time_s (continuous white-acceleration model, the "
+        "same whatever the frame rate)", unit="s", lo=0.01, hi=10.0,
+        source="tuned in the simulator (closed loop 'stop-and-go', 'run', 'occlusion'); a start "
+        "from standing to a jog lasts 1-2.5 s",
     )
     init_vel_std_mps: float = _param(
         2.0, "standard deviation of the velocity at a (re)start of the filter",
@@ -243,6 +261,14 @@ class EstimatorParams(_Validated):
     max_predict_s: float = _param(
         10.0, "the estimate is invalid after this long without an accepted measurement",
         unit="s", lo=0.1, hi=120.0,
+    )
+    coast_rollback_s: float = _param(
+        0.4, "when the target is lost, coasting starts from the estimate as it was this long "
+        "before: the last frames before a loss are the least trustworthy (an occluder is "
+        "already entering the box and drags position and velocity); 0: from the latest",
+        unit="s", lo=0.0, hi=3.0,
+        source="tuned in the simulator ('occlusion': the box slid onto a post for about 0.3 s "
+        "before the tracker's confidence fell, turning the velocity 80 deg off)",
     )
 
 
@@ -287,8 +313,26 @@ class ControlParams(_Validated):
         "person); false: only the component along the line of sight (turning does the rest)",
     )
     coast_decay_s: float = _param(
-        1.0, "time constant with which horizontal speed decays while coasting",
-        unit="s", lo=0.05, hi=30.0, source="mavlink-reference 9.2: decay forward velocity",
+        3.0, "time constant with which horizontal speed decays while coasting: the vehicle "
+        "goes on along the predicted track, slowing down, rather than stopping hard (at the "
+        "2 s coast timeout it still has half its speed; HOLD then brakes within "
+        "max_horizontal_accel_mps2)", unit="s", lo=0.05, hi=30.0,
+        source="mavlink-reference 9.2 (decay forward velocity); 1 s stopped within the coast "
+        "and the person walked 3 m out of the set distance before being seen again",
+    )
+    brake_decel_mps2: float = _param(
+        2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
+        "limited so that it can brake to a stop before brake_margin_m inside the set "
+        "distance if the person stops (credited with stopping at the same rate)",
+        unit="m/s^2", lo=0.1, hi=20.0,
+        source="below the slower autopilot's horizontal acceleration (ArduPilot 2.5 m/s^2 in the "
+        "simulator, PX4 MPC_ACC_HOR 3 m/s^2) and within max_horizontal_accel_mps2; without it "
+        "ArduPilot overshot a runner stopping by 4.5 m ('stop-and-go')",
+    )
+    brake_margin_m: float = _param(
+        3.0, "how far inside the set distance the braking limit lets the vehicle come at most",
+        unit="m", lo=0.0, hi=100.0, source="our choice: a runner at 5 m/s is still followed at "
+        "full speed at the set distance (sqrt(2*2*3 + 5^2) = 6.1 m/s)",
     )
     fence_brake_s: float = _param(
         2.0, "near the radius and height limits, the outward speed is at most the remaining "
