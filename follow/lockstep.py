@@ -184,11 +184,12 @@ class _FrameTlog:
     """The app's tlog, written a frame at a time.
 
     The link hands every packet to :meth:`write` (the vehicle's packet observer), which only
-    keeps it; the runner :meth:`take` s a frame's packets and has them written by
-    :meth:`write_records` — on the recorder's writer thread when there is one. The
-    :class:`~link.tlog.TlogWriter` flushes each record (a system call, which lets other
-    threads take the GIL: in the loop that cost more than the link itself); the file's
-    content is the same, record for record.
+    keeps it; at the end of each frame the runner takes the frame's packets (:meth:`take`) and
+    has :meth:`write_records` write them — on the recorder's writer thread when there is one.
+    The :class:`~link.tlog.TlogWriter` flushes each record, a system call that lets another
+    thread take the GIL: done in the loop beside the writer thread, that cost more than the
+    link itself (4.6 → 0.23 ms a frame, measured under load). The file's content is the same,
+    record for record.
     """
 
     def __init__(self, writer) -> None:
