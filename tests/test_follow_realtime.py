@@ -291,3 +291,37 @@ def test_follow_run_records_a_replayable_run_folder(tmp_path, capsys):
     assert run.fps == pytest.approx(30.0)
     assert run.video_path.name == "raw.mp4"
     assert not any("clock offset" in n or "does not name its tracker" in n for n in run.notes), run.notes
+
+
+@pytest.mark.slow
+def test_what_a_frame_decided_is_polled_out_by_the_processing_thread_at_once():
+    runner, ap, trk = _setup(delay_s=0.0)
+    vehicle = runner.vehicle
+    polls: list[tuple[str, float]] = []
+    inner = vehicle.poll
+
+    def poll(now_s):
+        polls.append((threading.current_thread().name, now_s))
+        inner(now_s)
+
+    vehicle.poll = poll
+    decided: list[float] = []
+    decide = runner.app.decide
+
+    def timed_decide(*a, **kw):
+        rec = decide(*a, **kw)
+        decided.append(time.monotonic())
+        return rec
+
+    runner.app.decide = timed_decide
+    stats = runner.run(duration_s=3.0)
+    assert stats.error is None and stats.frames_processed > 30
+    by_processing = [t for name, t in polls if name == "processing"]
+    # one poll per processed frame, from the processing thread, right after its decide
+    assert len(by_processing) == stats.frames_processed == len(decided)
+    assert all(0.0 <= p - d < 0.05 for p, d in zip(by_processing, decided, strict=True))
+    # the link loop still polls on its own schedule (the 100 Hz loop, 3 s)
+    assert sum(1 for name, _ in polls if name != "processing") > 150
+    # the setpoint carrying a frame's command never leaves before the command exists
+    s = stats.summary()
+    assert s["frame_to_setpoint"]["median_ms"] >= s["frame_to_command"]["median_ms"] - 1.0
