@@ -352,8 +352,15 @@ class Renderer:
         self._cloud_map = lights.clouds.gain_map() if lights.clouds is not None else None
         s_c = 8
         ws, hs = (W + s_c - 1) // s_c, (H + s_c - 1) // s_c
-        gy, gx = np.mgrid[0:hs, 0:ws].astype(np.float64)
+        # the distance fade of cloud shadows is smooth: computed on a grid of every 4th pixel
+        # of the 1/8-scale map and interpolated bilinearly (two small matrix products)
+        xs = np.linspace(0.0, ws - 1.0, (ws + 2) // 4 + 1)
+        ys = np.linspace(0.0, hs - 1.0, (hs + 2) // 4 + 1)
+        gy, gx = np.meshgrid(ys, xs, indexing="ij")
         self._cloud_grid = np.column_stack((gx.ravel(), gy.ravel(), np.ones(gx.size)))
+        self._cloud_fade_shape = (len(ys), len(xs))
+        self._cloud_ix = _hat_matrix(np.arange(ws, dtype=np.float64), xs)  # (ws, nx)
+        self._cloud_iy = _hat_matrix(np.arange(hs, dtype=np.float64), ys)  # (hs, ny)
         el = float(np.clip(lights.sun_elevation_rad, 0.15, math.pi / 2))
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
@@ -971,7 +978,8 @@ class Renderer:
                 gn, ge = g[:, 0] / g[:, 2], g[:, 1] / g[:, 2]
                 d = np.hypot(gn - cam_ne[0], ge - cam_ne[1])
             w = np.where(g[:, 2] > 0, np.clip((120.0 - d) / 60.0, 0.0, 1.0), 0.0)
-            small = 1.0 - (1.0 - small) * w.reshape(h_s, w_s).astype(np.float32)
+            w = self._cloud_iy @ w.reshape(self._cloud_fade_shape) @ self._cloud_ix.T
+            small = 1.0 - (1.0 - small) * w.astype(np.float32)
             small = np.clip(small * (128.0 * gain), 0, 255).astype(np.uint8)
             if sky_poly is not None and len(sky_poly) >= 3:
                 pts = np.round((sky_poly / s) * _ONE).astype(np.int32)
@@ -1050,3 +1058,13 @@ def _mix64(x: int) -> int:
     x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & 0xFFFFFFFFFFFFFFFF
     x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & 0xFFFFFFFFFFFFFFFF
     return x ^ (x >> 31)
+
+
+def _hat_matrix(x: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """Linear-interpolation weights (len(x), len(knots)): row i interpolates at ``x[i]``."""
+    j = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, len(knots) - 2)
+    t = (x - knots[j]) / (knots[j + 1] - knots[j])
+    m = np.zeros((len(x), len(knots)))
+    m[np.arange(len(x)), j] = 1.0 - t
+    m[np.arange(len(x)), j + 1] = t
+    return m
