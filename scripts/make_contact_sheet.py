@@ -69,12 +69,14 @@ def main(argv=None) -> int:
                 t = fr.truth.target
                 if name == "occlusion":
                     score.append(t.visible_fraction if t is not None else 0.0)
-                else:
+                else:  # a look-alike over the target: the less of the target shows, the better
                     d = [abs(o.box.x + o.box.w / 2 - t.box.x - t.box.w / 2)
                          for o in fr.truth.distractors
                          if o.box is not None and t is not None and t.box is not None]
-                    score.append(min(d) if d else 1e9)
-            chosen = [int(0.1 * span * fps)]
+                    near = bool(d) and min(d) < 0.5 * t.box.w
+                    score.append(t.visible_fraction if near else 2.0 + (min(d) if d else 1e9))
+            # occlusion: one ordinary frame first; crossing: three meetings with look-alikes
+            chosen = [int(0.1 * span * fps)] if name == "occlusion" else []
             for k in np.argsort(score, kind="stable").tolist():
                 if all(abs(k - c) > 3 * fps for c in chosen):
                     chosen.append(k)
