@@ -432,7 +432,7 @@ class Renderer:
         """
         if self._baked_mask is None:
             return 1.0
-        A = self.world.ground.ground_to_texel(0)
+        A = self._tex_affines[0]
         pts = np.vstack((poly[:, :2], poly[:, :2].mean(axis=0)))
         q = np.round(pts @ A[:2, :2].T + A[:2, 2]).astype(np.int64)
         h, w = self._baked_mask.shape
