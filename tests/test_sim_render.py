@@ -242,3 +242,37 @@ def test_bad_world_contents_raise_world_errors():
         World(GROUND, (_standing(1, (0, 0)),), target_id=3)
     with pytest.raises(WorldError, match="unique"):
         World(GROUND, (_standing(1, (0, 0)), _standing(1, (1, 0))))
+
+
+def test_tree_shadow_darkens_the_ground_and_a_person_in_it_adds_no_second_shadow():
+    """Tree shadows are baked into the texture; a person's shadow is drawn per frame, except
+    where it falls in a tree's shadow (no ground is darkened twice)."""
+    down = camera_pose([0.0, 0.0, -14.0], 0, 0, 0, -math.pi / 2)
+    tree = Tree((0.0, 0.0), trunk_radius_m=0.2, trunk_height_m=2.0, crown_radius_m=2.0)
+    params = RenderParams(noise_std_dn=0.0)
+    bare = Renderer(CAM, _world([_standing(1, (30.0, 30.0))]), params)  # person far away
+    sun = bare._shadow_dir  # ground offset of a shadow per metre of height (north, east)
+    tree_shadow = np.array(tree.ne_m) + (2.0 + 0.8 * 2.0) * sun  # centre of the crown's shadow
+    in_shade = tuple(tree_shadow - 0.5 * 1.75 * sun)  # feet whose own shadow centre is there
+    lit = (in_shade[0], in_shade[1] + 4.0)  # same, 4 m east: out of the tree's shadow
+
+    def ground_px(ne):
+        c = down.world_to_cam(np.array([[ne[0], ne[1], 0.0]]))
+        return tuple(int(round(v)) for v in CAM.project(c)[0])
+
+    def patch(img, ne):
+        u, v = ground_px(ne)
+        return img[v - 1 : v + 2, u - 1 : u + 2].astype(float).mean()
+
+    no_tree = Renderer(CAM, _world([_standing(1, (30.0, 30.0))]), params).render(down, 0.0).image
+    with_tree = Renderer(CAM, _world([_standing(1, (30.0, 30.0))], [tree]), params).render(down, 0.0).image
+    assert patch(with_tree, tree_shadow) < 0.7 * patch(no_tree, tree_shadow)  # baked shadow
+    for feet, darkens in ((lit, True), (in_shade, False)):
+        shadow_at = tuple(np.array(feet) + 0.5 * 1.75 * sun)
+        alone = Renderer(CAM, _world([_standing(1, (30.0, 30.0))], [tree]), params)
+        person = Renderer(CAM, _world([_standing(1, feet)], [tree]), params)
+        a, b = patch(alone.render(down, 0.0).image, shadow_at), patch(person.render(down, 0.0).image, shadow_at)
+        if darkens:
+            assert b < 0.75 * a, (a, b)
+        else:
+            assert abs(b - a) <= 2.0, (a, b)
