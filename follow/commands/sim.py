@@ -34,7 +34,8 @@ examples:
 With --fault NAME the run is the fault scenario NAME (on its own simulator scenario): the
 fault is armed when the application first follows, the run lasts the scenario's length, and
 the end of the output lists every pass criterion with its outcome (exit status 1 when one
-fails). --seed then seeds the injection (pilot's moment, frame faults).
+fails). --seed then seeds the injection (pilot's moment, frame faults); --duration, when
+given, is the whole simulated length (default: 4 s to engage + the scenario's length).
 
 exit status: 0 ok, 1 the run failed (or a fault criterion failed), 2 bad input.
 """
