@@ -150,33 +150,43 @@ FOLLOW_SIM = [sys.executable, "-m", "follow", "sim", "--fault", "packet-loss-20"
               "--size", "320x240", "--no-progress"]
 
 
-def _kill_follow_sim(folder: Path, rng: random.Random, before_first_record: bool) -> dict:
-    """Start ``follow sim`` writing into ``folder``; SIGKILL it at a random moment — while it
-    starts (before the first status record) or 0–2.5 s into the frame loop. Returns what the
-    folder holds and what the readers made of it."""
+def _kill_follow_sims(folders: list[Path], early: list[bool], rng: random.Random) -> list[dict]:
+    """Start one ``follow sim`` per folder (all at once); SIGKILL each at its own random moment
+    — while it starts (``early``: 0.3–2 s after the start, before the first status record as a
+    rule) or 0–2.5 s after its first status record. Returns, per child, whether it was still
+    running when killed and its exit status."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([*FOLLOW_SIM, "--out", str(folder)], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    status = folder / "status.jsonl"
+    procs = [subprocess.Popen([*FOLLOW_SIM, "--out", str(f)], cwd=ROOT, env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for f in folders]
+    start = time.monotonic()
+    kill_at: list[float | None] = [start + rng.uniform(0.3, 2.0) if e else None for e in early]
+    delays = [rng.uniform(0.0, 2.5) for _ in folders]
+    out: list[dict | None] = [None] * len(folders)
     try:
-        if before_first_record:
-            time.sleep(rng.uniform(0.3, 2.0))
-        else:
-            deadline = time.monotonic() + 60.0
-            while not (status.is_file() and status.stat().st_size > 0):
-                assert proc.poll() is None, proc.stderr.read().decode()
-                assert time.monotonic() < deadline, "follow sim wrote no status record in 60 s"
-                time.sleep(0.02)
-            time.sleep(rng.uniform(0.0, 2.5))
-        alive = proc.poll() is None
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=10)
+        while any(o is None for o in out):
+            now = time.monotonic()
+            assert now - start < 120.0, "follow sim wrote no status record in 120 s"
+            for k, (proc, folder) in enumerate(zip(procs, folders, strict=True)):
+                if out[k] is not None:
+                    continue
+                status = folder / "status.jsonl"
+                if kill_at[k] is None and status.is_file() and status.stat().st_size > 0:
+                    kill_at[k] = now + delays[k]
+                if kill_at[k] is not None and now >= kill_at[k]:
+                    alive = proc.poll() is None
+                    os.kill(proc.pid, signal.SIGKILL)
+                    proc.wait(timeout=10)
+                    out[k] = {"alive_at_kill": alive, "returncode": proc.returncode}
+                elif proc.poll() is not None:
+                    raise AssertionError(f"follow sim ended by itself: {proc.stderr.read().decode()}")
+            time.sleep(0.01)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
-        proc.stderr.close()
-    return {"alive_at_kill": alive, "returncode": proc.returncode}
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+            proc.stderr.close()
+    return out
 
 
 def _read_folder(folder: Path) -> dict:
@@ -230,10 +240,11 @@ def test_a_follow_sim_killed_at_random_moments_leaves_logs_that_parse(tmp_path, 
     from follow.cli import main
 
     rng = random.Random(9)
+    early = [True, False, False, False]
+    folders = [tmp_path / f"kill{k}" for k in range(len(early))]
+    kills = _kill_follow_sims(folders, early, rng)
     report = []
-    for k, early in enumerate((True, False, False, False)):
-        folder = tmp_path / f"kill{k}"
-        killed = _kill_follow_sim(folder, rng, early)
+    for k, (folder, killed) in enumerate(zip(folders, kills, strict=True)):
         caplog.clear()
         parsed = _read_folder(folder)  # raises if a log does not parse: an unreadable log
         if parsed["torn_status"]:
