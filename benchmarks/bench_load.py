@@ -208,6 +208,8 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     runner = RealtimeRunner(app, polled, source_obj, clock, sleep, sink=sink,
                             on_first_frame=lambda f: app.select(Box(*box0)))
     setup_s = time.perf_counter() - t_setup
+    peak_setup = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_setup = rss_mib()
     load_start = loadavg()
     monitor = _RssMonitor(clock)
     monitor.start()
@@ -246,6 +248,9 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         "poll_gap_max_ms": s["poll_gap_max_ms"],
         "frame_to_command": s["frame_to_command"], "frame_to_setpoint": s["frame_to_setpoint"],
         "rss_peak_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        "rss_peak_setup_mib": round(peak_setup, 1),
+        "rss_after_setup_mib": round(rss_setup, 1),
+        "rss_loop_max_mib": round(max((r for _t, r in samples), default=float("nan")), 1),
         "rss_first_mib": round(float(np.mean(first_rss)), 1) if first_rss else None,
         "rss_last_mib": round(float(np.mean(last_rss)), 1) if last_rss else None,
         "rss_window_s": round(win, 1),
@@ -279,7 +284,9 @@ def format_result(r: dict) -> str:
         ("frame → command", f"median {_ms(f2c['median_ms'])} ms, p99 {_ms(f2c['p99_ms'])} ms"),
         ("frame → setpoint", f"median {_ms(f2s['median_ms'])} ms, p99 {_ms(f2s['p99_ms'])} ms "
                              f"(n {f2s['n']})"),
-        ("memory", f"peak RSS {r['rss_peak_mib']} MiB; mean RSS first {r['rss_window_s']:g} s "
+        ("memory", f"peak RSS {r['rss_peak_mib']} MiB (set-up alone {r['rss_peak_setup_mib']}: the "
+                   f"simulator's ground texture); RSS after set-up {r['rss_after_setup_mib']} MiB, "
+                   f"largest in the loop {r['rss_loop_max_mib']} MiB (1 s samples); mean RSS first {r['rss_window_s']:g} s "
                    f"{r['rss_first_mib']} MiB, last {r['rss_window_s']:g} s {r['rss_last_mib']} MiB "
                    f"(growth {_ms(growth)} MiB); {r['records_in_memory']} status records kept "
                    "in memory by the runner"),
