@@ -229,8 +229,8 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     win = 60.0 if span >= 180.0 else span / 3.0
     first_rss = [r for t, r in samples if t - samples[0][0] <= win]
     last_rss = [r for t, r in samples if samples[-1][0] - t <= win]
-    states = [r.state for r in runner.records]
-    share = {st: round(100.0 * states.count(st) / len(states), 1) for st in dict.fromkeys(states)}
+    total = runner.records_total
+    share = {st: round(100.0 * n / total, 1) for st, n in runner.state_counts.items()} if total else {}
     # the stream "paused": a gap over 2 periods while the app was commanding
     return {
         "fps": fps, "size": f"{w}x{h}", "source": source, "ring_frames": len(ring),
@@ -255,6 +255,8 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         "rss_last_mib": round(float(np.mean(last_rss)), 1) if last_rss else None,
         "rss_window_s": round(win, 1),
         "records_in_memory": len(runner.records),
+        "records_total": runner.records_total,
+        "frames_repeated": stats.frames_repeated, "frames_rejected": stats.frames_rejected,
         "state_share_pct": share,
         "cpu_s": round((cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime), 1),
         "load_start": load_start, "load_end": load_end,
@@ -276,7 +278,8 @@ def format_result(r: dict) -> str:
         ("duration", f"{r['duration_s']} s (set-up {r['setup_s']} s), CPU {r['cpu_s']} s"),
         ("frames", f"{r['frames_captured']} captured ({r['input_fps']} /s), {r['frames_processed']} "
                    f"processed ({r['processed_fps']} /s), {r['frames_dropped']} dropped, "
-                   f"{r['stall_ticks']} stall ticks"),
+                   f"{r['stall_ticks']} stall ticks, {r['frames_repeated']} repeated, "
+                   f"{r['frames_rejected']} refused"),
         ("setpoint stream", f"{r['setpoints']} setpoints; gap median {_ms(r['setpoint_gap_median_ms'])} "
                             f"ms, p99 {_ms(r['setpoint_gap_p99_ms'])} ms, longest "
                             f"{_ms(r['setpoint_gap_max_ms'])} ms (budget 100); gaps > 100 ms: "
@@ -288,8 +291,8 @@ def format_result(r: dict) -> str:
                    f"simulator's ground texture); RSS after set-up {r['rss_after_setup_mib']} MiB, "
                    f"largest in the loop {r['rss_loop_max_mib']} MiB (1 s samples); mean RSS first {r['rss_window_s']:g} s "
                    f"{r['rss_first_mib']} MiB, last {r['rss_window_s']:g} s {r['rss_last_mib']} MiB "
-                   f"(growth {_ms(growth)} MiB); {r['records_in_memory']} status records kept "
-                   "in memory by the runner"),
+                   f"(growth {_ms(growth)} MiB); {r['records_in_memory']} of {r['records_total']} status "
+                   "records kept in memory by the runner (all of them in status.jsonl)"),
         ("states", ", ".join(f"{k} {v} %" for k, v in r["state_share_pct"].items())),
         ("load average", f"{r['load_start']} at the start, {r['load_end']} at the end "
                          f"({os.cpu_count()} CPUs)"),

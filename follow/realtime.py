@@ -29,12 +29,13 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video",
+__all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video", "same_picture",
            "warm_up_tracker"]
 
 log = logging.getLogger(__name__)
@@ -205,6 +206,8 @@ class RealtimeStats:
     frames_captured: int = 0
     frames_processed: int = 0
     frames_dropped: int = 0
+    frames_repeated: int = 0
+    frames_rejected: int = 0
     stall_ticks: int = 0
     frame_to_command_s: list[float] = field(default_factory=list)
     frame_to_setpoint_s: list[float] = field(default_factory=list)
@@ -220,6 +223,8 @@ class RealtimeStats:
             "frames_captured": self.frames_captured,
             "frames_processed": self.frames_processed,
             "frames_dropped": self.frames_dropped,
+            "frames_repeated": self.frames_repeated,
+            "frames_rejected": self.frames_rejected,
             "stall_ticks": self.stall_ticks,
             "frame_to_command": _stats(self.frame_to_command_s),
             "frame_to_setpoint": _stats(self.frame_to_setpoint_s),
@@ -228,6 +233,16 @@ class RealtimeStats:
             "poll_gap_max_ms": 1000.0 * max(self.poll_gaps_s) if self.poll_gaps_s else None,
             "error": self.error,
         }
+
+
+def same_picture(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    """Whether two frames are byte-identical (a frozen camera). A sparse look first, so two
+    different frames — every live frame, thanks to sensor noise — cost a few microseconds."""
+    if a is None or b is None or a.shape != b.shape or a.dtype != b.dtype:
+        return False
+    if not np.array_equal(a[::16, ::16], b[::16, ::16]):
+        return False
+    return bool(np.array_equal(a, b))
 
 
 class RealtimeRunner:
@@ -251,11 +266,20 @@ class RealtimeRunner:
     stall_tick_s : float
         Without a new frame for this long, :meth:`FollowApp.tick` runs (a camera stall still
         leads to COAST and HOLD); the sink then gets ``frame=None``.
+    records_kept : int
+        How many of the latest status records :attr:`records` keeps in memory (the recorder
+        writes every one to status.jsonl; a long run must not grow without bound).
+        :attr:`state_counts` and :attr:`records_total` count all of them.
+
+    Two kinds of frame are not tracked but answered with a tick, as a stall is: a picture
+    byte-identical to the previous one (a frozen camera repeats its last buffer; a live
+    sensor's noise never does) — counted in ``frames_repeated`` — and one the app refuses
+    (wrong size or type, :class:`~follow.app.AppError`) — counted in ``frames_rejected``.
     """
 
     def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
                  sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
-                 on_first_frame=None, stall_tick_s: float = 0.1) -> None:
+                 on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 3000) -> None:
         if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
             raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
         self.app, self.vehicle, self.source = app, vehicle, source
@@ -266,7 +290,12 @@ class RealtimeRunner:
         self.stall_tick_s = float(stall_tick_s)
         self.lock = threading.Lock()
         self.stats = RealtimeStats()
-        self.records = []
+        if isinstance(records_kept, bool) or not isinstance(records_kept, int) or records_kept < 1:
+            raise ValueError(f"records_kept must be a positive integer, got {records_kept!r}")
+        self.records: deque = deque(maxlen=records_kept)
+        self.state_counts: Counter = Counter()
+        self.records_total = 0
+        self._prev_frame: np.ndarray | None = None
         self._stop = threading.Event()
         self._pending_capture_s: float | None = None  # capture time of a command not yet sent
         self._last_setpoints = vehicle.stats.setpoints_sent
@@ -292,7 +321,21 @@ class RealtimeRunner:
                 st.frame_to_setpoint_s.append(now - self._pending_capture_s)
                 self._pending_capture_s = None
 
+    def _keep(self, frame, rec) -> None:
+        self.records.append(rec)
+        self.records_total += 1
+        self.state_counts[rec.state] += 1
+        if self.sink is not None:
+            self.sink(frame, rec)
+
+    def _tick_without_frame(self) -> None:
+        with self.lock:
+            rec = self.app.tick(self.clock())
+        self._keep(None, rec)
+
     def _process(self) -> None:
+        from follow.app import AppError
+
         st = self.stats
         first = True
         try:
@@ -302,18 +345,26 @@ class RealtimeRunner:
                     if self.source.ended:
                         break
                     # no frame: tick anyway, so a stalled camera still coasts and holds
-                    with self.lock:
-                        rec = self.app.tick(self.clock())
                     st.stall_ticks += 1
-                    self.records.append(rec)
-                    if self.sink is not None:
-                        self.sink(None, rec)
+                    self._tick_without_frame()
                     continue
                 frame, t_cap, _index = item
+                if same_picture(frame, self._prev_frame):
+                    st.frames_repeated += 1  # a frozen camera: no new information
+                    self._tick_without_frame()
+                    continue
+                self._prev_frame = frame
                 if first and self.on_first_frame is not None:
                     self.on_first_frame(frame)
                 first = False
-                stage = self.app.track(frame)  # the slow part, without the lock
+                try:
+                    stage = self.app.track(frame)  # the slow part, without the lock
+                except AppError as exc:
+                    st.frames_rejected += 1
+                    if st.frames_rejected == 1 or st.frames_rejected % 100 == 0:
+                        log.warning("frame refused (%d so far): %s", st.frames_rejected, exc)
+                    self._tick_without_frame()
+                    continue
                 with self.lock:
                     rec = self.app.decide(stage, t_cap, self.clock())
                     t_cmd = self.clock()
@@ -324,9 +375,7 @@ class RealtimeRunner:
                 st.frames_processed += 1
                 if rec.cmd_vel_ned_mps is not None:
                     st.frame_to_command_s.append(t_cmd - t_cap)
-                self.records.append(rec)
-                if self.sink is not None:
-                    self.sink(frame, rec)
+                self._keep(frame, rec)
         except Exception as exc:  # noqa: BLE001 - reported, the link loop then stops cleanly
             log.exception("processing failed")
             st.error = f"{type(exc).__name__}: {exc}"

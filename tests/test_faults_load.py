@@ -43,7 +43,8 @@ def test_the_realtime_loop_streams_setpoints_and_keeps_up_for_a_short_load_run(t
     assert r["frame_to_setpoint"]["n"] > 10
     assert r["rss_peak_mib"] > 0 and r["rss_first_mib"] is not None
     # the records it wrote as it went parse
-    assert len(read_status(tmp_path / "status.jsonl").records) == r["records_in_memory"]
+    assert len(read_status(tmp_path / "status.jsonl").records) == r["records_total"]
+    assert r["frames_repeated"] == 0 and r["frames_rejected"] == 0
     assert sum(1 for _ in TlogReader(tmp_path / "flight.tlog")) > r["setpoints"]
     if max(load_before, load_after) < (os.cpu_count() or 1):
         assert r["pauses_over_2_periods"] == 0, r["setpoint_gap_max_ms"]

@@ -70,6 +70,7 @@ def _setup(delay_s: float, stall_after_s: float | None = None):
     app = FollowApp(vehicle, trk, FollowConfig(), (W, H))
     frame = np.full((H, W, 3), 90, np.uint8)
     period = 1.0 / 30.0
+    count = [0]
 
     start = time.monotonic()
     stop = threading.Event()
@@ -79,12 +80,18 @@ def _setup(delay_s: float, stall_after_s: float | None = None):
         if stall_after_s is not None and time.monotonic() - start > stall_after_s:
             stop.wait(30.0)  # the camera stalls: read blocks, as a dead stream's read does
             return False, None
-        return True, frame
+        # a live camera: no two pictures are byte-identical (sensor noise); a frozen one repeats
+        count[0] += 1
+        live = frame.copy()
+        live[0, 0, 0] = count[0] % 256
+        live[0, 0, 1] = count[0] // 256 % 256
+        return True, live if not getattr(runner, "frozen", False) else frame
 
     source = LatestFrame(read, time.monotonic, time.sleep)
     runner = RealtimeRunner(app, vehicle, source, time.monotonic, time.sleep,
                             on_first_frame=lambda f: app.select(Box(150, 90, 20, 50)))
     runner.camera_stop = stop
+    runner.frozen = False
     return runner, ap, trk
 
 
@@ -325,3 +332,76 @@ def test_what_a_frame_decided_is_polled_out_by_the_processing_thread_at_once():
     # the setpoint carrying a frame's command never leaves before the command exists
     s = stats.summary()
     assert s["frame_to_setpoint"]["median_ms"] >= s["frame_to_command"]["median_ms"] - 1.0
+
+
+def test_same_picture_tells_a_frozen_camera_from_a_live_one():
+    from follow.realtime import same_picture
+
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    assert same_picture(a, a.copy())
+    b = a.copy()
+    b[47, 63, 2] ^= 1  # one bit, away from the sparse look's grid
+    assert not same_picture(a, b)
+    assert not same_picture(a, None) and not same_picture(None, a)
+    assert not same_picture(a, a[:, :32])
+
+
+@pytest.mark.slow
+def test_a_frozen_camera_counts_as_no_new_frame_and_leads_to_coast():
+    # The camera keeps delivering at 30 fps, but the same picture: the runner must not track
+    # it as news — ticks run instead, the frame ages, and the app leaves FOLLOW.
+    runner, ap, trk = _setup(delay_s=0.0)
+    done = threading.Event()
+
+    def freeze_later():
+        time.sleep(2.5)
+        runner.frozen = True
+        done.set()
+
+    threading.Thread(target=freeze_later, daemon=True).start()
+    stats = runner.run(duration_s=5.0)
+    assert done.is_set()
+    assert stats.error is None
+    assert stats.frames_repeated > 30
+    states = [r.state for r in runner.records]
+    assert "follow" in states
+    assert states[-1] in ("coast", "hold", "lost"), states[-5:]
+    assert runner.records_total == len(runner.records) == sum(runner.state_counts.values())
+
+
+@pytest.mark.slow
+def test_a_refused_frame_is_counted_and_the_loop_goes_on():
+    # A frame of the wrong size (a camera that changed mode) is refused by the app; the
+    # processing thread must count it and carry on, not end the run.
+    runner, ap, trk = _setup(delay_s=0.0)
+    read = runner.source._read if hasattr(runner.source, "_read") else None
+    assert read is not None
+    n = [0]
+
+    def sometimes_odd():
+        ok, img = read()
+        n[0] += 1
+        if ok and n[0] % 10 == 5:
+            return True, np.zeros((H // 2, W // 2, 3), np.uint8)
+        return ok, img
+
+    runner.source._read = sometimes_odd
+    stats = runner.run(duration_s=3.0)
+    assert stats.error is None
+    assert stats.frames_rejected >= 3
+    assert stats.frames_processed > 30
+    assert "follow" in [r.state for r in runner.records]
+
+
+def test_the_runner_keeps_a_bounded_number_of_records():
+    runner, ap, trk = _setup(delay_s=0.0)
+    small = RealtimeRunner(runner.app, runner.vehicle, runner.source, time.monotonic,
+                           time.sleep, records_kept=5)
+    for k in range(12):
+        small._keep(None, type("R", (), {"state": "follow" if k % 2 else "coast"})())
+    assert len(small.records) == 5 and small.records_total == 12
+    assert small.state_counts == {"follow": 6, "coast": 6}
+    with pytest.raises(ValueError, match="records_kept"):
+        RealtimeRunner(runner.app, runner.vehicle, runner.source, time.monotonic, time.sleep,
+                       records_kept=0)

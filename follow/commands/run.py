@@ -180,10 +180,9 @@ def run(args: argparse.Namespace) -> int:
         cap.release()
         vehicle.close()
     summary = stats.summary()
-    states = [r.state for r in runner.records]
-    summary["final_state"] = states[-1] if states else None
-    summary["state_share_pct"] = {s: round(100.0 * states.count(s) / len(states), 2)
-                                  for s in dict.fromkeys(states)} if states else {}
+    counts, total = runner.state_counts, runner.records_total
+    summary["final_state"] = runner.records[-1].state if runner.records else None
+    summary["state_share_pct"] = {s: round(100.0 * n / total, 2) for s, n in counts.items()}
     data = {
         "kind": "follow run",
         "video": args.video,
