@@ -54,6 +54,7 @@ from follow.state import (
     transition,
 )
 from follow.status import StatusRecord
+from follow.verify import AppearanceVerifier, is_following_mode
 
 __all__ = ["APP_TRACKER_PARAMS", "STATUSTEXT_REPEAT_S", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
            "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
@@ -276,6 +277,8 @@ class FollowApp:
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
+        # A second opinion on the target's identity (colours), independent of the tracker.
+        self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
 
     # -- operator input ----------------------------------------------------------------------
     def select(self, box) -> None:
@@ -391,6 +394,19 @@ class FollowApp:
             conf = math.nan
         if not new_frame:
             conf = self._last_conf  # the state machine judges the latest processed frame
+        track_conf = conf  # the tracker's own figure, for the record
+        verdict = None
+        if new_frame and self.verifier is not None:
+            t0 = self._perf()
+            if command is UserCommand.SELECT:
+                self.verifier.select(frame, box_sel)
+            elif result is not None and math.isfinite(conf):
+                verdict = self.verifier.check(frame, result.box, conf,
+                                              conf >= cfg.state.confidence_threshold,
+                                              is_following_mode(self.machine.mode.value))
+                if not verdict.accepted:
+                    conf = 0.0  # not the person: the frame counts as "tracker unsure"
+            timings["verify"] = 1000.0 * (self._perf() - t0)
 
         # 2. geometry at the frame's time
         t0 = self._perf()
@@ -525,6 +541,8 @@ class FollowApp:
         timings["total"] = 1000.0 * (self._perf() - t_start) + (sum(stage.timings.values()) if stage else 0.0)
 
         reason = act.reason
+        if verdict is not None and verdict.note:
+            reason = f"{reason}; {verdict.note}"
         if fix_note:
             reason = f"{reason}; {fix_note}"
         if fix_error:
@@ -543,7 +561,7 @@ class FollowApp:
             frame_time_s=float(frame_time_s) if new_frame else None,
             box=_tuple((result.box.x, result.box.y, result.box.w, result.box.h)) if result is not None
             else (_tuple((box_sel.x, box_sel.y, box_sel.w, box_sel.h)) if act.start_tracker and box_sel else None),
-            confidence=_finite_or_none(conf),
+            confidence=_finite_or_none(track_conf),
             score=_finite_or_none(float(result.score)) if result is not None else None,
             fix_valid=bool(fix is not None and fix.valid),
             fix_method=fix.method if fix is not None else "none",

@@ -16,6 +16,7 @@ File layout (sections = components)::
     [control]     ControlParams      set distance/height, PID gains, feed-forward
     [limits]      LimitParams        hard limits on every output
     [state]       StateParams        follow state machine thresholds and timeouts
+    [verify]      VerifyParams       colour check that the tracked box is still the person
 
 Unknown sections or keys, wrong types, values out of range and inconsistent combinations are a
 :class:`ConfigError` that names the section and key.
@@ -36,6 +37,7 @@ __all__ = [
     "ControlParams",
     "LimitParams",
     "StateParams",
+    "VerifyParams",
     "FollowConfig",
     "load_config",
     "loads_config",
@@ -471,12 +473,93 @@ class StateParams(_Validated):
     )
 
 
+@dataclass(frozen=True)
+class VerifyParams(_Validated):
+    """Appearance verification of the tracked person (``follow.verify``)."""
+
+    _section = "verify"
+
+    enabled: bool = _param(
+        True, "check every tracked box against a colour model of the selected person: a "
+        "recovery from coast or a re-acquisition needs the colours to match, and a box whose "
+        "colours stay unlike the person's while following counts as 'tracker unsure'",
+    )
+    hue_bins: int = _param(12, "hue bins of the colour histogram (saturated pixels)",
+                           unit="bins", lo=2, hi=64)
+    saturation_bins: int = _param(3, "saturation bins of the colour histogram (saturated pixels)",
+                                  unit="bins", lo=1, hi=16)
+    value_bins: int = _param(6, "brightness bins for the pixels without a reliable hue",
+                             unit="bins", lo=1, hi=32)
+    min_saturation: float = _param(
+        0.2, "pixels less saturated than this (or darker than min_value) have no reliable hue "
+        "and go to the brightness bins", unit="1", lo=0.0, hi=1.0,
+        source="Perez et al. 2002 colour-based probabilistic tracking (0.1 / 0.2)",
+    )
+    min_value: float = _param(0.15, "pixels darker than this go to the brightness bins",
+                              unit="1", lo=0.0, hi=1.0)
+    ring_frac: float = _param(
+        0.6, "the surroundings are a ring this many box widths/heights wide around the box",
+        unit="1", lo=0.1, hi=3.0,
+    )
+    ring_gap_frac: float = _param(
+        0.1, "gap between the box and the ring (a box a little off the person keeps the "
+        "person out of the surroundings)", unit="1", lo=0.0, hi=1.0,
+    )
+    learn_rate: float = _param(
+        0.03, "weight of a new frame in the colour models (exponential average over about "
+        "1/learn_rate confident frames; a plain average until then)", unit="1", lo=0.0, hi=1.0,
+    )
+    learn_min_confidence: float = _param(
+        0.8, "the models learn only from frames at least this confident, while confirming or "
+        "following", unit="1", lo=0.0, hi=1.0,
+        source="the confidence at which the app's KAOT resumes learning (APP_TRACKER_PARAMS)",
+    )
+    learn_min_score: float = _param(
+        0.6, "and only while the box still matches the model this well (an occluder sliding "
+        "into the box is not learned)", unit="1", lo=-1.0, hi=2.0,
+    )
+    ready_frames: int = _param(
+        5, "the check judges only after the models have learned from this many frames",
+        unit="frames", lo=1, hi=1000,
+    )
+    min_contrast: float = _param(
+        0.2, "the check judges only while the person's colours differ from the surroundings' "
+        "by this much (mean person probability of the person minus that of the surroundings); "
+        "a person dressed like the ground is left to the tracker", unit="1", lo=0.0, hi=1.0,
+    )
+    match_score: float = _param(
+        0.5, "a box matches when its score (0: like the surroundings, 1: like the person) is at "
+        "least this", unit="1", lo=-1.0, hi=2.0,
+    )
+    match_frames: int = _param(
+        3, "tracked and matching frames in a row before a recovery from coast or a "
+        "re-acquisition is accepted", unit="frames", lo=1, hi=1000,
+    )
+    mismatch_score: float = _param(
+        0.25, "while following, a score below this is a mismatch", unit="1", lo=-1.0, hi=2.0,
+    )
+    mismatch_frames: int = _param(
+        5, "mismatching frames in a row after which a followed box counts as 'tracker unsure'",
+        unit="frames", lo=1, hi=1000,
+    )
+    max_pixels: int = _param(
+        20000, "box and ring are subsampled to about this many pixels (cost bound for large "
+        "boxes)", unit="px", lo=100, hi=10000000,
+    )
+
+    def _check_consistency(self) -> None:
+        if self.mismatch_score > self.match_score:
+            self._fail("mismatch_score", f"{self.mismatch_score:g} must not exceed match_score "
+                       f"({self.match_score:g})")
+
+
 _SECTIONS: dict[str, type] = {
     "camera": GeometryParams,
     "estimator": EstimatorParams,
     "control": ControlParams,
     "limits": LimitParams,
     "state": StateParams,
+    "verify": VerifyParams,
 }
 
 
@@ -489,6 +572,7 @@ class FollowConfig:
     control: ControlParams = field(default_factory=ControlParams)
     limits: LimitParams = field(default_factory=LimitParams)
     state: StateParams = field(default_factory=StateParams)
+    verify: VerifyParams = field(default_factory=VerifyParams)
 
     def __post_init__(self) -> None:
         c, lim = self.control, self.limits

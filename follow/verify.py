@@ -1,0 +1,361 @@
+"""Appearance verification: is the tracked box still the selected person?
+
+A correlation-filter tracker scores how well a box matches *its own filter*; after the person
+has gone (painted over, walked behind a wall, left the picture) the filter can settle on a
+patch of grass near the prediction and report it with high confidence. Follow-me tools keep a
+second, independent opinion on the target's identity: a compact colour model of the person
+against their surroundings, learned only while the track is trustworthy. This module is that
+model and the decision built on it; :class:`follow.app.FollowApp` consults it each frame.
+
+Colour model
+------------
+Pixels are binned in HSV (Pérez et al. 2002, "Color-based probabilistic tracking"): a pixel
+with a reliable hue (saturation ≥ ``min_saturation`` and value ≥ ``min_value``) goes to one of
+``hue_bins × saturation_bins`` bins, any other to one of ``value_bins`` brightness bins. Hue is
+shifted by half a bin so that red (hue 0 = 180) falls inside one bin. Hue and saturation do not
+change when the exposure scales all channels, so the chromatic bins survive lighting changes.
+
+Two normalised histograms are learned (exponential averages of per-frame histograms):
+
+* ``F`` — the box interior, each pixel weighted by an Epanechnikov kernel
+  ``1 - (dx/(w/2))² - (dy/(h/2))²`` so that the person in the middle counts more than the ground
+  in the corners (Comaniciu, Ramesh & Meer 2003);
+* ``B`` — a ring around the box (``ring_gap_frac`` … ``ring_gap_frac + ring_frac`` box sizes out).
+
+From them, the probability that a pixel of colour bin ``k`` belongs to the person (equal
+priors; Possegger, Mauthner & Bischof 2015, "In defense of color-based model-free tracking"):
+
+    P_k = F_k / (F_k + B_k)            (0 where neither has seen the colour)
+
+Score
+-----
+For a candidate box with kernel-weighted interior histogram ``Q``, the mean person probability
+of its pixels is ``s(Q) = Σ_k Q_k P_k``. The score puts it on the scale of the models::
+
+    score = (s(Q) - s(B)) / (s(F) - s(B))
+
+0: the box looks like the person's surroundings, 1: like the person when learned. The contrast
+``s(F) - s(B)`` says how well the colours separate the two; below ``min_contrast`` the check
+abstains (a person dressed like the ground is left to the tracker).
+
+Decision (:class:`AppearanceVerifier`)
+--------------------------------------
+* *following* (CONFIRM, ENGAGE, FOLLOW): the box is accepted unless its score has stayed below
+  ``mismatch_score`` for ``mismatch_frames`` frames in a row; confident (≥
+  ``learn_min_confidence``), matching (≥ ``learn_min_score``) frames update the models.
+* *searching* (COAST, HOLD, REACQUIRE, LOST): a box is accepted only once it has been tracked
+  (tracker confidence at the state machine's threshold) *and* matching (≥ ``match_score``)
+  for ``match_frames`` frames in a row; nothing is learned.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from follow.config import VerifyParams
+
+__all__ = [
+    "FOLLOWING_MODES",
+    "AppearanceModel",
+    "AppearanceVerifier",
+    "Verdict",
+    "appearance_score",
+    "colour_bins",
+    "is_following_mode",
+    "region_histograms",
+]
+
+#: The follow states (``follow.state.Mode`` values) in which the check runs its *following*
+#: rule (learning, reject only on a sustained mismatch); every other state *searches*.
+FOLLOWING_MODES = frozenset({"confirm", "engage", "follow"})
+
+
+def is_following_mode(mode_value: str) -> bool:
+    """Whether the state ``mode_value`` (a ``follow.state.Mode`` value) is a following one."""
+    return mode_value in FOLLOWING_MODES
+
+
+def _n_bins(p: VerifyParams) -> int:
+    return p.hue_bins * p.saturation_bins + p.value_bins
+
+
+def colour_bins(bgr: np.ndarray, params: VerifyParams) -> np.ndarray:
+    """The colour bin of every pixel.
+
+    Parameters
+    ----------
+    bgr : ndarray, uint8, (..., 3)
+        Pixels in OpenCV's BGR order.
+    params : VerifyParams
+
+    Returns
+    -------
+    ndarray, int64, shape ``bgr.shape[:-1]``
+        ``h · saturation_bins + s`` (0 ≤ h < hue_bins) for pixels with a reliable hue,
+        ``hue_bins · saturation_bins + v`` (0 ≤ v < value_bins) for the others.
+    """
+    px = np.ascontiguousarray(bgr, dtype=np.uint8).reshape(-1, 1, 3)
+    hsv = cv2.cvtColor(px, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.int64)
+    hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]  # hue 0..179, sat/val 0..255
+    nh, ns, nv = params.hue_bins, params.saturation_bins, params.value_bins
+    s_min = int(round(params.min_saturation * 255.0))
+    v_min = int(round(params.min_value * 255.0))
+    chroma = (sat >= s_min) & (val >= v_min)
+    # Half a bin of hue shift centres a bin on red (hue 0 = 180).
+    h_bin = ((2 * hue * nh + 180) // 360) % nh
+    s_bin = np.minimum((sat - s_min).clip(0) * ns // max(256 - s_min, 1), ns - 1)
+    v_bin = np.minimum(val * nv // 256, nv - 1)
+    out = np.where(chroma, h_bin * ns + s_bin, nh * ns + v_bin)
+    return out.reshape(bgr.shape[:-1])
+
+
+def _clip_span(lo: float, hi: float, size: int) -> tuple[int, int]:
+    return max(int(math.floor(lo)), 0), min(int(math.ceil(hi)), size)
+
+
+def region_histograms(frame: np.ndarray, box, params: VerifyParams,
+                      with_ring: bool = True) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Kernel-weighted interior histogram and ring histogram of ``box`` in ``frame``.
+
+    Parameters
+    ----------
+    frame : ndarray, uint8, (H, W, 3) BGR
+    box : Box-like with ``x, y, w, h`` (px, 0-based)
+    params : VerifyParams
+    with_ring : bool
+        Also compute the ring (surroundings) histogram.
+
+    Returns
+    -------
+    (interior, ring) : ndarray (n_bins,) float64 summing to 1, or None
+        None where the part inside the image has fewer than 16 pixels (or weight 0).
+    """
+    rows, cols = frame.shape[:2]
+    x, y, w, h = float(box.x), float(box.y), float(box.w), float(box.h)
+    n = _n_bins(params)
+    if not all(math.isfinite(v) for v in (x, y, w, h)) or w < 1.0 or h < 1.0:
+        return None, None
+    out_w = params.ring_gap_frac + params.ring_frac
+    x0, x1 = _clip_span(x - out_w * w, x + w + out_w * w, cols)
+    y0, y1 = _clip_span(y - out_w * h, y + h + out_w * h, rows)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None, None
+    # Subsample big regions to about max_pixels (the same stride on both axes).
+    area = (x1 - x0) * (y1 - y0)
+    step = max(1, int(math.ceil(math.sqrt(area / params.max_pixels))))
+    roi = frame[y0:y1:step, x0:x1:step]
+    bins = colour_bins(roi, params).ravel()
+    cx, cy = x + 0.5 * w, y + 0.5 * h
+    # pixel centres of the subsampled grid, normalised to the box's half sizes
+    u = (np.arange(x0, x1, step, dtype=np.float64) + 0.5 - cx) / (0.5 * w)
+    v = (np.arange(y0, y1, step, dtype=np.float64) + 0.5 - cy) / (0.5 * h)
+    uu, vv = np.meshgrid(u, v)
+    r2 = (uu * uu + vv * vv).ravel()
+    k_in = np.clip(1.0 - r2, 0.0, None)
+    inside_box = (np.abs(uu) <= 1.0) & (np.abs(vv) <= 1.0)
+    interior = None
+    if int(np.count_nonzero(inside_box)) >= 16 and k_in.sum() > 0.0:
+        hist = np.bincount(bins, weights=k_in, minlength=n)
+        interior = hist / hist.sum()
+    ring = None
+    if with_ring:
+        lim_in = 1.0 + 2.0 * params.ring_gap_frac  # in half sizes
+        lim_out = 1.0 + 2.0 * out_w
+        au, av = np.abs(uu).ravel(), np.abs(vv).ravel()
+        in_ring = ((au <= lim_out) & (av <= lim_out)) & ~((au <= lim_in) & (av <= lim_in))
+        if int(np.count_nonzero(in_ring)) >= 16:
+            hist = np.bincount(bins[in_ring], minlength=n).astype(np.float64)
+            ring = hist / hist.sum()
+    return interior, ring
+
+
+def _person_probability(fg: np.ndarray, bg: np.ndarray) -> np.ndarray:
+    """P_k = F_k / (F_k + B_k), 0 where both are 0."""
+    tot = fg + bg
+    return np.divide(fg, tot, out=np.zeros_like(fg), where=tot > 0.0)
+
+
+def appearance_score(fg: np.ndarray, bg: np.ndarray, candidate: np.ndarray) -> tuple[float, float]:
+    """Score of a candidate's interior histogram against the person and surroundings models.
+
+    Parameters
+    ----------
+    fg, bg, candidate : ndarray (n_bins,), normalised histograms
+
+    Returns
+    -------
+    (score, contrast) : float
+        ``score = (s(Q) - s(B)) / (s(F) - s(B))`` with ``s(X) = Σ_k X_k P_k`` and
+        ``P_k = F_k / (F_k + B_k)``; ``contrast = s(F) - s(B)`` (0..1). The score is NaN
+        when the contrast is 0.
+    """
+    p = _person_probability(fg, bg)
+    s_f, s_b, s_q = float(fg @ p), float(bg @ p), float(candidate @ p)
+    contrast = s_f - s_b
+    if not contrast > 0.0:
+        return math.nan, max(contrast, 0.0)
+    return (s_q - s_b) / contrast, contrast
+
+
+class AppearanceModel:
+    """The learned colour models of one person: ``fg`` (box interior) and ``bg`` (ring).
+
+    A frame's histograms are averaged in with weight ``1/n`` for the first ``1/learn_rate``
+    frames (a plain mean), then with ``learn_rate`` (an exponential average).
+    """
+
+    def __init__(self, params: VerifyParams) -> None:
+        self.params = params
+        self.fg: np.ndarray | None = None
+        self.bg: np.ndarray | None = None
+        self.frames = 0
+
+    def learn(self, fg: np.ndarray, bg: np.ndarray) -> None:
+        self.frames += 1
+        rate = max(1.0 / self.frames, self.params.learn_rate)
+        if self.fg is None or self.bg is None:
+            self.fg, self.bg = fg.copy(), bg.copy()
+            return
+        self.fg = (1.0 - rate) * self.fg + rate * fg
+        self.bg = (1.0 - rate) * self.bg + rate * bg
+
+    @property
+    def contrast(self) -> float:
+        """``s(F) - s(B)``: how well the learned colours separate person and surroundings
+        (0 before any learning)."""
+        if self.fg is None or self.bg is None:
+            return 0.0
+        return appearance_score(self.fg, self.bg, self.fg)[1]
+
+    def score(self, candidate: np.ndarray) -> tuple[float, float]:
+        """(score, contrast) of a candidate interior histogram (NaN, 0 before any learning)."""
+        if self.fg is None or self.bg is None:
+            return math.nan, 0.0
+        return appearance_score(self.fg, self.bg, candidate)
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The appearance check of one frame.
+
+    Attributes
+    ----------
+    accepted : bool
+        The box may be used as the target (False: treat the frame as "tracker unsure").
+    score : float
+        0: like the surroundings, 1: like the person (NaN: not scored).
+    contrast : float
+        How well the learned colours separate person and surroundings (0..1).
+    judged : bool
+        The check had a usable model (False: it abstained and accepted).
+    streak : int
+        Frames in a row that were tracked and matched (searching) or that mismatched
+        (following).
+    learned : bool
+        This frame updated the models.
+    note : str
+        Why, for the status record (empty when the box was accepted without comment).
+    """
+
+    accepted: bool
+    score: float = math.nan
+    contrast: float = 0.0
+    judged: bool = False
+    streak: int = 0
+    learned: bool = False
+    note: str = ""
+
+
+class AppearanceVerifier:
+    """Per-frame appearance check of the tracked box (see the module docstring).
+
+    Parameters
+    ----------
+    params : VerifyParams
+    """
+
+    def __init__(self, params: VerifyParams | None = None) -> None:
+        self.params = params or VerifyParams()
+        self.model = AppearanceModel(self.params)
+        self._match_streak = 0
+        self._mismatch_streak = 0
+
+    def reset(self) -> None:
+        """Forget the person (a new selection)."""
+        self.model = AppearanceModel(self.params)
+        self._match_streak = self._mismatch_streak = 0
+
+    @property
+    def ready(self) -> bool:
+        return self.model.frames >= self.params.ready_frames
+
+    def select(self, frame: np.ndarray, box) -> None:
+        """A new person selected in ``box``: forget the old one, learn from the selection."""
+        self.reset()
+        fg, bg = region_histograms(frame, box, self.params)
+        if fg is not None and bg is not None:
+            self.model.learn(fg, bg)
+
+    def check(self, frame: np.ndarray, box, confidence: float, tracked: bool,
+              following: bool) -> Verdict:
+        """Judge one frame's tracked box.
+
+        Parameters
+        ----------
+        frame : ndarray, uint8, (H, W, 3) BGR
+        box : Box-like
+            The tracker's box in ``frame``.
+        confidence : float
+            The tracker's confidence (learning needs ``learn_min_confidence``).
+        tracked : bool
+            The confidence reaches the state machine's threshold.
+        following : bool
+            True while confirming or following (mismatch rule, learning); False while
+            coasting, holding or re-acquiring (match rule, no learning).
+        """
+        p = self.params
+        fg, bg = region_histograms(frame, box, p)
+        score, contrast = self.model.score(fg) if fg is not None else (math.nan, self.model.contrast)
+        # The model can judge (enough frames, colours that separate); a box it cannot score
+        # (outside the picture) is then no evidence either way.
+        judged = self.ready and contrast >= p.min_contrast
+        scored = judged and math.isfinite(score)
+        if following:
+            self._match_streak = 0
+            if scored and score < p.mismatch_score:
+                self._mismatch_streak += 1
+            elif scored:
+                self._mismatch_streak = 0
+            learned = False
+            if (fg is not None and bg is not None and confidence >= p.learn_min_confidence
+                    and (not scored or score >= p.learn_min_score)):
+                self.model.learn(fg, bg)
+                learned = True
+            accepted = self._mismatch_streak < p.mismatch_frames
+            note = "" if accepted else (
+                f"appearance unlike the person for {self._mismatch_streak} frames "
+                f"(score {score:.2f} < {p.mismatch_score:g})")
+            return Verdict(accepted, score, contrast, judged, self._mismatch_streak, learned, note)
+        self._mismatch_streak = 0
+        if not judged:
+            # No usable model: the check abstains, the tracker decides alone.
+            self._match_streak = self._match_streak + 1 if tracked else 0
+            return Verdict(True, score, contrast, False, self._match_streak)
+        matching = tracked and scored and score >= p.match_score
+        self._match_streak = self._match_streak + 1 if matching else 0
+        accepted = self._match_streak >= p.match_frames
+        note = ""
+        if not accepted:
+            if not tracked:
+                note = f"appearance {score:.2f}"
+            elif not scored:
+                note = "appearance not measurable (box outside the picture)"
+            elif score < p.match_score:
+                note = f"appearance {score:.2f} < {p.match_score:g}: not the person"
+            else:
+                note = f"appearance matches ({self._match_streak}/{p.match_frames} frames)"
+        return Verdict(accepted, score, contrast, True, self._match_streak, False, note)

@@ -1,0 +1,242 @@
+"""The appearance check (``follow.verify``) on generated frames: a person in a red top and blue
+trousers on textured grass, seen from above. It must tell that person from the grass around
+them and from a person in other colours, survive an exposure change, follow its two decision
+rules (searching: several tracked, matching frames in a row; following: reject only a sustained
+mismatch), abstain where it has no usable model, and give the same verdicts on the same frames."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from follow.config import ConfigError, FollowConfig, VerifyParams, default_config_toml, loads_config
+from follow.verify import (
+    AppearanceVerifier,
+    appearance_score,
+    colour_bins,
+    is_following_mode,
+    region_histograms,
+)
+from tracker.base import Box
+
+H, W = 240, 320
+RED_TOP, BLUE_JEANS = (40, 40, 190), (95, 55, 35)  # BGR, the simulator's target
+YELLOW_TOP, GREY_TROUSERS = (60, 170, 220), (110, 110, 110)
+
+
+def grass(seed: int) -> np.ndarray:
+    """Green, grainy, with darker blotches (uint8 H×W×3 BGR)."""
+    rng = np.random.default_rng(seed)
+    base = np.array([45, 125, 60], np.float64)
+    blotch = rng.normal(0.0, 1.0, (H // 16 + 1, W // 16 + 1))
+    blotch = np.kron(blotch, np.ones((16, 16)))[:H, :W, None]
+    img = base * (1.0 + 0.12 * blotch) + rng.normal(0.0, 9.0, (H, W, 3))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def draw_person(img: np.ndarray, x: int, y: int, top=RED_TOP, trousers=BLUE_JEANS,
+                w: int = 14, h: int = 40, hair=(30, 35, 45)) -> Box:
+    """A person in a w×h box at (x, y): head, top, trousers; returns the box."""
+    out = img
+    cx = x + w // 2
+    hr = max(w // 4, 2)
+    out[y:y + 2 * hr, cx - hr:cx + hr] = hair
+    out[y + 2 * hr:y + h // 2 + 2, x + 1:x + w - 1] = top
+    out[y + h // 2 + 2:y + h, x + 3:x + w - 3] = trousers
+    return Box(float(x), float(y), float(w), float(h))
+
+
+def learned_verifier(params: VerifyParams | None = None, seed: int = 0, frames: int = 12):
+    """A verifier that saw the red/blue person walk a few frames (following, confident)."""
+    v = AppearanceVerifier(params or VerifyParams())
+    for k in range(frames):
+        img = grass(seed + k)
+        box = draw_person(img, 100 + 2 * k, 90 + k)
+        if k == 0:
+            v.select(img, box)
+        else:
+            v.check(img, box, 0.95, True, following=True)
+    return v
+
+
+def score_of(v: AppearanceVerifier, img, box) -> float:
+    fg, _ = region_histograms(img, box, v.params, with_ring=False)
+    return v.model.score(fg)[0]
+
+
+def test_the_person_scores_near_one_and_the_grass_beside_them_near_zero():
+    v = learned_verifier()
+    img = grass(100)
+    person = draw_person(img, 200, 120)
+    assert v.ready
+    assert score_of(v, img, person) >= 0.85
+    for dx, dy in ((-40, 0), (40, 0), (0, -60), (-90, -80)):
+        empty = Box(person.x + dx, person.y + dy, person.w, person.h)
+        assert abs(score_of(v, img, empty)) <= 0.15, (dx, dy)
+    _, contrast = v.model.score(region_histograms(img, person, v.params)[0])
+    assert contrast >= 0.5
+
+
+def test_a_person_in_other_colours_is_rejected_while_searching():
+    v = learned_verifier()
+    for k in range(10):
+        img = grass(200 + k)
+        other = draw_person(img, 150, 100, top=YELLOW_TOP, trousers=GREY_TROUSERS)
+        verdict = v.check(img, other, 0.99, True, following=False)
+        assert not verdict.accepted and verdict.judged
+        assert verdict.score < v.params.match_score
+        assert "not the person" in verdict.note
+
+
+def test_searching_accepts_the_person_only_after_match_frames_tracked_matches_in_a_row():
+    p = VerifyParams(match_frames=3)
+    v = learned_verifier(p)
+
+    def check(k, tracked=True):
+        img = grass(300 + k)
+        return v.check(img, draw_person(img, 180, 100), 0.9 if tracked else 0.2, tracked, following=False)
+
+    got = [check(0).accepted, check(1).accepted, check(2, tracked=False).accepted,
+           check(3).accepted, check(4).accepted, check(5).accepted, check(6).accepted]
+    # the untracked frame (tracker unsure) restarts the count even though the colours match
+    assert got == [False, False, False, False, False, True, True]
+    assert check(7).streak == 5
+
+
+def test_following_rejects_only_a_sustained_mismatch_and_recovers_on_a_match():
+    p = VerifyParams(mismatch_frames=4)
+    v = learned_verifier(p)
+    img = grass(400)
+    empty = Box(20.0, 20.0, 14.0, 40.0)
+    got = [v.check(img, empty, 0.99, True, following=True).accepted for _ in range(6)]
+    assert got == [True, True, True, False, False, False]
+    img = grass(401)
+    back = v.check(img, draw_person(img, 60, 60), 0.99, True, following=True)
+    assert back.accepted and back.streak == 0
+
+
+def test_mismatching_boxes_are_not_learned_so_the_model_stays_on_the_person():
+    v = learned_verifier()
+    frames_before = v.model.frames
+    fg_before = v.model.fg.copy()
+    img = grass(500)
+    for _ in range(30):  # a confident tracker sitting on grass while "following"
+        verdict = v.check(img, Box(20.0, 20.0, 14.0, 40.0), 0.99, True, following=True)
+        assert not verdict.learned
+    assert v.model.frames == frames_before
+    np.testing.assert_array_equal(v.model.fg, fg_before)
+    # and nothing is learned while searching, even from the person
+    img = grass(501)
+    assert not v.check(img, draw_person(img, 50, 50), 0.99, True, following=False).learned
+
+
+def test_the_score_survives_an_exposure_change():
+    v = learned_verifier()
+    for gain in (0.45, 1.5):
+        img = grass(600)
+        person = draw_person(img, 120, 100)
+        lit = np.clip(img.astype(np.float64) * gain, 0, 255).astype(np.uint8)
+        assert score_of(v, lit, person) >= v.params.match_score, gain
+        assert score_of(v, lit, Box(20.0, 20.0, 14.0, 40.0)) < v.params.mismatch_score, gain
+
+
+def test_the_check_abstains_without_a_usable_model():
+    # not enough frames learned yet: everything is accepted, nothing is judged
+    v = AppearanceVerifier(VerifyParams(ready_frames=5))
+    img = grass(700)
+    v.select(img, draw_person(img, 100, 100))
+    verdict = v.check(img, Box(10.0, 10.0, 14.0, 40.0), 0.9, True, following=False)
+    assert verdict.accepted and not verdict.judged
+    # a person dressed like the grass: the colours cannot separate them, the tracker decides
+    camo = (45, 125, 60)
+    v = AppearanceVerifier()
+    for k in range(10):
+        img = grass(710 + k)
+        box = draw_person(img, 100, 100, top=camo, trousers=camo, hair=camo)
+        (v.select if k == 0 else lambda i, b: v.check(i, b, 0.95, True, True))(img, box)
+    img = grass(720)
+    verdict = v.check(img, Box(10.0, 10.0, 14.0, 40.0), 0.9, True, following=False)
+    assert verdict.contrast < v.params.min_contrast
+    assert verdict.accepted and not verdict.judged
+
+
+def test_boxes_outside_the_image_or_not_finite_are_not_scored_and_do_not_raise():
+    v = learned_verifier()
+    img = grass(800)
+    for box in (Box(-100.0, -100.0, 20.0, 40.0), Box(W + 5.0, 10.0, 20.0, 40.0),
+                Box(math.nan, 10.0, 20.0, 40.0), Box(10.0, 10.0, 0.5, 0.5)):
+        verdict = v.check(img, box, 0.9, True, following=False)
+        assert math.isnan(verdict.score) and not verdict.accepted
+        verdict = v.check(img, box, 0.9, True, following=True)
+        assert verdict.accepted  # following: no evidence is not a mismatch
+    # a box half outside the image is scored on its inside part
+    half = draw_person(img, W - 7, 100)
+    assert math.isfinite(score_of(v, img, half))
+
+
+def test_verdicts_are_deterministic():
+    def run():
+        v = learned_verifier(seed=3)
+        out = []
+        for k in range(8):
+            img = grass(900 + k)
+            box = draw_person(img, 90 + 3 * k, 100) if k % 3 else Box(30.0, 30.0, 14.0, 40.0)
+            d = v.check(img, box, 0.9, True, following=bool(k % 2))
+            out.append((d.accepted, d.score, d.streak, d.learned))
+        return out, v.model.fg.copy()
+
+    (a, fa), (b, fb) = run(), run()
+    assert a == b
+    np.testing.assert_array_equal(fa, fb)
+
+
+def test_histograms_are_normalised_and_large_boxes_are_subsampled():
+    p = VerifyParams(max_pixels=2000)
+    img = grass(1000)
+    box = draw_person(img, 60, 20, w=60, h=180)
+    fg, bg = region_histograms(img, box, p)
+    n = p.hue_bins * p.saturation_bins + p.value_bins
+    assert fg.shape == bg.shape == (n,)
+    assert fg.sum() == pytest.approx(1.0) and bg.sum() == pytest.approx(1.0)
+    assert np.all(fg >= 0) and np.all(bg >= 0)
+    full, _ = region_histograms(img, box, VerifyParams())
+    assert 0.5 * np.abs(fg - full).sum() < 0.1  # subsampling keeps the distribution
+
+
+def test_colour_bins_put_both_ends_of_red_together_and_grey_into_the_brightness_bins():
+    p = VerifyParams()
+    px = np.array([[[30, 30, 200], [40, 20, 200], [128, 128, 128], [10, 10, 10], [240, 240, 240]]],
+                  np.uint8)  # red (hue ~0), red (hue ~178), grey, black, white
+    b = colour_bins(px, p)[0]
+    chroma = p.hue_bins * p.saturation_bins
+    assert b[0] // p.saturation_bins == b[1] // p.saturation_bins
+    assert b[2] >= chroma and b[3] >= chroma and b[4] >= chroma
+    assert b[3] < b[2] < b[4]
+
+
+def test_score_scale_is_zero_for_the_surroundings_and_one_for_the_person():
+    fg = np.array([0.6, 0.4, 0.0])
+    bg = np.array([0.0, 0.3, 0.7])
+    assert appearance_score(fg, bg, fg)[0] == pytest.approx(1.0)
+    assert appearance_score(fg, bg, bg)[0] == pytest.approx(0.0)
+    assert math.isnan(appearance_score(bg, bg, fg)[0])  # no contrast: no score
+
+
+def test_following_modes():
+    assert all(is_following_mode(m) for m in ("confirm", "engage", "follow"))
+    assert not any(is_following_mode(m) for m in ("coast", "hold", "reacquire", "lost", "idle"))
+
+
+def test_the_verify_section_loads_checks_and_round_trips():
+    cfg = loads_config("[verify]\nmatch_frames = 5\nenabled = false\n")
+    assert cfg.verify.match_frames == 5 and not cfg.verify.enabled
+    assert loads_config(default_config_toml()) == FollowConfig()
+    with pytest.raises(ConfigError, match=r"\[verify\] match_frame: unknown key"):
+        loads_config("[verify]\nmatch_frame = 5\n")
+    with pytest.raises(ConfigError, match=r"\[verify\] mismatch_score"):
+        loads_config("[verify]\nmismatch_score = 0.8\nmatch_score = 0.5\n")
+    with pytest.raises(ConfigError, match=r"\[verify\] hue_bins"):
+        replace(VerifyParams(), hue_bins=1)
