@@ -406,6 +406,12 @@ class FollowApp:
                                               is_following_mode(self.machine.mode.value))
                 if not verdict.accepted:
                     conf = 0.0  # not the person: the frame counts as "tracker unsure"
+                    found = self.verifier.search(frame) if verdict.redetect else None
+                    if found is not None:  # the person elsewhere: restart the tracker there
+                        from tracker.base import Box
+
+                        self.tracker.init(frame, Box(*found[0]))
+                        verdict = found[1]
             timings["verify"] = 1000.0 * (self._perf() - t0)
 
         # 2. geometry at the frame's time

@@ -538,9 +538,31 @@ class VerifyParams(_Validated):
     mismatch_score: float = _param(
         0.25, "while following, a score below this is a mismatch", unit="1", lo=-1.0, hi=2.0,
     )
+    match_similarity: float = _param(
+        0.8, "and when the mix of its person-like colours is at least this alike the "
+        "person's (Bhattacharyya coefficient, 1: the same): a passer-by in a shirt of the "
+        "person's trouser colour has the colours but not the mix", unit="1", lo=0.0, hi=1.0,
+    )
+    mismatch_similarity: float = _param(
+        0.5, "while following, a colour mix less alike than this is a mismatch too",
+        unit="1", lo=0.0, hi=1.0,
+    )
     mismatch_frames: int = _param(
         5, "mismatching frames in a row after which a followed box counts as 'tracker unsure'",
         unit="frames", lo=1, hi=1000,
+    )
+    redetect: bool = _param(
+        True, "while coasting, holding or re-acquiring with the tracker on something unlike the "
+        "person, look for the person's colours in the whole frame and restart the tracker "
+        "there (the state machine still needs that box near the prediction for several frames)",
+    )
+    search_peaks: int = _param(
+        5, "re-detection scores this many separate most person-like places of the frame",
+        unit="1", lo=1, hi=100,
+    )
+    search_interval_frames: int = _param(
+        3, "re-detection runs on one frame in this many while it is called for (its cost, "
+        "about 10 ms at 640x480, is then spread)", unit="frames", lo=1, hi=1000,
     )
     max_pixels: int = _param(
         20000, "box and ring are subsampled to about this many pixels (cost bound for large "
@@ -551,6 +573,9 @@ class VerifyParams(_Validated):
         if self.mismatch_score > self.match_score:
             self._fail("mismatch_score", f"{self.mismatch_score:g} must not exceed match_score "
                        f"({self.match_score:g})")
+        if self.mismatch_similarity > self.match_similarity:
+            self._fail("mismatch_similarity", f"{self.mismatch_similarity:g} must not exceed "
+                       f"match_similarity ({self.match_similarity:g})")
 
 
 _SECTIONS: dict[str, type] = {

@@ -38,6 +38,13 @@ of its pixels is ``s(Q) = Σ_k Q_k P_k``. The score puts it on the scale of the 
 ``s(F) - s(B)`` says how well the colours separate the two; below ``min_contrast`` the check
 abstains (a person dressed like the ground is left to the tracker).
 
+The score alone says "has the person's colours, not the ground's"; someone in a blue shirt
+scores high against a person in a red top and blue jeans. The *similarity* compares how the
+person-like colours are distributed: the Bhattacharyya coefficient of the person-weighted
+histograms ``q'_k ∝ Q_k P_k`` and ``f'_k ∝ F_k P_k``::
+
+    similarity = Σ_k sqrt(q'_k f'_k)        (1: the same mix of colours, 0: none in common)
+
 Decision (:class:`AppearanceVerifier`)
 --------------------------------------
 * *following* (CONFIRM, ENGAGE, FOLLOW): the box is accepted unless its score has stayed below
@@ -46,6 +53,18 @@ Decision (:class:`AppearanceVerifier`)
 * *searching* (COAST, HOLD, REACQUIRE, LOST): a box is accepted only once it has been tracked
   (tracker confidence at the state machine's threshold) *and* matching (≥ ``match_score``)
   for ``match_frames`` frames in a row; nothing is learned.
+
+Re-detection (:meth:`AppearanceVerifier.search`)
+-------------------------------------------------
+While searching, a tracker that sits on the wrong thing (the tree the person walked behind)
+never finds the person again by itself. A person-probability map of the whole frame — ``P``
+recomputed against the mean of the ring model and the frame's own histogram ``G``,
+``F_k / (F_k + (B_k + G_k)/2)``, so that a colour the ring never showed but the frame is full
+of (a path, a roof) does not light up — is averaged over windows of the person's last box size
+(a box filter); its ``search_peaks`` highest separate peaks are scored against the model, and
+the best one that passes the match rule (score and similarity) is handed back so that the
+application can restart the tracker on it. The state machine's checks (near
+the prediction, several good frames) still decide whether it is taken as the target.
 """
 
 from __future__ import annotations
@@ -65,6 +84,7 @@ __all__ = [
     "Verdict",
     "appearance_score",
     "colour_bins",
+    "colour_similarity",
     "is_following_mode",
     "region_histograms",
 ]
@@ -179,6 +199,27 @@ def _person_probability(fg: np.ndarray, bg: np.ndarray) -> np.ndarray:
     return np.divide(fg, tot, out=np.zeros_like(fg), where=tot > 0.0)
 
 
+def colour_similarity(fg: np.ndarray, bg: np.ndarray, candidate: np.ndarray) -> float:
+    """Bhattacharyya coefficient of the person-weighted histograms of candidate and model.
+
+    Parameters
+    ----------
+    fg, bg, candidate : ndarray (n_bins,), normalised histograms
+
+    Returns
+    -------
+    float
+        ``Σ_k sqrt(q'_k f'_k)`` with ``q' ∝ Q·P``, ``f' ∝ F·P`` (each normalised to sum 1),
+        ``P_k = F_k / (F_k + B_k)``; 0..1, NaN when either has no person-like colour.
+    """
+    p = _person_probability(fg, bg)
+    q, f = candidate * p, fg * p
+    sq, sf = float(q.sum()), float(f.sum())
+    if not (sq > 0.0 and sf > 0.0):
+        return math.nan
+    return float(np.sqrt((q / sq) * (f / sf)).sum())
+
+
 def appearance_score(fg: np.ndarray, bg: np.ndarray, candidate: np.ndarray) -> tuple[float, float]:
     """Score of a candidate's interior histogram against the person and surroundings models.
 
@@ -201,6 +242,30 @@ def appearance_score(fg: np.ndarray, bg: np.ndarray, candidate: np.ndarray) -> t
     return (s_q - s_b) / contrast, contrast
 
 
+def person_map(frame: np.ndarray, fg: np.ndarray, bg: np.ndarray, params: VerifyParams,
+               step: int = 1) -> np.ndarray:
+    """The person probability of every pixel's colour against ring and frame.
+
+    Parameters
+    ----------
+    frame : ndarray, uint8, (H, W, 3) BGR
+    fg, bg : ndarray (n_bins,)
+        The models.
+    step : int
+        Subsampling stride (rows and columns).
+
+    Returns
+    -------
+    ndarray, float32, (ceil(H/step), ceil(W/step))
+        ``F_k / (F_k + (B_k + G_k)/2)`` at each pixel's bin k, G the frame's histogram.
+    """
+    bins = colour_bins(frame[::step, ::step], params)
+    g = np.bincount(bins.ravel(), minlength=fg.shape[0]).astype(np.float64)
+    g /= max(g.sum(), 1.0)
+    p = _person_probability(fg, 0.5 * (bg + g)).astype(np.float32)
+    return p[bins]
+
+
 class AppearanceModel:
     """The learned colour models of one person: ``fg`` (box interior) and ``bg`` (ring).
 
@@ -213,9 +278,12 @@ class AppearanceModel:
         self.fg: np.ndarray | None = None
         self.bg: np.ndarray | None = None
         self.frames = 0
+        self.size_wh: tuple[float, float] | None = None  # the person's box size when last learned
 
-    def learn(self, fg: np.ndarray, bg: np.ndarray) -> None:
+    def learn(self, fg: np.ndarray, bg: np.ndarray, size_wh: tuple[float, float] | None = None) -> None:
         self.frames += 1
+        if size_wh is not None:
+            self.size_wh = (float(size_wh[0]), float(size_wh[1]))
         rate = max(1.0 / self.frames, self.params.learn_rate)
         if self.fg is None or self.bg is None:
             self.fg, self.bg = fg.copy(), bg.copy()
@@ -237,6 +305,12 @@ class AppearanceModel:
             return math.nan, 0.0
         return appearance_score(self.fg, self.bg, candidate)
 
+    def similarity(self, candidate: np.ndarray) -> float:
+        """:func:`colour_similarity` of a candidate interior histogram (NaN before learning)."""
+        if self.fg is None or self.bg is None:
+            return math.nan
+        return colour_similarity(self.fg, self.bg, candidate)
+
 
 @dataclass(frozen=True)
 class Verdict:
@@ -250,6 +324,8 @@ class Verdict:
         0: like the surroundings, 1: like the person (NaN: not scored).
     contrast : float
         How well the learned colours separate person and surroundings (0..1).
+    similarity : float
+        How alike the mix of person-like colours is (0..1, NaN: not scored).
     judged : bool
         The check had a usable model (False: it abstained and accepted).
     streak : int
@@ -257,6 +333,9 @@ class Verdict:
         (following).
     learned : bool
         This frame updated the models.
+    redetect : bool
+        Searching, and the tracker's box itself is unlike the person: worth looking for the
+        person elsewhere (:meth:`AppearanceVerifier.search`).
     note : str
         Why, for the status record (empty when the box was accepted without comment).
     """
@@ -264,10 +343,12 @@ class Verdict:
     accepted: bool
     score: float = math.nan
     contrast: float = 0.0
+    similarity: float = math.nan
     judged: bool = False
     streak: int = 0
     learned: bool = False
     note: str = ""
+    redetect: bool = False
 
 
 class AppearanceVerifier:
@@ -283,11 +364,12 @@ class AppearanceVerifier:
         self.model = AppearanceModel(self.params)
         self._match_streak = 0
         self._mismatch_streak = 0
+        self._searches = 0
 
     def reset(self) -> None:
         """Forget the person (a new selection)."""
         self.model = AppearanceModel(self.params)
-        self._match_streak = self._mismatch_streak = 0
+        self._match_streak = self._mismatch_streak = self._searches = 0
 
     @property
     def ready(self) -> bool:
@@ -298,7 +380,7 @@ class AppearanceVerifier:
         self.reset()
         fg, bg = region_histograms(frame, box, self.params)
         if fg is not None and bg is not None:
-            self.model.learn(fg, bg)
+            self.model.learn(fg, bg, (box.w, box.h))
 
     def check(self, frame: np.ndarray, box, confidence: float, tracked: bool,
               following: bool) -> Verdict:
@@ -320,32 +402,35 @@ class AppearanceVerifier:
         p = self.params
         fg, bg = region_histograms(frame, box, p)
         score, contrast = self.model.score(fg) if fg is not None else (math.nan, self.model.contrast)
+        sim = self.model.similarity(fg) if fg is not None else math.nan
         # The model can judge (enough frames, colours that separate); a box it cannot score
         # (outside the picture) is then no evidence either way.
         judged = self.ready and contrast >= p.min_contrast
         scored = judged and math.isfinite(score)
+        # no person-like colour at all is as unlike the person as it gets
+        sim_v = sim if math.isfinite(sim) else 0.0
         if following:
             self._match_streak = 0
-            if scored and score < p.mismatch_score:
+            if scored and (score < p.mismatch_score or sim_v < p.mismatch_similarity):
                 self._mismatch_streak += 1
             elif scored:
                 self._mismatch_streak = 0
             learned = False
             if (fg is not None and bg is not None and confidence >= p.learn_min_confidence
-                    and (not scored or score >= p.learn_min_score)):
-                self.model.learn(fg, bg)
+                    and (not scored or (score >= p.learn_min_score and sim_v >= p.match_similarity))):
+                self.model.learn(fg, bg, (box.w, box.h))
                 learned = True
             accepted = self._mismatch_streak < p.mismatch_frames
             note = "" if accepted else (
                 f"appearance unlike the person for {self._mismatch_streak} frames "
-                f"(score {score:.2f} < {p.mismatch_score:g})")
-            return Verdict(accepted, score, contrast, judged, self._mismatch_streak, learned, note)
+                f"(score {score:.2f}, similarity {sim_v:.2f})")
+            return Verdict(accepted, score, contrast, sim, judged, self._mismatch_streak, learned, note)
         self._mismatch_streak = 0
         if not judged:
             # No usable model: the check abstains, the tracker decides alone.
             self._match_streak = self._match_streak + 1 if tracked else 0
-            return Verdict(True, score, contrast, False, self._match_streak)
-        matching = tracked and scored and score >= p.match_score
+            return Verdict(True, score, contrast, sim, False, self._match_streak)
+        matching = tracked and scored and score >= p.match_score and sim_v >= p.match_similarity
         self._match_streak = self._match_streak + 1 if matching else 0
         accepted = self._match_streak >= p.match_frames
         note = ""
@@ -356,6 +441,69 @@ class AppearanceVerifier:
                 note = "appearance not measurable (box outside the picture)"
             elif score < p.match_score:
                 note = f"appearance {score:.2f} < {p.match_score:g}: not the person"
+            elif sim_v < p.match_similarity:
+                note = (f"colour mix {sim_v:.2f} < {p.match_similarity:g}: not the person "
+                        f"(appearance {score:.2f})")
             else:
                 note = f"appearance matches ({self._match_streak}/{p.match_frames} frames)"
-        return Verdict(accepted, score, contrast, True, self._match_streak, False, note)
+        unlike = not (scored and score >= p.match_score and sim_v >= p.match_similarity)
+        return Verdict(accepted, score, contrast, sim, True, self._match_streak, False, note,
+                       redetect=p.redetect and unlike)
+
+    def search(self, frame: np.ndarray) -> tuple[tuple[float, float, float, float], Verdict] | None:
+        """The most person-like window of the person's last box size in ``frame``, if it
+        passes the match rule (score ≥ ``match_score``, similarity ≥ ``match_similarity``).
+
+        Returns
+        -------
+        ((x, y, w, h), Verdict) or None
+            None without a usable model or when no window matches. The verdict is not
+            counted toward the match streak (the tracker restarted there must confirm it).
+        """
+        p = self.params
+        m = self.model
+        self._searches += 1
+        if (self._searches - 1) % p.search_interval_frames:
+            return None  # the cost is bounded: one search every search_interval_frames calls
+        if not (self.ready and m.contrast >= p.min_contrast) or m.size_wh is None:
+            return None
+        assert m.fg is not None and m.bg is not None
+        rows, cols = frame.shape[:2]
+        w, h = m.size_wh
+        if not (2.0 <= w <= cols and 2.0 <= h <= rows):
+            return None
+        step = max(1, int(math.ceil(math.sqrt(rows * cols / (4.0 * p.max_pixels)))))
+        pmap = person_map(frame, m.fg, m.bg, p, step)
+        # the middle of the box (where the person is; the kernel weights it the same way)
+        kw = max(1, int(round(0.6 * w / step)))
+        kh = max(1, int(round(0.8 * h / step)))
+        mean = cv2.boxFilter(pmap, -1, (kw, kh), normalize=True, borderType=cv2.BORDER_CONSTANT)
+        best = None
+        for _ in range(p.search_peaks):
+            iy, ix = np.unravel_index(int(np.argmax(mean)), mean.shape)
+            if not mean[iy, ix] > 0.0:
+                break
+            mean[max(iy - kh, 0):iy + kh + 1, max(ix - kw, 0):ix + kw + 1] = -1.0  # next peak elsewhere
+            cx, cy = (ix + 0.5) * step, (iy + 0.5) * step
+            box = _Box(float(cx - 0.5 * w), float(cy - 0.5 * h), w, h)
+            fg, _ = region_histograms(frame, box, p, with_ring=False)
+            if fg is None:
+                continue
+            score, contrast = m.score(fg)
+            sim = m.similarity(fg)
+            if score >= p.match_score and sim >= p.match_similarity and (best is None or sim > best[3]):
+                best = (box, score, contrast, sim)
+        if best is None:
+            return None
+        box, score, contrast, sim = best
+        return (box.x, box.y, box.w, box.h), Verdict(False, score, contrast, sim, True, 0, False,
+                                                     f"re-detected by colour (appearance {score:.2f}, "
+                                                     f"colour mix {sim:.2f})")
+
+
+@dataclass(frozen=True)
+class _Box:
+    x: float
+    y: float
+    w: float
+    h: float

@@ -240,3 +240,44 @@ def test_the_verify_section_loads_checks_and_round_trips():
         loads_config("[verify]\nmismatch_score = 0.8\nmatch_score = 0.5\n")
     with pytest.raises(ConfigError, match=r"\[verify\] hue_bins"):
         replace(VerifyParams(), hue_bins=1)
+
+
+def test_a_passer_by_with_only_some_of_the_colours_is_told_apart_by_the_colour_mix():
+    # a shirt in the person's trouser blue: the colours are "person-like", the mix is not
+    v = learned_verifier()
+    img = grass(1100)
+    blue = draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS)
+    fg, _ = region_histograms(img, blue, v.params, with_ring=False)
+    assert v.model.similarity(fg) < v.params.match_similarity
+    img = grass(1101)
+    same = draw_person(img, 150, 100)
+    fg, _ = region_histograms(img, same, v.params, with_ring=False)
+    assert v.model.similarity(fg) >= 0.95
+    for k in range(6):
+        img = grass(1110 + k)
+        verdict = v.check(img, draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS),
+                          0.99, True, following=False)
+        assert not verdict.accepted and verdict.redetect
+
+
+def test_search_finds_the_person_elsewhere_in_the_frame_and_nothing_when_they_are_gone():
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1200)
+    draw_person(img, 20, 20, top=YELLOW_TOP, trousers=GREY_TROUSERS)  # someone else
+    person = draw_person(img, 260, 170)
+    found = v.search(img)
+    assert found is not None
+    (x, y, w, h), verdict = found
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4 and abs(y + h / 2 - (person.y + person.h / 2)) <= 6
+    assert verdict.score >= v.params.match_score and verdict.similarity >= v.params.match_similarity
+    img = grass(1201)
+    draw_person(img, 20, 20, top=YELLOW_TOP, trousers=GREY_TROUSERS)
+    assert v.search(img) is None
+
+
+def test_search_runs_once_every_search_interval_frames():
+    v = learned_verifier(VerifyParams(search_interval_frames=3))
+    img = grass(1300)
+    draw_person(img, 200, 100)
+    got = [v.search(img) is not None for _ in range(6)]
+    assert got == [True, False, False, True, False, False]
