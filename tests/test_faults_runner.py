@@ -19,18 +19,14 @@ NAMES = fault_scenario_names()
 CASES = [(name, ("px4", "ardupilot")[k % 2]) for k, name in enumerate(NAMES)]
 CASES += [("pilot-override", "ardupilot" if dict(CASES)["pilot-override"] == "px4" else "px4"),
           ("link-cut", "ardupilot" if dict(CASES)["link-cut"] == "px4" else "px4")]
-#: Known failures of the application (not of the fault layer; see the report of issue 9): the
-#: criteria that may fail in these scenarios. While the target is painted over (or gone), the
-#: KAOT tracker's confidence climbs back above 0.8 on grass near the prediction for a few
-#: frames, the state machine takes that for the target ("target back") and the coast timer
-#: starts again — so HOLD comes late or never, and after the target left for good the app
-#: re-acquires a phantom. Everything else (safety on every tick, the wire, the other
-#: criteria) must still pass; a run that meets all criteria passes outright.
-KNOWN = {
-    "occlusion-3s": {"hold", "recovery"},
-    "occlusion-10s": {"hold"},
-    "target-leaves-view": {"hold", "lost", "no phantom target"},
-}
+#: Known failures of the application (not of the fault layer): scenario -> the criteria that may
+#: fail in it, each with the measured reason. Empty today: the occlusion and target-leaves-view
+#: failures of issue 9 (the tracker's confidence climbing back on grass near the prediction,
+#: taken for the target) are gone since the appearance check (follow.verify) needs the
+#: person's colours for a recovery and re-detects the person by colour after an occlusion.
+#: Everything else (safety on every tick, the wire, the other criteria) must pass anyway; a run
+#: that meets all criteria passes outright.
+KNOWN: dict[str, set[str]] = {}
 
 
 @pytest.mark.slow
