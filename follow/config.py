@@ -530,6 +530,9 @@ class VerifyParams(_Validated):
     match_score: float = _param(
         0.5, "a box matches when its score (0: like the surroundings, 1: like the person) is at "
         "least this", unit="1", lo=-1.0, hi=2.0,
+        source="measured in the simulator at 640x480 (target-leaves-view): the followed person "
+        "0.96-1.00, the painted-over grass the tracker settled on -0.01..0.05, a passer-by in a "
+        "blue shirt 0.51-0.76 (rejected by match_similarity)",
     )
     match_frames: int = _param(
         3, "tracked and matching frames in a row before a recovery from coast or a "
@@ -537,11 +540,15 @@ class VerifyParams(_Validated):
     )
     mismatch_score: float = _param(
         0.25, "while following, a score below this is a mismatch", unit="1", lo=-1.0, hi=2.0,
+        source="half way between grass (about 0) and a person half hidden by a tree crown "
+        "(about 0.4 on generated frames)",
     )
     match_similarity: float = _param(
         0.8, "and when the mix of its person-like colours is at least this alike the "
         "person's (Bhattacharyya coefficient, 1: the same): a passer-by in a shirt of the "
         "person's trouser colour has the colours but not the mix", unit="1", lo=0.0, hi=1.0,
+        source="measured in the simulator: the person after an occlusion 0.88-0.98, the "
+        "blue-shirted passer-by 0.18-0.19",
     )
     mismatch_similarity: float = _param(
         0.5, "while following, a colour mix less alike than this is a mismatch too",
@@ -565,8 +572,8 @@ class VerifyParams(_Validated):
         "about 10 ms at 640x480, is then spread)", unit="frames", lo=1, hi=1000,
     )
     max_pixels: int = _param(
-        20000, "box and ring are subsampled to about this many pixels (cost bound for large "
-        "boxes)", unit="px", lo=100, hi=10000000,
+        20000, "box and ring are subsampled to about this many pixels, the whole frame of a "
+        "re-detection to 4 times as many (a bound on the cost)", unit="px", lo=100, hi=10000000,
     )
 
     def _check_consistency(self) -> None:
