@@ -53,7 +53,8 @@ def _one(job: dict) -> dict:
     t0 = time.perf_counter()
     opts = SimOptions(scenario=job["scenario"], autopilot=job["autopilot"], tracker=job["tracker"],
                       duration_s=job["duration"], width_px=job["w"], height_px=job["h"],
-                      pilot_override_at_s=job["override"])
+                      pilot_override_at_s=job["override"],
+                      **({} if job.get("pipeline") is None else {"pipeline": job["pipeline"]}))
     config = load_config(job["config"])
     try:
         sim = LockstepSim(opts, config)
@@ -151,6 +152,8 @@ def main(argv=None) -> int:
                    help="print the markdown table of rows written by --json runs, run nothing")
     p.add_argument("--config", default=None)
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
+                   help="pipelined / serial lock-step (default: SimOptions' default)")
     args = p.parse_args(argv)
     if args.merge:
         rows = []
@@ -166,14 +169,15 @@ def main(argv=None) -> int:
         for ap in args.autopilots.split(","):
             for tr in args.trackers.split(","):
                 jobs.append(dict(scenario=sc, autopilot=ap, tracker=tr, duration=args.duration or None,
-                                 w=w, h=h, override=None, config=args.config))
+                                 w=w, h=h, override=None, config=args.config, pipeline=args.pipeline))
     if args.override is not None:
         for ap in args.autopilots.split(","):
             for tr in args.trackers.split(","):
                 jobs.append(dict(scenario="walk", autopilot=ap, tracker=tr,
                                  duration=max(args.duration or 0.0, args.override + 5.0), w=w, h=h,
-                                 override=args.override, config=args.config))
-    print(f"# {len(jobs)} runs at {w}x{h}, 30 fps, jobs={args.jobs}, load {os.getloadavg()[0]:.1f}",
+                                 override=args.override, config=args.config, pipeline=args.pipeline))
+    print(f"# {len(jobs)} runs at {w}x{h}, 30 fps, jobs={args.jobs}, pipeline {args.pipeline}, "
+          f"load {os.getloadavg()[0]:.1f}",
           flush=True)
     head = (f"{'scenario':12s} {'ap':9s} {'tracker':7s} {'sim_s':>6s} {'in_img%':>7s} {'dist%':>6s} "
             f"{'ctr%':>5s} {'viol':>4s} {'reacq':>6s} {'ovr':>4s} {'x_rt':>5s} {'tick ms':>11s} "

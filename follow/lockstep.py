@@ -11,6 +11,26 @@ and as fast as the computer allows::
         FollowApp.step(frame, t_k, t_k)
         Vehicle.poll(t_k)              # the tick's command leaves at once
 
+That is the serial order (``SimOptions.pipeline`` False): zero latency from capture to
+command, which no real system has. The pipelined order (``pipeline`` True) takes the decision
+on frame k one frame period later, at t_{k+1} — the latency a real loop has (10–30 ms) — and
+uses that period to overlap the tracker with the simulator on the second core::
+
+    for each frame k:
+        advance physics t_{k-1} → t_k     │  worker thread: FollowApp.track(frame k-1)
+        render frame k, its truth          │
+        wait for the tracker
+        FollowApp.decide(stage k-1, t_{k-1}, t_k)
+        Vehicle.poll(t_k)                  # the command of frame k-1 leaves at t_k
+        FollowApp.track(frame k) → worker thread
+        record frame k-1, progress
+
+The physics from t_{k-1} to t_k depends only on the commands up to frame k-2, so it can run
+before frame k-1's decision; every state change still happens in one fixed order (the worker
+only runs the tracker's computation, which touches nothing but the tracker), so a pipelined run
+is as deterministic as a serial one. The tracker's kernels release the GIL (numba
+``nogil=True``, scipy.fft, OpenCV), which is what makes the overlap pay on two cores.
+
 Before the first frame the runner plays the part of the operator on the field — and only
 here, in the simulator, does anything arm a vehicle: it arms and takes off its own simulated
 vehicle through the link (PX4: arm + takeoff; ArduPilot: GUIDED + arm + takeoff) to the
@@ -23,6 +43,7 @@ frame where it is well visible.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import logging
 import math
@@ -44,9 +65,13 @@ __all__ = [
     "SimRun",
     "LockstepSim",
     "PILOT_OVERRIDE_MODE",
+    "PIPELINE_DEFAULT",
 ]
 
 log = logging.getLogger(__name__)
+
+#: :attr:`SimOptions.pipeline` unless told otherwise (``follow sim --pipeline/--no-pipeline``).
+PIPELINE_DEFAULT = False
 
 #: The mode a simulated pilot flips to for an override test (position-hold stick mode).
 PILOT_OVERRIDE_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
@@ -87,6 +112,14 @@ class SimOptions:
         Scenario time at which the simulated pilot flips the mode switch (None: never).
     preflight_timeout_s : float
         Simulated seconds allowed for arming, take-off and pointing the gimbal.
+    tracker_params : dict
+        Tracker parameters on top of the application's (:func:`follow.app.app_tracker_params`).
+    pipeline : bool
+        Pipelined lock-step (module docstring): the decision on frame k is taken and sent one
+        frame period after its capture, while the tracker runs on a worker thread beside the
+        simulator. False: serial, the decision at the frame's own time (zero latency). A runner
+        whose app is not a plain :class:`~follow.app.FollowApp` (the fault layer's front end)
+        runs serially; :attr:`SimRun.options` says which mode ran.
     """
 
     scenario: str = "walk"
@@ -104,6 +137,7 @@ class SimOptions:
     pilot_override_at_s: float | None = None
     preflight_timeout_s: float = 40.0
     tracker_params: dict = field(default_factory=dict)
+    pipeline: bool = PIPELINE_DEFAULT
 
     def __post_init__(self) -> None:
         if self.autopilot not in PILOT_OVERRIDE_MODE:
@@ -116,6 +150,8 @@ class SimOptions:
             raise SimError(f"resolution {self.width_px}×{self.height_px} is outside 16..4096 px")
         if self.polls_per_frame < 1:
             raise SimError("polls_per_frame must be >= 1")
+        if not isinstance(self.pipeline, bool):
+            raise SimError(f"pipeline must be true or false, got {self.pipeline!r}")
 
 
 @dataclass(frozen=True)
@@ -173,6 +209,7 @@ class SimRun:
     setpoint_samples: list[tuple[float, float, float, float, float]] = field(default_factory=list)
     autopilot_mode_log: list = field(default_factory=list)
     t0_s: float = 0.0
+    tracker_wait_s: float = 0.0  # pipelined: wall seconds the loop waited for the tracker thread
 
     @property
     def speed_factor(self) -> float:
@@ -440,9 +477,8 @@ class LockstepSim:
         return TickTruth(t, world_t, tne, vpos, dist, box, vis, inside, centre)
 
     def run(self) -> SimRun:
-        """Pre-flight, then the frame loop for ``duration_s`` simulated seconds."""
-        from tracker.base import Box
-
+        """Pre-flight, then the frame loop for ``duration_s`` simulated seconds (serial or
+        pipelined, :attr:`SimOptions.pipeline`)."""
         opts = self.options
         self.preflight()
         t0 = self.now_s
@@ -450,46 +486,113 @@ class LockstepSim:
             self.autopilot.pilot.switch_mode(PILOT_OVERRIDE_MODE[opts.autopilot],
                                              at_s=t0 + float(opts.pilot_override_at_s))
         n_frames = int(math.floor(self.duration_s * opts.fps + 1e-9))
-        records: list[StatusRecord] = []
-        truths: list[TickTruth] = []
-        selected = False
-        override_at = None
+        pipelined = bool(opts.pipeline) and isinstance(self.app, FollowApp)
+        if opts.pipeline and not pipelined:
+            log.info("pipelined lock-step needs a plain FollowApp (this runner's app is a %s): "
+                     "running serially", type(self.app).__name__)
+        self._records: list[StatusRecord] = []
+        self._truths: list[TickTruth] = []
+        self._selected = False
+        self._override_at: float | None = None
+        self._tracker_wait_s = 0.0
         wall0 = self._perf()
-        for k in range(n_frames):
-            t = t0 + k / opts.fps
-            if k > 0:
-                base = t0 + (k - 1) / opts.fps
-                for j in range(1, opts.polls_per_frame + 1):
-                    self._poll(base + j * self._poll_dt)
-                self.now_s = t
-            world_t = k / opts.fps
-            frame, vs = self._render(t, world_t)
-            truth = self._truth(frame, vs, t, world_t)
-            if not selected and truth.box is not None and truth.visible_fraction >= 0.6:
-                self.app.select(Box(*truth.box))
-                selected = True
-            rec = self.app.step(frame.image, t, t)
-            self.vehicle.poll(t)
-            if override_at is None and self._pilot_switched():
-                override_at = self._pilot_switched()
-                self._counting.after_s = override_at
-            records.append(rec)
-            truths.append(truth)
-            if self.frame_sink is not None:
-                self.frame_sink(frame.image, rec, truth)
-            self._write_tlog()
-            if self.progress is not None:
-                self.progress((k + 1) / opts.fps, n_frames / opts.fps, rec)
+        if pipelined:
+            self._run_pipelined(t0, n_frames)
+        else:
+            self._run_serial(t0, n_frames)
         flush = getattr(self.frame_sink, "flush", None)
         if flush is not None:
             flush()  # a recorder's writer thread: its backlog counts in the wall time
         wall = self._perf() - wall0
-        if not selected:
+        if not self._selected:
             log.warning("the target was never visible enough to be selected")
-        return SimRun(opts, self.config, records, truths, n_frames / opts.fps, wall,
-                      self.setup_wall_s, override_at, self._counting.setpoints_after,
+        ran = opts if opts.pipeline == pipelined else replace(opts, pipeline=pipelined)
+        return SimRun(ran, self.config, self._records, self._truths, n_frames / opts.fps, wall,
+                      self.setup_wall_s, self._override_at, self._counting.setpoints_after,
                       self._counting.gimbal_after, self._setpoints,
-                      list(self.autopilot.mode_log), t0)
+                      list(self.autopilot.mode_log), t0, self._tracker_wait_s)
+
+    def _run_serial(self, t0: float, n_frames: int) -> None:
+        """Frame k: physics to t_k, render, track + decide at t_k, the command leaves at t_k."""
+        for k in range(n_frames):
+            t = self._to_frame(t0, k)
+            frame, truth = self._capture(t, k)
+            self._select_if_due(truth)
+            rec = self.app.step(frame.image, t, t)
+            self.vehicle.poll(t)
+            self._finish_tick(rec, frame.image, truth, k, n_frames)
+
+    def _run_pipelined(self, t0: float, n_frames: int) -> None:
+        """Frame k's tracker on a worker thread while the main thread advances the physics to
+        t_{k+1} and renders frame k+1; frame k's decision at t_{k+1} (one frame of latency).
+        One frame period more is simulated than captured, for the last frame's decision."""
+        pending = None  # (tracker future, frame time, image, truth) of the frame in the tracker
+        with concurrent.futures.ThreadPoolExecutor(max_workers=1,
+                                                   thread_name_prefix="lockstep-track") as pool:
+            try:
+                for k in range(n_frames + 1):
+                    t = self._to_frame(t0, k)
+                    captured = self._capture(t, k) if k < n_frames else None
+                    done = None
+                    if pending is not None:
+                        future, t_frame, image, truth = pending
+                        pending = None
+                        w0 = self._perf()
+                        stage = future.result()
+                        self._tracker_wait_s += self._perf() - w0
+                        rec = self.app.decide(stage, t_frame, t)
+                        self.vehicle.poll(t)
+                        done = (rec, image, truth)
+                    if captured is not None:
+                        frame, truth = captured
+                        self._select_if_due(truth)  # after the previous decision, as in serial
+                        pending = (pool.submit(self.app.track, frame.image), t, frame.image, truth)
+                    if done is not None:  # recording overlaps with the next frame's tracker
+                        self._finish_tick(*done, k - 1, n_frames)
+            finally:
+                if pending is not None:
+                    pending[0].cancel()
+
+    def _to_frame(self, t0: float, k: int) -> float:
+        """Advance the link and the physics from frame k−1's time to frame k's; returns t_k."""
+        opts = self.options
+        t = t0 + k / opts.fps
+        if k > 0:
+            base = t0 + (k - 1) / opts.fps
+            for j in range(1, opts.polls_per_frame + 1):
+                self._poll(base + j * self._poll_dt)
+            self.now_s = t
+        return t
+
+    def _capture(self, t: float, k: int):
+        """Frame k rendered at link time ``t`` and the simulator's truth at it."""
+        world_t = k / self.options.fps
+        frame, vs = self._render(t, world_t)
+        return frame, self._truth(frame, vs, t, world_t)
+
+    def _select_if_due(self, truth: TickTruth) -> None:
+        """The automatic selection: the truth box on the first frame where the target is
+        well visible (the app initialises its tracker on it with that frame)."""
+        from tracker.base import Box
+
+        if not self._selected and truth.box is not None and truth.visible_fraction >= 0.6:
+            self.app.select(Box(*truth.box))
+            self._selected = True
+
+    def _finish_tick(self, rec: StatusRecord, image, truth: TickTruth, k: int, n_frames: int) -> None:
+        """After frame k's command left: the pilot-override bookkeeping, the record, the frame
+        sink, the tlog, the progress callback."""
+        if self._override_at is None and self._pilot_switched():
+            self._override_at = self._pilot_switched()
+            self._counting.after_s = self._override_at
+        self._records.append(rec)
+        self._truths.append(truth)
+        if self.frame_sink is not None:
+            self.frame_sink(image, rec, truth)
+        self._write_tlog()
+        if self.progress is not None:
+            fps = self.options.fps
+            self.progress((k + 1) / fps, n_frames / fps, rec)
 
     def _write_tlog(self) -> None:
         """This frame's packets to the tlog: on the recorder's writer thread if the frame sink

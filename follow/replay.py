@@ -305,6 +305,21 @@ def snap_times(times: Sequence[float], exact: Sequence[float],
     return out, n
 
 
+def _lockstep_poll_times(records: Sequence[StatusRecord], opts: dict) -> list[float]:
+    """The link-clock times of a lock-step run's polls between frames (``follow.lockstep``:
+    ``frame_time + j / (fps × polls_per_frame)``, j = 1 … polls_per_frame), computed as the
+    runner computes them; none if the summary's options are not a lock-step run's. A
+    pipelined run's decision interpolates the telemetry between such polls, so their exact
+    times matter for an exact replay."""
+    fps, ppf = opts.get("fps"), opts.get("polls_per_frame")
+    if not (isinstance(fps, (int, float)) and isinstance(ppf, int) and fps > 0 and 1 <= ppf <= 100):
+        return []
+    dt = 1.0 / (fps * ppf)
+    bases = sorted({r.frame_time_s for r in records if r.frame_time_s is not None
+                    and math.isfinite(r.frame_time_s)})
+    return [b + j * dt for b in bases for j in range(1, ppf + 1)]
+
+
 def _attitude_times(records: Sequence[StatusRecord]) -> list[float]:
     return [r.t_s - r.telemetry_age_s for r in records
             if r.telemetry_age_s is not None and math.isfinite(r.telemetry_age_s)]
@@ -564,7 +579,8 @@ def load_run(folder, video=None) -> RecordedRun:
             notes.append("cannot match the status log's telemetry times to the tlog; clock offset "
                          f"guessed from the first records ({offset:.3f} s): commands will differ")
     offset = float(offset)
-    exact = [r.t_s for r in records] + [r.frame_time_s for r in records] + _attitude_times(records)
+    exact = ([r.t_s for r in records] + [r.frame_time_s for r in records] + _attitude_times(records)
+             + _lockstep_poll_times(records, opts))
     times, n_snapped = snap_times([t - offset for t, _ in received], exact, slack)
     packets = [RecordedPacket(t, p) for t, (_, p) in zip(times, received, strict=True)]
     log.info("tlog: %d received packets (%d times exact from the status log), %d sent",

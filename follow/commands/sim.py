@@ -59,6 +59,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--pilot-override", type=float, default=None, metavar="S",
                         help="the simulated pilot flips the mode switch at this scenario time")
     parser.add_argument("--no-video", action="store_true", help="do not write raw/annotated video")
+    parser.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
+                        help="lock-step: track frame k on a second thread while the simulator "
+                             "renders frame k+1, the command one frame later (default: "
+                             "follow.lockstep.PIPELINE_DEFAULT)")
     parser.add_argument("--realtime", action="store_true",
                         help="serve the simulator in real time for `follow run` in another "
                              "process: MAVLink on UDP 127.0.0.1:--mavlink-port, camera as MJPEG "
@@ -171,7 +175,8 @@ def run(args: argparse.Namespace) -> int:
         opts = SimOptions(scenario=args.scenario, seed=args.seed, autopilot=args.autopilot,
                           tracker=args.tracker, duration_s=args.duration or None,
                           width_px=size[0], height_px=size[1], fps=args.fps,
-                          pilot_override_at_s=args.pilot_override)
+                          pilot_override_at_s=args.pilot_override,
+                          **({} if args.pipeline is None else {"pipeline": args.pipeline}))
     except SimError as exc:
         return _err(str(exc))
     if args.realtime:

@@ -1,0 +1,215 @@
+"""The pipelined lock-step loop (``SimOptions.pipeline``): frame k's tracker on a worker thread
+while the simulator advances and renders frame k+1, frame k's decision one frame period after
+its capture — deterministic, in a fixed order, and replayable exactly."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from follow.app import FollowApp
+from follow.config import FollowConfig
+from follow.lockstep import LockstepSim, SimError, SimOptions
+from follow.recording import RunRecorder, scenario_metrics, write_summary
+
+SMALL = dict(scenario="walk", autopilot="px4", width_px=160, height_px=120, ground_size_m=80.0,
+             ground_m_per_px=0.1, fps=15.0)
+
+
+def _run(duration_s: float = 3.0, *, setup=None, **kw):
+    sim = LockstepSim(SimOptions(duration_s=duration_s, **{**SMALL, **kw}), FollowConfig())
+    if setup is not None:
+        setup(sim)
+    try:
+        return sim, sim.run()
+    finally:
+        sim.close()
+
+
+def _decisions(result) -> list[dict]:
+    """Every record without its wall-clock timings (the only field that may differ)."""
+    out = []
+    for rec in result.records:
+        d = rec.to_dict()
+        d.pop("timings_ms", None)
+        out.append(d)
+    return out
+
+
+def test_a_pipelined_run_decides_each_frame_one_period_after_its_capture_on_another_thread():
+    threads: list[str] = []
+
+    def spy(sim):
+        track = sim.app.track
+
+        def on_thread(frame):
+            threads.append(threading.current_thread().name)
+            return track(frame)
+
+        sim.app.track = on_thread
+
+    _, piped = _run(pipeline=True, setup=spy)
+    fps = SMALL["fps"]
+    assert piped.options.pipeline is True
+    frames = [r for r in piped.records if r.frame_time_s is not None]
+    assert len(frames) == len(piped.records) == int(3.0 * fps)
+    assert all(math.isclose(r.t_s - r.frame_time_s, 1.0 / fps, abs_tol=1e-9) for r in frames)
+    assert [r.frame_index for r in frames] == list(range(len(frames)))
+    assert threads and all(name.startswith("lockstep-track") for name in threads)
+    assert threading.current_thread().name not in threads
+    assert "follow" in {r.state for r in piped.records}
+    assert sum(r.cmd_vel_ned_mps is not None for r in piped.records) > 10
+    # the tracker thread is gone once the run is over
+    assert not any(t.name.startswith("lockstep-track") for t in threading.enumerate())
+
+    _, serial = _run(pipeline=False)
+    assert serial.options.pipeline is False
+    assert all(r.t_s == r.frame_time_s for r in serial.records)
+    # the same frames were captured at the same times: only the decision moved
+    assert [t.t_s for t in serial.truth] == [t.t_s for t in piped.truth]
+    assert [r.frame_time_s for r in serial.records] == [r.frame_time_s for r in piped.records]
+
+
+def test_the_next_frame_is_rendered_before_the_previous_frames_decision_in_a_fixed_order():
+    events: list[tuple[str, float]] = []
+
+    def spy(sim):
+        render, decide = sim.renderer.render, sim.app.decide
+
+        def rendered(pose, t_s, *a, **kw):
+            events.append(("render", round(float(t_s), 6)))
+            return render(pose, t_s, *a, **kw)
+
+        def decided(stage, frame_time_s, now_s):
+            events.append(("decide", round(float(frame_time_s - sim.scenario_t0), 6)))
+            return decide(stage, frame_time_s, now_s)
+
+        sim.renderer.render, sim.app.decide = rendered, decided
+
+    class Sim(LockstepSim):
+        def preflight(self):
+            super().preflight()
+            self.scenario_t0 = self.now_s
+
+    sim = Sim(SimOptions(duration_s=1.0, pipeline=True, **SMALL), FollowConfig())
+    spy(sim)
+    try:
+        sim.run()
+    finally:
+        sim.close()
+    n = int(SMALL["fps"])
+    ts = [round(k / SMALL["fps"], 6) for k in range(n)]
+    expected = [("render", ts[0])]
+    for k in range(n):
+        if k + 1 < n:
+            expected.append(("render", ts[k + 1]))
+        expected.append(("decide", ts[k]))
+    assert events == expected
+
+
+def test_the_same_pipelined_run_twice_gives_identical_records_truth_and_setpoints():
+    _, a = _run(pipeline=True)
+    _, b = _run(pipeline=True)
+    assert _decisions(a) == _decisions(b)
+    assert [t.to_dict() for t in a.truth] == [t.to_dict() for t in b.truth]
+    assert a.setpoint_samples == b.setpoint_samples and len(a.setpoint_samples) > 10
+    assert a.autopilot_mode_log == b.autopilot_mode_log
+
+
+def test_a_tracker_failure_on_the_worker_thread_is_raised_by_run_and_ends_the_thread():
+    class TrackerBroke(RuntimeError):
+        pass
+
+    def breaking(sim):
+        update, calls = sim.app.tracker.update, []
+
+        def update_then_fail(frame):
+            calls.append(1)
+            if len(calls) == 5:
+                raise TrackerBroke("tracker failed on its fifth update")
+            return update(frame)
+
+        sim.app.tracker.update = update_then_fail
+
+    with pytest.raises(TrackerBroke, match="fifth update"):
+        _run(pipeline=True, setup=breaking)
+    assert not any(t.name.startswith("lockstep-track") for t in threading.enumerate())
+
+
+def test_a_runner_whose_app_is_wrapped_runs_serially_and_its_result_says_so():
+    class Wrapped:
+        """Like the fault layer's front end: a step() of its own around the app."""
+
+        def __init__(self, app):
+            self.app = app
+            self.steps = 0
+
+        def __getattr__(self, name):
+            return getattr(self.app, name)
+
+        def step(self, frame, frame_time_s, now_s):
+            self.steps += 1
+            return self.app.step(frame, frame_time_s, now_s)
+
+    def wrap(sim):
+        sim.app = Wrapped(sim.app)
+
+    sim, result = _run(1.0, pipeline=True, setup=wrap)
+    assert isinstance(sim.app.app, FollowApp)
+    assert sim.app.steps == len(result.records) == int(SMALL["fps"])
+    assert result.options.pipeline is False
+    assert all(r.t_s == r.frame_time_s for r in result.records)
+
+
+def test_pipeline_must_be_a_boolean():
+    with pytest.raises(SimError, match="pipeline must be true or false"):
+        SimOptions(pipeline="yes")
+
+
+@pytest.mark.slow
+def test_a_pipelined_run_folder_says_so_and_replays_to_the_same_commands_exactly(tmp_path):
+    import cv2
+
+    from follow.replay import compare, compare_setpoints, flight_setpoints, load_run, replay
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    opts = SimOptions(duration_s=4.0, pipeline=True, **SMALL)
+    recorder = RunRecorder(folder, opts.fps, video=True)
+    frames: list[np.ndarray] = []
+
+    def sink(img, rec, truth):
+        recorder(img, rec, truth)
+        frames.append(img.copy())
+
+    sim = LockstepSim(opts, FollowConfig(), tlog_path=recorder.tlog_path, frame_sink=sink)
+    try:
+        result = sim.run()
+    finally:
+        sim.close()
+        recorder.close()
+    write_summary(folder, result, scenario_metrics(result.records, result.truth, result.config,
+                                                   opts.width_px, opts.height_px))
+    writer = cv2.VideoWriter(str(folder / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), opts.fps,
+                             (opts.width_px, opts.height_px))
+    assert writer.isOpened()
+    for img in frames:
+        writer.write(img)
+    writer.release()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["options"]["pipeline"] is True
+
+    run = load_run(folder)
+    replayed = replay(run)
+    cmp = compare([t.flight for t in replayed.ticks], replayed.records)
+    assert sum(r.cmd_vel_ned_mps is not None for r in replayed.records) > 20
+    assert cmp.summary["identical"], cmp.summary["first_divergence"]
+    assert all(c["max_abs"] == 0.0 and c["presence_differs"] == 0
+               for c in cmp.summary["channels"].values())
+    sp = compare_setpoints(flight_setpoints(run), replayed.vehicle.setpoints_sent())
+    assert sp["flight"] > 20 and sp["paired"] == sp["replay"] == sp["flight"]
+    assert all(v == 0.0 for v in sp["max_abs_diff"].values()), sp
