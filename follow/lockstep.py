@@ -47,6 +47,7 @@ import concurrent.futures
 import functools
 import logging
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -72,6 +73,12 @@ log = logging.getLogger(__name__)
 
 #: :attr:`SimOptions.pipeline` unless told otherwise (``follow sim --pipeline/--no-pipeline``).
 PIPELINE_DEFAULT = False
+
+#: The interpreter's thread switch interval (s) during a pipelined frame loop (restored after;
+#: a smaller one already set is kept). With Python's 5 ms a thread that wants the GIL back
+#: from the other waits up to 5 ms each time — measured with bench_lockstep.py under load ≈ 6:
+#: pipelined / serial 0.88× at 5 ms, 1.35× at 1 ms (serial itself unchanged).
+PIPELINE_SWITCH_INTERVAL_S = 0.001
 
 #: The mode a simulated pilot flips to for an override test (position-hold stick mode).
 PILOT_OVERRIDE_MODE = {"px4": "POSCTL", "ardupilot": "LOITER"}
@@ -527,6 +534,8 @@ class LockstepSim:
         t_{k+1} and renders frame k+1; frame k's decision at t_{k+1} (one frame of latency).
         One frame period more is simulated than captured, for the last frame's decision."""
         pending = None  # (tracker future, frame time, image, truth) of the frame in the tracker
+        switch_s = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_s, PIPELINE_SWITCH_INTERVAL_S))
         with concurrent.futures.ThreadPoolExecutor(max_workers=1,
                                                    thread_name_prefix="lockstep-track") as pool:
             try:
@@ -552,6 +561,7 @@ class LockstepSim:
             finally:
                 if pending is not None:
                     pending[0].cancel()
+                sys.setswitchinterval(switch_s)
 
     def _to_frame(self, t0: float, k: int) -> float:
         """Advance the link and the physics from frame k−1's time to frame k's; returns t_k."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import threading
 
 import numpy as np
@@ -52,7 +53,9 @@ def test_a_pipelined_run_decides_each_frame_one_period_after_its_capture_on_anot
 
         sim.app.track = on_thread
 
+    switch_s = sys.getswitchinterval()
     _, piped = _run(pipeline=True, setup=spy)
+    assert sys.getswitchinterval() == switch_s  # the loop's shorter interval is undone
     fps = SMALL["fps"]
     assert piped.options.pipeline is True
     frames = [r for r in piped.records if r.frame_time_s is not None]
