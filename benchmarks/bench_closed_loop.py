@@ -184,6 +184,8 @@ def main(argv=None) -> int:
     with cf.ProcessPoolExecutor(max_workers=args.jobs, mp_context=ctx, max_tasks_per_child=1) as ex:
         for res in ex.map(_one, jobs):
             rows.append(res)
+            if args.json:  # after every run: an interrupted table keeps what it measured
+                Path(args.json).write_text(json.dumps(rows, indent=1, default=float))
             name = res["scenario"] + ("+ovr" if res["override"] is not None else "")
             if "error" in res:
                 print(f"{name:12s} {res['autopilot']:9s} {res['tracker']:7s} ERROR {res['error']}",
