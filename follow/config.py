@@ -323,11 +323,14 @@ class ControlParams(_Validated):
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
         "limited so that it can brake to a stop before brake_margin_m inside the set "
-        "distance if the person stops (credited with stopping at the same rate)",
+        "distance if the person stops (credited with stopping at the same rate), and its "
+        "speed away from a person who came too close so that it stops at the set distance "
+        "(square-root law beyond the linear zone, as ArduPilot's position controller)",
         unit="m/s^2", lo=0.1, hi=20.0,
         source="below the slower autopilot's horizontal acceleration (ArduPilot 2.5 m/s^2 in the "
         "simulator, PX4 MPC_ACC_HOR 3 m/s^2) and within max_horizontal_accel_mps2; without it "
-        "ArduPilot overshot a runner stopping by 4.5 m ('stop-and-go')",
+        "ArduPilot overshot a runner stopping by 4.5 m ('stop-and-go') and backed off from a "
+        "runner turning back so fast that it overshot again ('run' 94.0 -> 96.8 %)",
     )
     brake_margin_m: float = _param(
         3.0, "how far inside the set distance the braking limit lets the vehicle come at most",

@@ -427,6 +427,20 @@ class FollowController:
         aim = max(height_agl_m - 0.5 * self.camera.person_height_m, 0.0)
         return _clamp(aim / math.tan(depression), 1.0, 4.0 * d)
 
+    def backoff_speed_limit_mps(self, too_close_m: float) -> float:
+        """Largest speed away from the person (m/s) when ``too_close_m`` inside the set
+        distance: the square-root law ``sqrt(2·a·e − (a/kp)²)`` (linear ``kp·e`` below
+        ``e = a/kp²``) with ``a = brake_decel_mps2`` — the speed from which the vehicle stops
+        exactly at the set distance (the shape of ArduPilot's position controller)."""
+        c = self.control
+        a, kp = c.brake_decel_mps2, c.distance_kp
+        e = max(too_close_m, 0.0)
+        if kp <= 0.0:
+            return math.sqrt(2.0 * a * e)
+        if e <= a / kp**2:
+            return kp * e
+        return math.sqrt(2.0 * a * e - (a / kp) ** 2)
+
     def approach_speed_limit_mps(self, dist_m: float, d_set_m: float, target_away_mps: float) -> float:
         """Largest speed toward the person (m/s) from which the vehicle can still stop
         ``brake_margin_m`` inside the set distance at ``brake_decel_mps2``, if the person
@@ -505,6 +519,10 @@ class FollowController:
             v_h = np.zeros(2)
         else:
             v_los = self.distance.step(-d_set, -dist, dt_s)  # error = dist − d_set: positive → close in
+            if v_los < 0.0:
+                # backing away from a person who came too close: no faster than lets the vehicle
+                # come to rest at the set distance (square-root shaping beyond the linear zone)
+                v_los = -min(-v_los, self.backoff_speed_limit_mps(d_set - dist))
             ff = tv if c.lateral_feedforward else (tv @ u) * u
             v_h = u * v_los + c.feedforward_gain * ff
             # braking limit: never toward the person faster than it can stop before

@@ -344,6 +344,25 @@ def test_approach_speed_lets_the_vehicle_stop_short_of_the_person_should_they_st
     assert cmd.vn_mps == pytest.approx(5.0, abs=1e-6)  # not limited while matching a runner
 
 
+def test_backing_away_from_a_person_too_close_follows_the_square_root_law():
+    """Given the person far inside the set distance, when the distance loop asks to back off
+    at full speed, then the speed away is at most sqrt(2·a·e − (a/kp)²) (stops at the set
+    distance at brake_decel), linear kp·e close to the set distance, and continuous between."""
+    c = controller(distance_ki=0.0)
+    cp = c.control
+    a, kp = cp.brake_decel_mps2, cp.distance_kp
+    for dist in (7.9, 6.0, 4.0, 2.0):
+        cmd = None
+        for _ in range(300):
+            cmd = c.step(level(), (dist, 0.0), (0.0, 0.0), 0.05)
+        e = cp.follow_distance_m - dist
+        limit = kp * e if e <= a / kp**2 else math.sqrt(2 * a * e - (a / kp) ** 2)
+        assert -cmd.vn_mps == pytest.approx(min(kp * e, limit), rel=1e-6)
+    e0 = a / kp**2
+    assert c.backoff_speed_limit_mps(e0 * (1 - 1e-9)) == pytest.approx(c.backoff_speed_limit_mps(e0 * (1 + 1e-9)))
+    assert c.backoff_speed_limit_mps(-1.0) == 0.0
+
+
 def test_coast_speed_scale_decays_from_one():
     assert coast_speed_scale(0.0, 1.0) == 1.0 and coast_speed_scale(math.nan, 1.0) == 1.0
     assert coast_speed_scale(1.0, 1.0) == pytest.approx(math.exp(-1.0))
