@@ -104,8 +104,15 @@ def markdown_table(rows: list[dict]) -> str:
         if r["scenario"] == "occlusion" or m["reacquisitions"] or m["coast_recoveries"]:
             reacq = f"{m['reacquisitions']} / {m['coast_recoveries']}"
             if r["scenario"] == "occlusion":
-                got = m["reacquisitions"] + m["coast_recoveries"] > 0 and m["final_state"] == "follow"
-                reacq = (f"yes ({reacq})" if got else f"**no** ({reacq}, ends {m['final_state']})")
+                # re-acquired = lost (coast/hold), followed again, and the person (not an
+                # occluder the tracker stayed on) kept in view: the state machine alone
+                # cannot tell a tracker that slid onto the occluder from the target
+                lost = m["reacquisitions"] + m["coast_recoveries"] > 0
+                got = lost and m["final_state"] == "follow" and (m["in_image_pct"] or 0) >= IN_IMAGE_MIN
+                why = "" if got else (", loss never detected" if not lost else
+                                      f", ends {m['final_state']}, target in view "
+                                      f"{m['in_image_pct']:.0f} %")
+                reacq = f"yes ({reacq})" if got else f"**no** ({reacq}{why})"
         else:
             reacq = "0 / 0"
         ovr = "-"
