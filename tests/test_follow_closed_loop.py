@@ -274,3 +274,57 @@ def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
     # (this is a weak check, documented as such; see the issue 6 report)
     short = locate_target((uf - 0.2 * h, vf - h / 3, 0.4 * h, h / 3), intr, r, (0.0, 0.0), 8.0, p)
     assert ground_size_disagreement(short) < FollowConfig().estimator.gate_chi2
+
+
+def _fix(ground_range, size_range, ground_std=0.5, size_std=0.9):
+    from follow.geometry import PositionEstimate, TargetFix
+
+    g = PositionEstimate(True, np.array([ground_range, 0.0]), np.diag([ground_std**2, 0.01]), ground_range)
+    z = PositionEstimate(True, np.array([size_range, 0.0]), np.diag([size_std**2, 0.01]), size_range)
+    return TargetFix(True, np.array([ground_range, 0.0]), np.eye(2), ground_range, "fused", g, z,
+                     0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_persons_apparent_height_is_learned_from_precise_ground_fixes_and_bounded():
+    """Given fixes whose size range is 15 % short of the (more precise) ground range, when the
+    app calibrates on them, then the apparent height converges to 1.15 × 1.75 m; imprecise
+    ground fixes teach nothing; the height never leaves ±35 %; a new selection restarts it."""
+    import tracker
+
+    app = FollowApp(_NoVehicle(), tracker.create("kaot"), FollowConfig(), (160, 120))
+    h0 = app.config.camera.person_height_m
+    for _ in range(600):
+        app._calibrate_person_height(_fix(8.0, 8.0 * app._person_height_m / (1.15 * h0)))
+    assert app._person_height_m == pytest.approx(1.15 * h0, rel=0.01)
+    before = app._person_height_m
+    app._calibrate_person_height(_fix(8.0, 4.0, ground_std=2.0, size_std=0.5))  # ground worse
+    assert app._person_height_m == before
+    for _ in range(2000):
+        app._calibrate_person_height(_fix(8.0, 8.0 * app._person_height_m / (2.0 * h0)))
+    assert app._person_height_m == pytest.approx((1 + app.config.camera.height_calibration_max_frac) * h0)
+    frame = np.zeros((120, 160, 3), np.uint8)
+    app.select(tracker.Box(70, 40, 16, 40))
+    app.step(frame, 0.0, 0.0)
+    assert app._person_height_m == h0
+
+
+def test_the_same_status_text_is_sent_at_most_once_per_repeat_interval():
+    from follow.app import STATUSTEXT_REPEAT_S
+
+    class _Texts(_NoVehicle):
+        def __init__(self):
+            super().__init__()
+            self.texts = []
+
+        def send_statustext(self, text, severity):
+            self.texts.append((text, severity))
+
+    import tracker
+
+    v = _Texts()
+    app = FollowApp(v, tracker.create("kaot"), FollowConfig(), (160, 120))
+    for t in (0.0, 1.0, STATUSTEXT_REPEAT_S - 0.1, STATUSTEXT_REPEAT_S + 0.1):
+        app._announce("follow: target unsure, coasting", 5, t)
+    app._announce("follow: target lost, holding", 4, 1.5)
+    assert v.texts == [("follow: target unsure, coasting", 5), ("follow: target unsure, coasting", 5),
+                       ("follow: target lost, holding", 4)]
