@@ -9,7 +9,7 @@ simulator's kinematic multicopter and gimbal (lock-step: time is always passed i
 True
 """
 
-from sim.autopilot.core import AutopilotConfig, FakeAutopilot, SimulatedPilot
+from sim.autopilot.core import AutopilotConfig, FakeAutopilot, ReceivedStatusText, SimulatedPilot
 from sim.autopilot.gimbal_manager import GIMBAL_DEVICE_ID, GimbalManager
 from sim.autopilot.personality import (
     ArduPilotPersonality,
@@ -28,6 +28,7 @@ __all__ = [
     "MemoryTransport",
     "Personality",
     "Px4Personality",
+    "ReceivedStatusText",
     "SimulatedPilot",
     "UdpTransport",
     "memory_pair",
