@@ -2,7 +2,7 @@
 
     python benchmarks/bench_realtime.py                        # 640x480, 30 fps, 20 s
     python benchmarks/bench_realtime.py --size 1280x720
-    python benchmarks/bench_realtime.py --setpoint-on-command  # the proposed link hook
+    python benchmarks/bench_realtime.py --setpoint-on-command  # as follow run sends them
     python benchmarks/bench_realtime.py --context-spread       # KAOT's spread context frames
 
 What runs is `follow run`'s real-time runner (``follow.realtime.RealtimeRunner``: capture,
@@ -18,8 +18,8 @@ capture → the first setpoint sent after it (``frame_to_setpoint``, adds the wa
 next 20 Hz slot), median, p99, max; frames captured/processed/dropped; the longest setpoint gap;
 the tracker's own time (median, p99) from the status records; the load average; peak RSS.
 
-``--setpoint-on-command`` emulates a link change proposed in issue 6's report (not in ``link``
-yet): a new velocity command re-phases the setpoint stream so that the next poll — the one the
+``--setpoint-on-command`` turns on ``LinkConfig.setpoint_on_command`` (what `follow run` uses):
+a new velocity command re-phases the setpoint stream so that the next poll — the one the
 processing thread makes right after ``decide`` — sends it at once, instead of at the next slot.
 """
 
@@ -90,14 +90,6 @@ def main(argv=None) -> int:
     clip_s = time.perf_counter() - t0
     order = list(range(len(frames))) + list(range(len(frames) - 2, 0, -1))  # forth and back
 
-    class PromptVehicle(Vehicle):
-        """The proposed hook, emulated: a command re-phases the setpoint stream to now."""
-
-        def command_velocity(self, cmd, yaw_rate_rads, now_s):
-            super().command_velocity(cmd, yaw_rate_rads, now_s)
-            if self.commanding:
-                self._next_setpoint_s = min(self._next_setpoint_s, now_s)
-
     class PolledTogether:
         """The app's vehicle with the fake autopilot polled in the same call."""
 
@@ -123,8 +115,9 @@ def main(argv=None) -> int:
     pitch = -math.atan2(height - 1.0, config.control.follow_distance_m)
     autopilot.gimbal_manager.target = GimbalCommand(pitch_rad=pitch)
     autopilot.gimbal_state = GimbalState(t_s=now, pitch_rad=pitch)
-    vcls = PromptVehicle if args.setpoint_on_command else Vehicle
-    vehicle = PolledTogether(vcls(ours, LinkConfig(camera=CameraConfig(resolution_px=(w, h)))), autopilot)
+    link_cfg = LinkConfig(camera=CameraConfig(resolution_px=(w, h)),
+                          setpoint_on_command=bool(args.setpoint_on_command))
+    vehicle = PolledTogether(Vehicle(ours, link_cfg), autopilot)
     overrides = {"context_spread": True} if args.context_spread else {}
     trk = tracker_pkg.create(args.tracker, **app_tracker_params(args.tracker, overrides))
     warm_up_tracker(trk, frames[0], Box(*box))
@@ -172,7 +165,7 @@ def main(argv=None) -> int:
 
     print(f"real-time {args.tracker}{' context_spread' if args.context_spread else ''} {w}x{h} @ "
           f"{args.fps:g} fps, {stats.duration_s:.1f} s; link: "
-          f"{'setpoint on command (emulated hook)' if args.setpoint_on_command else 'setpoints at the 20 Hz slots'}; "
+          f"{'setpoint on command' if args.setpoint_on_command else 'setpoints at the 20 Hz slots'}; "
           f"recording {'off' if args.no_record else 'on (writer thread)'}; clip of {len(frames)} frames "
           f"rendered in {clip_s:.1f} s")
     print(f"  frames             {stats.frames_captured} captured, {stats.frames_processed} processed, "

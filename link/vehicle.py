@@ -226,6 +226,12 @@ class LinkConfig:
     command_stale_s : float
         An application command older than this is replaced by zero velocity and zero yaw rate
         (0.05..2 s; 0.5 s ≈ 15 frames at 30 fps).
+    setpoint_on_command : bool
+        Send a new application command at the next poll instead of at the stream's next slot
+        (the stream re-phases to the command; gaps stay ≤ one period). Cuts up to one period
+        (50 ms at 20 Hz) from the frame → setpoint latency; the rate then follows the commands,
+        capped at twice ``setpoint_rate_hz`` (mind a slow telemetry radio). Default False:
+        the fixed 20 Hz cadence.
     px4_prestream_s : float
         Setpoint streaming before OFFBOARD is requested on PX4; PX4 wants > 1 s (§1.1).
     mode_confirm_timeout_s : float
@@ -275,6 +281,7 @@ class LinkConfig:
     autopilot_component_id: int = AUTOPILOT_COMPONENT_ID
     setpoint_rate_hz: float = 20.0
     command_stale_s: float = 0.5
+    setpoint_on_command: bool = False
     px4_prestream_s: float = 1.2
     mode_confirm_timeout_s: float = 3.0
     ack_timeout_s: float = 0.5
@@ -335,6 +342,7 @@ class LinkConfig:
         integer("history_len", 2, 1_000_000)
         integer("gimbal_device_id", 0, 255)
         check("request_streams", isinstance(self.request_streams, bool), "true or false")
+        check("setpoint_on_command", isinstance(self.setpoint_on_command, bool), "true or false")
         rates = self.stream_rates_hz
         check("stream_rates_hz", isinstance(rates, tuple), "a tuple of (message id, Hz) pairs")
         for entry in rates:
@@ -599,6 +607,7 @@ class VehicleProtocol:
         self._next_setpoint_s = -math.inf
         self._command: tuple[VelocityNed, float, float] | None = None
         self._last_setpoint: tuple[float, float, float, float] | None = None
+        self._last_setpoint_s = -math.inf
         self._app_modes: dict[int, float] = {}  # custom_mode -> time the request expires
         self._last_mode: Mode | None = None
         self._last_armed: bool | None = None
@@ -716,6 +725,10 @@ class VehicleProtocol:
         if not (isinstance(yaw_rate_rads, (int, float)) and math.isfinite(yaw_rate_rads)):
             raise BadSetpointError(f"yaw rate must be a finite number, got {yaw_rate_rads!r}")
         self._command = (cmd, float(yaw_rate_rads), float(now_s))
+        if self.config.setpoint_on_command and self.follow_state in _COMMANDING:
+            # out at the next poll, but never closer than half a period to the previous one
+            soonest = self._last_setpoint_s + 0.5 / self.config.setpoint_rate_hz
+            self._next_setpoint_s = min(self._next_setpoint_s, max(float(now_s), soonest))
 
     def command_gimbal(self, pitch_rad: float, yaw_rad: float, now_s: float) -> None:
         """Point the gimbal: pitch (rad, negative looking down) and yaw (rad, relative to the
@@ -1245,6 +1258,7 @@ class VehicleProtocol:
             if now_s - t_cmd <= self.config.command_stale_s:
                 vn, ve, vd, yaw_rate = self._limit(cmd, rate)
         self._last_setpoint = (vn, ve, vd, yaw_rate)
+        self._last_setpoint_s = now_s
         self.stats.setpoints_sent += 1
         self._send(
             velocity_yaw_rate_setpoint(

@@ -12,6 +12,7 @@ from link.errors import (
     CommandFailed,
     CommandTemporarilyRejected,
     CommandTimeout,
+    LinkConfigError,
     NotConnectedError,
     NotReadyError,
 )
@@ -304,6 +305,44 @@ def test_setpoints_are_velocity_yaw_rate_local_ned_at_20_hz_whatever_the_frame_r
         assert m.coordinate_frame == mav.MAV_FRAME_LOCAL_NED and m.type_mask == 1479
         assert (m.target_system, m.target_component) == (1, 1)
         assert (m.vx, m.vy, m.vz, m.yaw_rate) == pytest.approx((1.0, -0.5, 0.2, 0.3))
+
+
+def test_setpoint_on_command_sends_each_command_at_the_next_poll_and_caps_the_rate():
+    cfg = LinkConfig(request_streams=False, camera=None, setpoint_on_command=True)
+    for frame_period, max_rate_hz in ((1 / 30, 30.5), (1 / 60, 40.5)):
+        rig = _engaged(config=cfg)
+        rig.frame_period_s = frame_period
+        start = rig.t
+        rig.run(2.0)
+        sps = rig.setpoints(since_s=start)
+        gaps = [b.t_s - a.t_s for a, b in zip(sps, sps[1:], strict=False)]
+        # never slower than the fixed stream, never closer than half its period
+        assert max(gaps) <= 0.05 + 1e-6
+        assert min(gaps) >= 0.025 - 1e-6
+        assert len(sps) <= max_rate_hz * 2.0 + 1
+        assert len(sps) > 41  # more than the 20 Hz stream: the commands pace it
+    # at 30 fps every command leaves at the poll after the one that gave it: from the frame
+    # time, ≤ 1 poll until the rig gives the command + 1 poll until it is sent + 1 poll until
+    # the peer reads it; the fixed 20 Hz stream makes some commands wait most of its period
+
+    def waits(config):
+        rig = _engaged(config=config)
+        start = rig.t
+        rig.run(1.0)
+        times = [sp.t_s for sp in rig.setpoints(since_s=start)]
+        out = []
+        for k in range(27):
+            t_frame = start + k / 30
+            out.append(min(t for t in times if t >= t_frame - 1e-9) - t_frame)
+        return out
+
+    assert max(waits(cfg)) <= 3 * DT + 1e-6
+    assert max(waits(LinkConfig(request_streams=False, camera=None))) > 3 * DT + 0.01
+
+
+def test_setpoint_on_command_must_be_a_bool():
+    with pytest.raises(LinkConfigError, match="setpoint_on_command"):
+        LinkConfig(setpoint_on_command="yes")
 
 
 def test_px4_streams_for_more_than_a_second_before_requesting_offboard():

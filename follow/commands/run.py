@@ -45,6 +45,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="stop after S seconds (default: until the video ends or Ctrl-C)")
     parser.add_argument("--out", default=None, metavar="DIR", help="run folder to create")
+    parser.add_argument("--fixed-setpoint-rate", action="store_true",
+                        help="stream setpoints at a fixed 20 Hz instead of sending each frame's "
+                             "command at once (at most 40 Hz; for slow telemetry radios)")
     parser.add_argument("--no-video", action="store_true",
                         help="do not record raw and annotated video (the run then cannot be replayed)")
 
@@ -124,7 +127,10 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, RecordingError) as exc:
         cap.release()
         return _err(f"cannot create the run folder: {exc}")
-    link_cfg = LinkConfig(camera=CameraConfig(resolution_px=(w, h)))
+    # each frame's command leaves as soon as it is decided (the stream re-phases to it, ≤ 2×
+    # the 20 Hz rate); --fixed-setpoint-rate keeps the plain 20 Hz cadence (a slow radio link)
+    link_cfg = LinkConfig(camera=CameraConfig(resolution_px=(w, h)),
+                          setpoint_on_command=not args.fixed_setpoint_rate)
     # the tlog stamps packets in Unix time; the status log in the link clock (monotonic):
     # summary.json keeps the offset, so that a replay matches the two exactly
     unix_offset_s = time.time() - time.monotonic()
