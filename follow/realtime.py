@@ -271,9 +271,10 @@ class RealtimeRunner:
         writes every one to status.jsonl; a long run must not grow without bound).
         :attr:`state_counts` and :attr:`records_total` count all of them.
 
-    Two kinds of frame are not tracked but answered with a tick, as a stall is: a picture
-    byte-identical to the previous one (a frozen camera repeats its last buffer; a live
-    sensor's noise never does) — counted in ``frames_repeated`` — and one the app refuses
+    Two kinds of frame are not tracked but answered with a tick, as a stall is: once the app
+    is engaged (ENGAGE … REACQUIRE), a picture byte-identical to the previous one (a frozen
+    camera repeats its last buffer; a live sensor's noise never does) — counted in
+    ``frames_repeated`` — and one the app refuses
     (wrong size or type, :class:`~follow.app.AppError`) — counted in ``frames_rejected``.
     """
 
@@ -328,6 +329,15 @@ class RealtimeRunner:
         if self.sink is not None:
             self.sink(frame, rec)
 
+    def _vision_in_charge(self) -> bool:
+        """Whether the app is engaged on what the camera shows (ENGAGE … REACQUIRE): only
+        then is a frozen picture a hazard. Before (IDLE, CONFIRM) a static scene from a
+        synthetic camera may repeat byte for byte and is tracked as usual."""
+        from follow.state import Mode
+
+        mode = getattr(self.app, "mode", None)
+        return mode in (Mode.ENGAGE, Mode.FOLLOW, Mode.COAST, Mode.HOLD, Mode.REACQUIRE)
+
     def _tick_without_frame(self) -> None:
         with self.lock:
             rec = self.app.tick(self.clock())
@@ -349,7 +359,7 @@ class RealtimeRunner:
                     self._tick_without_frame()
                     continue
                 frame, t_cap, _index = item
-                if same_picture(frame, self._prev_frame):
+                if self._vision_in_charge() and same_picture(frame, self._prev_frame):
                     st.frames_repeated += 1  # a frozen camera: no new information
                     self._tick_without_frame()
                     continue
