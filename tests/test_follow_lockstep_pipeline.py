@@ -9,13 +9,11 @@ import math
 import sys
 import threading
 
-import numpy as np
 import pytest
 
 from follow.app import FollowApp
 from follow.config import FollowConfig
 from follow.lockstep import LockstepSim, SimError, SimOptions
-from follow.recording import RunRecorder, scenario_metrics, write_summary
 
 SMALL = dict(scenario="walk", autopilot="px4", width_px=160, height_px=120, ground_size_m=80.0,
              ground_m_per_px=0.1, fps=15.0)
@@ -175,34 +173,11 @@ def test_pipeline_must_be_a_boolean():
 
 @pytest.mark.slow
 def test_a_pipelined_run_folder_says_so_and_replays_to_the_same_commands_exactly(tmp_path):
-    import cv2
 
     from follow.replay import compare, compare_setpoints, flight_setpoints, load_run, replay
+    from tests.test_follow_replay import _make_run
 
-    folder = tmp_path / "run"
-    folder.mkdir()
-    opts = SimOptions(duration_s=4.0, pipeline=True, **SMALL)
-    recorder = RunRecorder(folder, opts.fps, video=True)
-    frames: list[np.ndarray] = []
-
-    def sink(img, rec, truth):
-        recorder(img, rec, truth)
-        frames.append(img.copy())
-
-    sim = LockstepSim(opts, FollowConfig(), tlog_path=recorder.tlog_path, frame_sink=sink)
-    try:
-        result = sim.run()
-    finally:
-        sim.close()
-        recorder.close()
-    write_summary(folder, result, scenario_metrics(result.records, result.truth, result.config,
-                                                   opts.width_px, opts.height_px))
-    writer = cv2.VideoWriter(str(folder / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), opts.fps,
-                             (opts.width_px, opts.height_px))
-    assert writer.isOpened()
-    for img in frames:
-        writer.write(img)
-    writer.release()
+    folder = _make_run(tmp_path / "run", opts=SimOptions(duration_s=4.0, pipeline=True, **SMALL))
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["options"]["pipeline"] is True
 

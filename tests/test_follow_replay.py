@@ -38,11 +38,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 FPS = 15.0
 
 
-def _make_run(folder: pathlib.Path, duration_s: float = 4.0) -> pathlib.Path:
-    """A short simulated run folder, with the raw frames also kept losslessly (raw.avi, FFV1)."""
+def _make_run(folder: pathlib.Path, duration_s: float = 4.0, opts: SimOptions | None = None) -> pathlib.Path:
+    """A short simulated run folder, with the raw frames also kept losslessly (raw.avi, FFV1).
+    ``opts`` replaces the default small walk run's options."""
     folder.mkdir(parents=True, exist_ok=True)
-    opts = SimOptions(scenario="walk", autopilot="px4", duration_s=duration_s, width_px=160,
-                      height_px=120, ground_size_m=80.0, ground_m_per_px=0.1, fps=FPS)
+    if opts is None:
+        opts = SimOptions(scenario="walk", autopilot="px4", duration_s=duration_s, width_px=160,
+                          height_px=120, ground_size_m=80.0, ground_m_per_px=0.1, fps=FPS)
     recorder = RunRecorder(folder, opts.fps, video=True)
     frames: list[np.ndarray] = []
 
@@ -58,7 +60,8 @@ def _make_run(folder: pathlib.Path, duration_s: float = 4.0) -> pathlib.Path:
         recorder.close()
     write_summary(folder, result, scenario_metrics(result.records, result.truth, result.config,
                                                    opts.width_px, opts.height_px))
-    w = cv2.VideoWriter(str(folder / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), FPS, (160, 120))
+    w = cv2.VideoWriter(str(folder / "raw.avi"), cv2.VideoWriter_fourcc(*"FFV1"), opts.fps,
+                        (opts.width_px, opts.height_px))
     assert w.isOpened()
     for img in frames:
         w.write(img)
