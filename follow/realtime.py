@@ -280,7 +280,7 @@ class RealtimeRunner:
 
     def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
                  sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
-                 on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 3000) -> None:
+                 on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 600) -> None:
         if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
             raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
         self.app, self.vehicle, self.source = app, vehicle, source
