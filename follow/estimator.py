@@ -71,6 +71,17 @@ def cv_transition(dt: float) -> np.ndarray:
     return f
 
 
+def _per_axis_q(q_pp: float, q_pv: float, q_vv: float) -> np.ndarray:
+    """The 4×4 Q of state [n, e, v_n, v_e] with the same 2×2 block [[pp, pv], [pv, vv]] on
+    each horizontal axis (no coupling between the axes)."""
+    q = np.zeros((4, 4))
+    for i in (0, 1):
+        q[i, i] = q_pp
+        q[i, i + 2] = q[i + 2, i] = q_pv
+        q[i + 2, i + 2] = q_vv
+    return q
+
+
 def white_accel_q(dt: float, accel_std_mps2: float) -> np.ndarray:
     """Process noise Q (4×4) of piecewise-constant white acceleration, state [n, e, v_n, v_e].
 
@@ -79,12 +90,7 @@ def white_accel_q(dt: float, accel_std_mps2: float) -> np.ndarray:
     """
     var = accel_std_mps2**2
     q_pp, q_pv, q_vv = var * dt**4 / 4.0, var * dt**3 / 2.0, var * dt**2
-    q = np.zeros((4, 4))
-    for i in (0, 1):
-        q[i, i] = q_pp
-        q[i, i + 2] = q[i + 2, i] = q_pv
-        q[i + 2, i + 2] = q_vv
-    return q
+    return _per_axis_q(q_pp, q_pv, q_vv)
 
 
 def continuous_accel_q(dt: float, psd_m2ps3: float) -> np.ndarray:
@@ -96,12 +102,7 @@ def continuous_accel_q(dt: float, psd_m2ps3: float) -> np.ndarray:
     order_by_dim=False)``.
     """
     q_pp, q_pv, q_vv = psd_m2ps3 * dt**3 / 3.0, psd_m2ps3 * dt**2 / 2.0, psd_m2ps3 * dt
-    q = np.zeros((4, 4))
-    for i in (0, 1):
-        q[i, i] = q_pp
-        q[i, i + 2] = q[i + 2, i] = q_pv
-        q[i + 2, i + 2] = q_vv
-    return q
+    return _per_axis_q(q_pp, q_pv, q_vv)
 
 
 def measurement_covariance(
