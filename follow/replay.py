@@ -821,16 +821,9 @@ def _channels(r: StatusRecord) -> dict[str, float | None]:
     }
 
 
-def _box_diff(a, b) -> float | None:
-    """Largest absolute difference of the box coordinates (px); inf if only one has a box."""
-    if a is None and b is None:
-        return None
-    if a is None or b is None:
-        return math.inf
-    return float(max(abs(x - y) for x, y in zip(a, b, strict=True)))
-
-
 def _vec_diff(a, b) -> float | None:
+    """Largest absolute difference of two equal-length tuples (a box in px, a position in m);
+    inf if only one is there, None if neither is."""
     if a is None and b is None:
         return None
     if a is None or b is None:
@@ -886,7 +879,7 @@ def compare(flight: Sequence[StatusRecord], replayed: Sequence[StatusRecord], to
                 differs.append(c)
             if abs(d) > max_diff[c]["max_abs"]:
                 max_diff[c]["max_abs"], max_diff[c]["at_s"] = abs(d), round(f.t_s - t0, 6)
-        bd = _box_diff(f.box, r.box)
+        bd = _vec_diff(f.box, r.box)
         row["box_diff_px"] = bd
         row["flight_confidence"], row["replay_confidence"] = f.confidence, r.confidence
         if f.state != r.state:
@@ -926,7 +919,7 @@ def compare(flight: Sequence[StatusRecord], replayed: Sequence[StatusRecord], to
 
 
 def _first_stage(f: StatusRecord, r: StatusRecord, tol: float) -> str:
-    bd = _box_diff(f.box, r.box)
+    bd = _vec_diff(f.box, r.box)
     if bd is not None and bd > tol:
         return f"tracker: the box differs by up to {bd:.3g} px"
     if f.confidence is not None and r.confidence is not None and abs(f.confidence - r.confidence) > tol:
