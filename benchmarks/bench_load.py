@@ -40,6 +40,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -104,12 +105,18 @@ class _RssMonitor(threading.Thread):
     def __init__(self, clock, period_s: float = 1.0) -> None:
         super().__init__(name="rss", daemon=True)
         self.samples: list[tuple[float, float]] = []
+        self.thread_cpu_s: dict[str, float] = {}  # the latest sample of each thread's CPU time
+        self.thread_cpu0_s: dict[str, float] = {}  # the first sample (a thread started later: 0)
         self._clock, self._period = clock, period_s
         self._halt = threading.Event()
 
     def run(self) -> None:
         while not self._halt.is_set():
             self.samples.append((self._clock(), rss_mib()))
+            cpu = _thread_cpu_s()
+            if not self.thread_cpu0_s:
+                self.thread_cpu0_s = dict(cpu)
+            self.thread_cpu_s.update(cpu)
             self._halt.wait(self._period)
 
     def halt(self) -> None:
@@ -117,17 +124,140 @@ class _RssMonitor(threading.Thread):
         self.join(timeout=2.0)
 
 
+class _GcTimer:
+    """Times every cyclic garbage collection (``gc.callbacks``): per generation the count, the
+    total and the longest pause; every collection of 1 ms or more and every full (generation 2)
+    one with the monotonic time it ended, to line them up with the longest set point gaps."""
+
+    KEEP = 20_000
+
+    def __init__(self, clock) -> None:
+        self._clock = clock
+        self.count = [0, 0, 0]
+        self.total_s = [0.0, 0.0, 0.0]
+        self.max_s = [0.0, 0.0, 0.0]
+        self.events: list[tuple[float, float, int, int]] = []  # (end, duration, gen, collected)
+        self._start = 0.0
+        self.since_s: float | None = None  # counted from here (the first frame) on
+        self.before: list[tuple[float, int]] = []  # (ms, generation) of those before
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._start = time.perf_counter()
+            return
+        dur = time.perf_counter() - self._start
+        g = info["generation"]
+        if self.since_s is None:  # before the loop (the runner's own collection before it freezes)
+            self.before.append((round(1e3 * dur, 1), g))
+            return
+        self.count[g] += 1
+        self.total_s[g] += dur
+        if dur > self.max_s[g]:
+            self.max_s[g] = dur
+        if (dur >= 1e-3 or g == 2) and len(self.events) < self.KEEP:
+            self.events.append((self._clock(), dur, g, info["collected"]))
+
+    def __enter__(self) -> _GcTimer:
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        gc.callbacks.remove(self)
+
+    def summary(self, duration_s: float) -> dict:
+        return {f"gen{g}": {"count": self.count[g], "per_min": round(60.0 * self.count[g] / duration_s, 1)
+                            if duration_s else None,
+                            "total_ms": round(1e3 * self.total_s[g], 1), "max_ms": round(1e3 * self.max_s[g], 2),
+                            "mean_ms": round(1e3 * self.total_s[g] / self.count[g], 3) if self.count[g] else None}
+                for g in range(3)}
+
+
+class _Watchdog(threading.Thread):
+    """A thread that sleeps ``period_s`` again and again and records how late it woke: its own
+    scheduling lateness, i.e. how long no thread of ours could run Python code (the GIL held by
+    one call, a collection) or the process was not scheduled (the OS)."""
+
+    KEEP = 20_000
+
+    def __init__(self, clock, period_s: float = 0.01) -> None:
+        super().__init__(name="watchdog", daemon=True)
+        self._clock, self._period = clock, period_s
+        self._halt = threading.Event()
+        self.wakeups = 0
+        self.late: list[tuple[float, float]] = []  # (woke at, lateness) for lateness >= 10 ms
+        self.hist = [0] * 1001  # lateness in whole milliseconds (the last bin: 1 s or more)
+        self.max_s = 0.0
+        self.since_s: float | None = None  # counted from here (the first frame) on
+
+    def run(self) -> None:
+        while not self._halt.is_set():
+            t = self._clock()
+            time.sleep(self._period)
+            now = self._clock()
+            late = now - t - self._period
+            if self.since_s is None or t < self.since_s:
+                continue
+            self.wakeups += 1
+            self.hist[min(max(int(late * 1e3), 0), 1000)] += 1
+            self.max_s = max(self.max_s, late)
+            if late >= 0.01 and len(self.late) < self.KEEP:
+                self.late.append((now, late))
+
+    def halt(self) -> None:
+        self._halt.set()
+        self.join(timeout=2.0)
+
+    def summary(self) -> dict:
+        cum = np.cumsum(self.hist)
+        n = int(cum[-1])
+
+        def quantile(q: float) -> int | None:  # the bin (whole ms) holding the q-quantile
+            return int(np.searchsorted(cum, q * n)) if n else None
+
+        return {"period_ms": 1e3 * self._period, "wakeups": self.wakeups,
+                "median_ms": quantile(0.5), "p99_ms": quantile(0.99),
+                "max_ms": round(1e3 * self.max_s, 1), "over_20_ms": int(sum(self.hist[21:])),
+                "over_50_ms": int(sum(self.hist[51:]))}
+
+
+def _thread_cpu_s() -> dict[str, float]:
+    """CPU seconds (user + system) of each live thread of this process, by thread name."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for t in threading.enumerate():
+        try:
+            with open(f"/proc/self/task/{t.native_id}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            out[t.name] = (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError, TypeError):
+            continue
+    return out
+
+
+def _around(events, t0: float, t1: float, margin_s: float = 0.01):
+    """The (end, duration, …) events that overlap [t0, t1]."""
+    return [e for e in events if e[0] >= t0 - margin_s and e[0] - e[1] <= t1 + margin_s]
+
+
 def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int] = (1280, 720),
              source: str = "ring", ring_frames: int = 24, tracker: str = "kaot",
-             out_dir: str | None = None, clock=time.monotonic, sleep=time.sleep) -> dict:
-    """Run the real-time loop for ``duration_s`` and return the figures (see the module notes)."""
+             out_dir: str | None = None, clock=time.monotonic, sleep=time.sleep,
+             gc_freeze: bool = True, switch_interval_ms: float | None = None,
+             gc_collect_every_s: float = 0.0) -> dict:
+    """Run the real-time loop for ``duration_s`` and return the figures (see the module notes).
+
+    ``gc_freeze`` and ``switch_interval_ms`` go to the runner (``RealtimeRunner(gc_freeze=…,
+    switch_interval_s=…)``; None: the runner's default); ``gc_freeze=False,
+    switch_interval_ms=5`` is the runner as it was before either existed. ``gc_collect_every_s``
+    > 0: a full collection (``gc.collect()``) on the processing thread that often — the rare
+    natural one made frequent, to see what it costs the set point stream in a short run."""
     import cv2
 
     import tracker as tracker_pkg
     from follow.app import FollowApp, app_tracker_params
     from follow.config import FollowConfig
     from follow.lockstep import SimOptions, build_scenario
-    from follow.realtime import LatestFrame, RealtimeRunner
+    from follow.realtime import LatestFrame, RealtimeRunner, warm_up_tracker
     from follow.status import StatusWriter
     from link.camera import CameraConfig
     from link.tlog import TlogWriter
@@ -201,28 +331,67 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
             state["t0"] = clock()
         return True, render_at(clock() - state["t0"], ap.vehicle).image
 
+    next_collect = [None]
+
     def sink(frame, rec) -> None:
         status.write(rec)
+        if gc_collect_every_s > 0:
+            now = clock()
+            if next_collect[0] is None:
+                next_collect[0] = now + gc_collect_every_s
+            elif now >= next_collect[0]:
+                next_collect[0] = now + gc_collect_every_s
+                gc.collect()
 
     source_obj = LatestFrame(read, clock, sleep, pace_fps=fps)
+    extra = {} if switch_interval_ms is None else {"switch_interval_s": switch_interval_ms / 1e3}
+    instruments: list = []
+
+    def on_first_frame(frame) -> None:
+        app.select(Box(*box0))
+        now = clock()
+        for ins in instruments:  # the pauses, the collections, from the loop's first frame on
+            ins.since_s = now
+
     runner = RealtimeRunner(app, polled, source_obj, clock, sleep, sink=sink,
-                            on_first_frame=lambda f: app.select(Box(*box0)))
+                            on_first_frame=on_first_frame, gc_freeze=gc_freeze, **extra)
+    warm_up_tracker(trk, first.image, Box(*box0))  # as follow run does, before the camera runs
     setup_s = time.perf_counter() - t_setup
     peak_setup = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     rss_setup = rss_mib()
+    gc_objects_setup = len(gc.get_objects())
+    switch_before = sys.getswitchinterval()
     load_start = loadavg()
     monitor = _RssMonitor(clock)
+    watchdog = _Watchdog(clock)
     monitor.start()
+    watchdog.start()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     try:
-        stats = runner.run(duration_s)
+        with _GcTimer(clock) as gct:
+            instruments[:] = [gct, watchdog]
+            t_run0 = clock()
+            stats = runner.run(duration_s)
     finally:
+        watchdog.halt()
         monitor.halt()
         status.close()
         vehicle.close()
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
     load_end = loadavg()
+    gc_objects_end = len(gc.get_objects())
+    switch_ms = 1e3 * min(switch_before, runner.switch_interval_s or switch_before)
     s = stats.summary()
+    # the longest set point gaps against the collections and the watchdog's lateness then
+    worst = []
+    for g in s["longest_setpoint_gaps"][:5]:
+        t1 = g["end_s"]
+        t0 = t1 - g["gap_ms"] / 1e3
+        gcs = _around(gct.events, t0, t1)
+        late = _around(watchdog.late, t0, t1)
+        worst.append({"t_s": round(t1 - t_run0, 2), "gap_ms": round(g["gap_ms"], 1),
+                      "gc": [f"gen{e[2]} {1e3 * e[1]:.1f} ms" for e in gcs],
+                      "watchdog_late_ms": round(1e3 * max((e[1] for e in late), default=0.0), 1)})
     gaps = np.asarray(stats.setpoint_gaps_s)
     samples = monitor.samples
     span = samples[-1][0] - samples[0][0] if len(samples) > 1 else 0.0
@@ -260,6 +429,17 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         "state_share_pct": share,
         "cpu_s": round((cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime), 1),
         "load_start": load_start, "load_end": load_end,
+        "gc": gct.summary(stats.duration_s), "gc_before_loop_ms": gct.before,
+"gc_threshold": list(gc.get_threshold()),
+        "gc_objects_setup": gc_objects_setup, "gc_objects_end": gc_objects_end,
+        "gc_collect_every_s": gc_collect_every_s, "gc_frozen": runner.gc_frozen, "switch_interval_ms": round(switch_ms, 3),
+        "watchdog": watchdog.summary(),
+        # CPU seconds of each thread during the run (MainThread: the link loop)
+        "thread_cpu_s": {k: round(v - monitor.thread_cpu0_s.get(k, 0.0), 1)
+                         for k, v in sorted(monitor.thread_cpu_s.items())},
+        "longest_setpoint_gaps": worst,
+        "longest_poll_gaps": [{"t_s": round(g["end_s"] - t_run0, 2), "gap_ms": round(g["gap_ms"], 1)}
+                              for g in s["longest_poll_gaps"][:5]],
         "folder": str(folder),
     }
 
@@ -294,6 +474,24 @@ def format_result(r: dict) -> str:
                    f"(growth {_ms(growth)} MiB); {r['records_in_memory']} of {r['records_total']} status "
                    "records kept in memory by the runner (all of them in status.jsonl)"),
         ("states", ", ".join(f"{k} {v} %" for k, v in r["state_share_pct"].items())),
+        ("longest setpoint gaps", "; ".join(
+            f"{g['gap_ms']} ms at {g['t_s']} s (collections then: {', '.join(g['gc']) or 'none'}; "
+            f"watchdog {g['watchdog_late_ms']} ms late)" for g in r["longest_setpoint_gaps"]) or "n/a"),
+        ("longest poll gaps", ", ".join(f"{g['gap_ms']} ms at {g['t_s']} s" for g in r["longest_poll_gaps"])
+         or "n/a"),
+        ("garbage collections", "; ".join(
+            f"{k}: {v['count']} ({v['per_min']}/min), mean {v['mean_ms']} ms, longest {v['max_ms']} ms, "
+            f"total {v['total_ms']} ms" for k, v in r["gc"].items())
+            + f"; thresholds {tuple(r['gc_threshold'])}, {r['gc_objects_setup']} tracked objects after "
+              f"set-up, {r['gc_objects_end']} at the end, {r['gc_frozen']} frozen for the run; "
+              f"switch interval {r['switch_interval_ms']:g} ms"
+              + (f"; a forced full collection every {r['gc_collect_every_s']:g} s" if r["gc_collect_every_s"] else "")
+              + "; before the loop: " + (", ".join(f"gen{g} {ms} ms" for ms, g in r["gc_before_loop_ms"]) or "none")),
+        ("watchdog", f"woke every {r['watchdog']['period_ms']:g} ms: lateness median "
+                     f"{r['watchdog']['median_ms']} ms, p99 {r['watchdog']['p99_ms']} ms, longest "
+                     f"{r['watchdog']['max_ms']} ms; > 20 ms {r['watchdog']['over_20_ms']}×, "
+                     f"> 50 ms {r['watchdog']['over_50_ms']}×"),
+        ("CPU per thread", ", ".join(f"{k} {v} s" for k, v in r["thread_cpu_s"].items())),
         ("load average", f"{r['load_start']} at the start, {r['load_end']} at the end "
                          f"({os.cpu_count()} CPUs)"),
     ]
@@ -312,9 +510,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracker", default="kaot")
     ap.add_argument("--out", default=None, help="folder for status.jsonl and flight.tlog (default: a temp dir)")
     ap.add_argument("--json", default=None, metavar="FILE")
+    ap.add_argument("--no-gc-freeze", action="store_true",
+                    help="do not freeze the set-up's objects for the run (the runner before issue 9)")
+    ap.add_argument("--switch-interval-ms", type=float, default=None,
+                    help="sys.setswitchinterval for the run (default: the runner's, 1 ms; "
+                         "5 = Python's default, the runner before issue 9)")
+    ap.add_argument("--gc-collect-every", type=float, default=0.0, metavar="S",
+                    help="force a full garbage collection on the processing thread every S seconds "
+                         "(a stress test of the rare natural one; default 0: never)")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
-    r = run_load(args.fps, args.minutes * 60.0, (w, h), args.source, args.ring, args.tracker, args.out)
+    r = run_load(args.fps, args.minutes * 60.0, (w, h), args.source, args.ring, args.tracker, args.out,
+                 gc_freeze=not args.no_gc_freeze, switch_interval_ms=args.switch_interval_ms,
+                 gc_collect_every_s=args.gc_collect_every)
     print(format_result(r))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=1), encoding="utf-8")

@@ -26,9 +26,13 @@ p99), frames dropped, and the longest gap of the setpoint stream.
 
 from __future__ import annotations
 
+import gc
+import heapq
 import logging
 import math
+import sys
 import threading
+from array import array
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -39,6 +43,13 @@ __all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner",
            "warm_up_tracker"]
 
 log = logging.getLogger(__name__)
+
+
+#: The interpreter's thread switch interval (s) while the runner runs (restored after; a smaller
+#: one already set is kept). A thread that wakes up wanting the GIL — the link loop's poll, a
+#: capture — waits up to this long for a thread running Python code to hand it over
+#: (Python's default: 5 ms).
+SWITCH_INTERVAL_S = 0.001
 
 
 class FrameSourceError(OSError):
@@ -187,21 +198,42 @@ def _stats(values: list[float]) -> dict[str, float | None]:
             "max_ms": float(a.max()), "n": int(a.size)}
 
 
+def _keep_longest(heap: list[tuple[float, float]], gap_s: float, end_s: float, n: int) -> None:
+    if len(heap) < n:
+        heapq.heappush(heap, (gap_s, end_s))
+    elif gap_s > heap[0][0]:
+        heapq.heapreplace(heap, (gap_s, end_s))
+
+
+def _longest(heap: list[tuple[float, float]]) -> list[dict[str, float]]:
+    return [{"gap_ms": 1000.0 * g, "end_s": t} for g, t in sorted(heap, reverse=True)]
+
+
 @dataclass
 class RealtimeStats:
     """What a real-time run measured (times in the injected clock, seconds).
 
+    The four series are ``array('d')``: 8 bytes a value, a quarter of a list of floats. The run
+    keeps every value — at 30 frames/s and 100 polls/s about 170 a second (1.4 kB/s, 4.9 MB an
+    hour), the poll gaps more than half of them.
+
     Attributes
     ----------
-    frame_to_command_s : list of float
+    frame_to_command_s : array of float
         Per processed frame with a command: capture → the command handed to the link
         (tracking, decide, and any wait for the lock).
-    frame_to_setpoint_s : list of float
+    frame_to_setpoint_s : array of float
         Capture → the first setpoint sent after that command (adds the wait for the link's
         next setpoint slot: up to one setpoint period).
-    setpoint_gaps_s, poll_gaps_s : list of float
+    setpoint_gaps_s, poll_gaps_s : array of float
         Time between consecutive setpoints sent, and between the link loop's polls.
+    longest_setpoint_gaps, longest_poll_gaps : list of (gap s, end time s)
+        The :attr:`LONGEST_KEPT` longest of each, with the clock time the gap ended (a
+        min-heap, unordered; :meth:`summary` sorts them) — to line a pause up with what else
+        the process was doing then.
     """
+
+    LONGEST_KEPT = 10
 
     frames_captured: int = 0
     frames_processed: int = 0
@@ -209,10 +241,12 @@ class RealtimeStats:
     frames_repeated: int = 0
     frames_rejected: int = 0
     stall_ticks: int = 0
-    frame_to_command_s: list[float] = field(default_factory=list)
-    frame_to_setpoint_s: list[float] = field(default_factory=list)
-    setpoint_gaps_s: list[float] = field(default_factory=list)
-    poll_gaps_s: list[float] = field(default_factory=list)
+    frame_to_command_s: array = field(default_factory=lambda: array("d"))
+    frame_to_setpoint_s: array = field(default_factory=lambda: array("d"))
+    setpoint_gaps_s: array = field(default_factory=lambda: array("d"))
+    poll_gaps_s: array = field(default_factory=lambda: array("d"))
+    longest_setpoint_gaps: list[tuple[float, float]] = field(default_factory=list)
+    longest_poll_gaps: list[tuple[float, float]] = field(default_factory=list)
     duration_s: float = 0.0
     error: str | None = None
 
@@ -231,6 +265,8 @@ class RealtimeStats:
             "setpoint_gap_max_ms": 1000.0 * max(gaps) if gaps else None,
             "setpoints": len(gaps) + 1 if gaps else 0,
             "poll_gap_max_ms": 1000.0 * max(self.poll_gaps_s) if self.poll_gaps_s else None,
+            "longest_setpoint_gaps": _longest(self.longest_setpoint_gaps),
+            "longest_poll_gaps": _longest(self.longest_poll_gaps),
             "error": self.error,
         }
 
@@ -270,6 +306,20 @@ class RealtimeRunner:
         How many of the latest status records :attr:`records` keeps in memory (the recorder
         writes every one to status.jsonl; a long run must not grow without bound).
         :attr:`state_counts` and :attr:`records_total` count all of them.
+    gc_freeze : bool
+        Before the loops start, collect once and move every object alive then (the tracker, the
+        simulator, the imported modules: ~150 000 objects) to the garbage collector's permanent
+        generation (``gc.freeze``) for the run; undone at the end. Python's full (generation 2)
+        collection, about once in ten minutes here, otherwise traverses that whole heap while
+        it holds the GIL — 0.1–0.3 s in which no thread runs, the link loop's set point stream
+        included (the one > 100 ms pause of the load benchmark). Frozen, a full collection
+        traverses only what the run itself keeps (the record window …), milliseconds. Objects
+        of the set-up that die during the run are still freed (reference counting); only
+        reference cycles among them wait for the end of the run. Skipped when something else
+        has frozen objects already.
+    switch_interval_s : float or None
+        ``sys.setswitchinterval`` for the run (restored after; a smaller one already set is
+        kept): default :data:`SWITCH_INTERVAL_S`; None leaves the interpreter's.
 
     Two kinds of frame are not tracked but answered with a tick, as a stall is: once the app
     is engaged (ENGAGE … REACQUIRE), a picture byte-identical to the previous one (a frozen
@@ -280,7 +330,8 @@ class RealtimeRunner:
 
     def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
                  sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
-                 on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 600) -> None:
+                 on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 600,
+                 gc_freeze: bool = True, switch_interval_s: float | None = SWITCH_INTERVAL_S) -> None:
         if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
             raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
         self.app, self.vehicle, self.source = app, vehicle, source
@@ -294,6 +345,12 @@ class RealtimeRunner:
         if isinstance(records_kept, bool) or not isinstance(records_kept, int) or records_kept < 1:
             raise ValueError(f"records_kept must be a positive integer, got {records_kept!r}")
         self.records: deque = deque(maxlen=records_kept)
+        if switch_interval_s is not None and not (math.isfinite(switch_interval_s) and switch_interval_s > 0):
+            raise ValueError(f"switch_interval_s must be > 0 or None, got {switch_interval_s!r}")
+        self.gc_freeze = bool(gc_freeze)
+        self.switch_interval_s = switch_interval_s
+        #: objects frozen for the run (0: not frozen), set by :meth:`run`
+        self.gc_frozen = 0
         self.state_counts: Counter = Counter()
         self.records_total = 0
         self._prev_frame: np.ndarray | None = None
@@ -315,7 +372,9 @@ class RealtimeRunner:
         n = self.vehicle.stats.setpoints_sent
         if n != self._last_setpoints:
             if self._last_sp_t is not None:
-                st.setpoint_gaps_s.append(now - self._last_sp_t)
+                gap = now - self._last_sp_t
+                st.setpoint_gaps_s.append(gap)
+                _keep_longest(st.longest_setpoint_gaps, gap, now, st.LONGEST_KEPT)
             self._last_sp_t = now
             self._last_setpoints = n
             if self._pending_capture_s is not None:
@@ -395,6 +454,13 @@ class RealtimeRunner:
     def run(self, duration_s: float | None = None) -> RealtimeStats:
         """Run until the source ends, :meth:`stop` is called, or ``duration_s`` has passed.
         On the way out the vehicle is released (the autopilot's own failsafe takes over)."""
+        restore_switch = self._set_up_interpreter()
+        try:
+            return self._run_loops(duration_s)
+        finally:
+            self._restore_interpreter(restore_switch)
+
+    def _run_loops(self, duration_s: float | None) -> RealtimeStats:
         st = self.stats
         t0 = self.clock()
         self.source.start()
@@ -411,6 +477,7 @@ class RealtimeRunner:
                     self._poll_locked(now)
                 if last_poll is not None:
                     st.poll_gaps_s.append(now - last_poll)
+                    _keep_longest(st.longest_poll_gaps, now - last_poll, now, st.LONGEST_KEPT)
                 last_poll = now
                 next_t += self.period_s
                 wait = next_t - self.clock()
@@ -430,3 +497,23 @@ class RealtimeRunner:
             st.frames_dropped = self.source.dropped
             st.duration_s = self.clock() - t0
         return st
+
+    def _set_up_interpreter(self) -> float | None:
+        """Freeze the set-up's objects and shorten the switch interval (see the class notes);
+        returns the switch interval to restore (None: unchanged)."""
+        if self.gc_freeze and gc.get_freeze_count() == 0:
+            gc.collect()  # the set-up's garbage, before the clock starts
+            gc.freeze()
+            self.gc_frozen = gc.get_freeze_count()
+            log.debug("froze %d objects for the run", self.gc_frozen)
+        previous = sys.getswitchinterval()
+        if self.switch_interval_s is not None and self.switch_interval_s < previous:
+            sys.setswitchinterval(self.switch_interval_s)
+            return previous
+        return None
+
+    def _restore_interpreter(self, switch_s: float | None) -> None:
+        if switch_s is not None:
+            sys.setswitchinterval(switch_s)
+        if self.gc_frozen:
+            gc.unfreeze()  # back to the oldest generation: collected as usual from now on
