@@ -247,8 +247,8 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     """Run the real-time loop for ``duration_s`` and return the figures (see the module notes).
 
     ``gc_freeze`` and ``switch_interval_ms`` go to the runner (``RealtimeRunner(gc_freeze=…,
-    switch_interval_s=…)``; None: the runner's default); ``gc_freeze=False,
-    switch_interval_ms=5`` is the runner as it was before either existed. ``gc_collect_every_s``
+    switch_interval_s=…)``; None: the runner's default); ``gc_freeze=False``
+    is the runner as it was before issue 9. ``gc_collect_every_s``
     > 0: a full collection (``gc.collect()``) on the processing thread that often — the rare
     natural one made frequent, to see what it costs the set point stream in a short run."""
     import cv2
@@ -513,8 +513,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-gc-freeze", action="store_true",
                     help="do not freeze the set-up's objects for the run (the runner before issue 9)")
     ap.add_argument("--switch-interval-ms", type=float, default=None,
-                    help="sys.setswitchinterval for the run (default: the runner's, 1 ms; "
-                         "5 = Python's default, the runner before issue 9)")
+                    help="sys.setswitchinterval for the run (default: Python's, 5 ms)")
     ap.add_argument("--gc-collect-every", type=float, default=0.0, metavar="S",
                     help="force a full garbage collection on the processing thread every S seconds "
                          "(a stress test of the rare natural one; default 0: never)")

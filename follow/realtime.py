@@ -45,13 +45,6 @@ __all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner",
 log = logging.getLogger(__name__)
 
 
-#: The interpreter's thread switch interval (s) while the runner runs (restored after; a smaller
-#: one already set is kept). A thread that wakes up wanting the GIL — the link loop's poll, a
-#: capture — waits up to this long for a thread running Python code to hand it over
-#: (Python's default: 5 ms).
-SWITCH_INTERVAL_S = 0.001
-
-
 class FrameSourceError(OSError):
     """The video source cannot be opened or read."""
 
@@ -319,7 +312,11 @@ class RealtimeRunner:
         has frozen objects already.
     switch_interval_s : float or None
         ``sys.setswitchinterval`` for the run (restored after; a smaller one already set is
-        kept): default :data:`SWITCH_INTERVAL_S`; None leaves the interpreter's.
+        kept); None (default) leaves the interpreter's (5 ms). A thread that wakes wanting the
+        GIL (the link loop's poll) waits up to this long for one running Python code to hand
+        it over. 1 ms instead of 5 made no measurable difference in the load benchmark (60
+        frames/s, load ≈ 6–7 on 2 CPUs: longest set point gap 71.0 / 72.6 ms vs 68.9 / 66.5 ms,
+        the tracker's CPU per frame the same within the noise): the pauses left are the OS's.
 
     Two kinds of frame are not tracked but answered with a tick, as a stall is: once the app
     is engaged (ENGAGE … REACQUIRE), a picture byte-identical to the previous one (a frozen
@@ -331,7 +328,7 @@ class RealtimeRunner:
     def __init__(self, app, vehicle, source: LatestFrame, clock: Callable[[], float],
                  sleep: Callable[[float], None], poll_hz: float = 100.0, sink=None,
                  on_first_frame=None, stall_tick_s: float = 0.1, records_kept: int = 600,
-                 gc_freeze: bool = True, switch_interval_s: float | None = SWITCH_INTERVAL_S) -> None:
+                 gc_freeze: bool = True, switch_interval_s: float | None = None) -> None:
         if not (math.isfinite(poll_hz) and poll_hz >= 10.0):
             raise ValueError(f"poll_hz must be >= 10, got {poll_hz}")
         self.app, self.vehicle, self.source = app, vehicle, source

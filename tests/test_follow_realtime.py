@@ -405,3 +405,58 @@ def test_the_runner_keeps_a_bounded_number_of_records():
     with pytest.raises(ValueError, match="records_kept"):
         RealtimeRunner(runner.app, runner.vehicle, runner.source, time.monotonic, time.sleep,
                        records_kept=0)
+
+
+@pytest.mark.slow
+def test_the_runner_freezes_the_set_up_heap_for_the_run_and_restores_the_interpreter_after():
+    # A full (generation 2) collection over the whole heap held the GIL for 0.1–0.3 s and paused
+    # the set point stream (bench_load.py). During the run the set-up's objects are frozen, so a
+    # collection traverses only what the run allocated; afterwards everything is as it was.
+    import gc
+    import sys
+
+    runner, _ap, _ = _setup(delay_s=0.0)
+    runner.switch_interval_s = 0.002
+    switch_before = sys.getswitchinterval()
+    assert gc.get_freeze_count() == 0
+    seen: dict = {}
+
+    def sink(frame, rec) -> None:
+        if "objects" not in seen and rec.state == "follow":
+            seen["frozen"] = gc.get_freeze_count()
+            seen["objects"] = len(gc.get_objects())  # what a full collection would traverse now
+            seen["switch"] = sys.getswitchinterval()
+
+    runner.sink = sink
+    tracked_before = len(gc.get_objects())
+    stats = runner.run(duration_s=3.0)
+    assert stats.error is None
+    assert "objects" in seen, "the app never followed"
+    # (frozen objects that die during the run are freed: the count only goes down)
+    assert runner.gc_frozen >= seen["frozen"] >= 0.9 * tracked_before
+    assert seen["objects"] < 0.1 * tracked_before, (seen["objects"], tracked_before)
+    assert seen["switch"] == pytest.approx(0.002)
+    assert gc.get_freeze_count() == 0
+    assert sys.getswitchinterval() == switch_before
+    # the longest gaps are kept with their times, longest first
+    longest = stats.summary()["longest_setpoint_gaps"]
+    assert 1 <= len(longest) <= stats.LONGEST_KEPT
+    assert [g["gap_ms"] for g in longest] == sorted((g["gap_ms"] for g in longest), reverse=True)
+    assert longest[0]["gap_ms"] == pytest.approx(stats.summary()["setpoint_gap_max_ms"])
+
+    # not frozen when asked not to, nor when something else froze objects already (left alone)
+    for freeze_first in (False, True):
+        runner, _ap, _ = _setup(delay_s=0.0)
+        runner.gc_freeze = freeze_first
+        if freeze_first:
+            gc.freeze()
+        frozen_before = gc.get_freeze_count()
+        try:
+            stats = runner.run(duration_s=0.5)
+            assert stats.error is None
+            assert runner.gc_frozen == 0
+            # the other's frozen objects stay frozen (minus any that died): not unfrozen by us
+            assert (gc.get_freeze_count() > 0) == freeze_first
+            assert gc.get_freeze_count() <= frozen_before
+        finally:
+            gc.unfreeze()
