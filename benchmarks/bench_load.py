@@ -243,14 +243,17 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
              source: str = "ring", ring_frames: int = 24, tracker: str = "kaot",
              out_dir: str | None = None, clock=time.monotonic, sleep=time.sleep,
              gc_freeze: bool = True, switch_interval_ms: float | None = None,
-             gc_collect_every_s: float = 0.0) -> dict:
+             gc_collect_every_s: float = 0.0, recorder: bool = False) -> dict:
     """Run the real-time loop for ``duration_s`` and return the figures (see the module notes).
 
     ``gc_freeze`` and ``switch_interval_ms`` go to the runner (``RealtimeRunner(gc_freeze=…,
     switch_interval_s=…)``; None: the runner's default); ``gc_freeze=False``
     is the runner as it was before issue 9. ``gc_collect_every_s``
     > 0: a full collection (``gc.collect()``) on the processing thread that often — the rare
-    natural one made frequent, to see what it costs the set point stream in a short run."""
+    natural one made frequent, to see what it costs the set point stream in a short run.
+    ``recorder``: the records go through ``follow run``'s writer thread
+    (``follow.recording.RunRecorder``: status.jsonl, raw.mp4 and annotated.mp4 encoded as it
+    goes) instead of a status line written on the processing thread."""
     import cv2
 
     import tracker as tracker_pkg
@@ -297,7 +300,17 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     polled = _PolledTogether(vehicle, ap, pin=(pos, start.yaw_rad, pitch) if source == "ring" else None)
     trk = tracker_pkg.create(tracker, **app_tracker_params(tracker))
     app = FollowApp(polled, trk, config, (w, h))
-    status = StatusWriter(folder / "status.jsonl")
+    if recorder:
+        from follow.recording import RunRecorder
+
+        rec_writer = RunRecorder(folder, fps, video=True, threshold=config.state.confidence_threshold,
+                                 truth=False)
+        write_record = rec_writer
+    else:
+        status = StatusWriter(folder / "status.jsonl")
+
+        def write_record(frame, rec) -> None:
+            status.write(rec)
 
     def render_at(world_t: float, vs=None):
         if vs is None:
@@ -334,7 +347,7 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     next_collect = [None]
 
     def sink(frame, rec) -> None:
-        status.write(rec)
+        write_record(frame, rec)
         if gc_collect_every_s > 0:
             now = clock()
             if next_collect[0] is None:
@@ -375,7 +388,10 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     finally:
         watchdog.halt()
         monitor.halt()
-        status.close()
+        if recorder:
+            rec_writer.close()
+        else:
+            status.close()
         vehicle.close()
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
     load_end = loadavg()
@@ -440,7 +456,7 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         "longest_setpoint_gaps": worst,
         "longest_poll_gaps": [{"t_s": round(g["end_s"] - t_run0, 2), "gap_ms": round(g["gap_ms"], 1)}
                               for g in s["longest_poll_gaps"][:5]],
-        "folder": str(folder),
+        "recorder": recorder, "folder": str(folder),
     }
 
 
@@ -454,7 +470,9 @@ def format_result(r: dict) -> str:
     f2c, f2s = r["frame_to_command"], r["frame_to_setpoint"]
     rows = [
         ("input", f"{r['size']} @ {r['fps']:g} fps, source {r['source']}"
-                  + (f" ({r['ring_frames']} frames, {r['ring_mib']} MiB)" if r["ring_frames"] else "")),
+                  + (f" ({r['ring_frames']} frames, {r['ring_mib']} MiB)" if r["ring_frames"] else "")
+                  + ("; follow run's writer thread (status log + raw and annotated mp4)" if r["recorder"]
+                     else "; status log written on the processing thread")),
         ("duration", f"{r['duration_s']} s (set-up {r['setup_s']} s), CPU {r['cpu_s']} s"),
         ("frames", f"{r['frames_captured']} captured ({r['input_fps']} /s), {r['frames_processed']} "
                    f"processed ({r['processed_fps']} /s), {r['frames_dropped']} dropped, "
@@ -517,11 +535,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gc-collect-every", type=float, default=0.0, metavar="S",
                     help="force a full garbage collection on the processing thread every S seconds "
                          "(a stress test of the rare natural one; default 0: never)")
+    ap.add_argument("--recorder", action="store_true",
+                    help="write through follow run's writer thread (status log, raw and annotated "
+                         "mp4) instead of the status log alone on the processing thread")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.lower().split("x"))
     r = run_load(args.fps, args.minutes * 60.0, (w, h), args.source, args.ring, args.tracker, args.out,
                  gc_freeze=not args.no_gc_freeze, switch_interval_ms=args.switch_interval_ms,
-                 gc_collect_every_s=args.gc_collect_every)
+                 gc_collect_every_s=args.gc_collect_every, recorder=args.recorder)
     print(format_result(r))
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=1), encoding="utf-8")
