@@ -26,15 +26,31 @@ live
     renderer allows, at most ``--fps``; the delivered rate is printed.
 
 Figures: the longest gap between setpoints (budget: 2 × the 20 Hz period = 100 ms) and how
-many gaps exceeded it (a pause), frames captured / processed / dropped, frame → command and
-frame → setpoint latency (median, p99), peak RSS and its growth (mean RSS of the first
-minute vs the last minute; for runs under 3 minutes the first vs the last third), the
-machine's load average at the start and the end.
+many gaps exceeded it (a pause), the longest gaps between the link loop's polls, frames
+captured / processed / dropped, frame → command and frame → setpoint latency (median, p99),
+peak RSS and its growth (mean RSS of the first minute vs the last minute; for runs under 3
+minutes the first vs the last third; and the least-squares trend after the first window, MiB
+per minute), the machine's load average at the start and the end. To find what a pause was:
+
+* every cyclic garbage collection timed (``gc.callbacks``): per generation the count, mean,
+  longest and total pause; a full one holds the GIL for as long as it traverses the heap;
+* a watchdog thread that sleeps 10 ms again and again and records how late it wakes — how long
+  no thread of the process could run (the GIL held, or the OS not scheduling it);
+* the five longest set point gaps with their time in the run, the collections that overlapped
+  each and the watchdog's lateness then; the five longest poll gaps with their times;
+* the CPU seconds of each thread during the run (MainThread is the link loop).
+
+Options for comparisons: ``--no-gc-freeze`` (the runner before issue 9: the set-up's heap not
+frozen), ``--switch-interval-ms``, ``--gc-collect-every S`` (a full collection forced on the
+processing thread every S seconds: the rare natural one made frequent, for short runs),
+``--recorder`` (follow run's writer thread: status log, raw and annotated mp4).
 
 Usage::
 
     python benchmarks/bench_load.py [--fps 30] [--minutes 10] [--size 1280x720]
                                     [--source ring|live] [--ring 24] [--json out.json]
+                                    [--no-gc-freeze] [--switch-interval-ms MS]
+                                    [--gc-collect-every S] [--recorder]
 """
 
 from __future__ import annotations
@@ -137,19 +153,23 @@ class _GcTimer:
         self.total_s = [0.0, 0.0, 0.0]
         self.max_s = [0.0, 0.0, 0.0]
         self.events: list[tuple[float, float, int, int]] = []  # (end, duration, gen, collected)
-        self._start = 0.0
+        self.max_cpu_s = [0.0, 0.0, 0.0]
+        self._start = self._start_cpu = 0.0
         self.since_s: float | None = None  # counted from here (the first frame) on
-        self.before: list[tuple[float, int]] = []  # (ms, generation) of those before
+        self.before: list[tuple[float, int, float]] = []  # (ms, generation, CPU ms) of those before
 
     def __call__(self, phase: str, info: dict) -> None:
         if phase == "start":
-            self._start = time.perf_counter()
+            self._start, self._start_cpu = time.perf_counter(), time.thread_time()
             return
         dur = time.perf_counter() - self._start
+        cpu = time.thread_time() - self._start_cpu  # the collection's own CPU time: load-independent
         g = info["generation"]
         if self.since_s is None:  # before the loop (the runner's own collection before it freezes)
-            self.before.append((round(1e3 * dur, 1), g))
+            self.before.append((round(1e3 * dur, 1), g, round(1e3 * cpu, 1)))
             return
+        if cpu > self.max_cpu_s[g]:
+            self.max_cpu_s[g] = cpu
         self.count[g] += 1
         self.total_s[g] += dur
         if dur > self.max_s[g]:
@@ -168,6 +188,7 @@ class _GcTimer:
         return {f"gen{g}": {"count": self.count[g], "per_min": round(60.0 * self.count[g] / duration_s, 1)
                             if duration_s else None,
                             "total_ms": round(1e3 * self.total_s[g], 1), "max_ms": round(1e3 * self.max_s[g], 2),
+                            "max_cpu_ms": round(1e3 * self.max_cpu_s[g], 2),
                             "mean_ms": round(1e3 * self.total_s[g] / self.count[g], 3) if self.count[g] else None}
                 for g in range(3)}
 
@@ -414,6 +435,11 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
     win = 60.0 if span >= 180.0 else span / 3.0
     first_rss = [r for t, r in samples if t - samples[0][0] <= win]
     last_rss = [r for t, r in samples if samples[-1][0] - t <= win]
+    # the trend after the first window (the runner's record window fills in its first 20 s at
+    # 30 frames/s): least-squares slope of the 1 s samples, MiB per minute
+    later = [(t, r) for t, r in samples if t - samples[0][0] > win]
+    slope = (float(np.polyfit([t for t, _ in later], [r for _, r in later], 1)[0]) * 60.0
+             if len(later) >= 10 else None)
     total = runner.records_total
     share = {st: round(100.0 * n / total, 1) for st, n in runner.state_counts.items()} if total else {}
     # the stream "paused": a gap over 2 periods while the app was commanding
@@ -439,6 +465,7 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         "rss_first_mib": round(float(np.mean(first_rss)), 1) if first_rss else None,
         "rss_last_mib": round(float(np.mean(last_rss)), 1) if last_rss else None,
         "rss_window_s": round(win, 1),
+        "rss_slope_mib_per_min": None if slope is None else round(slope, 3),
         "records_in_memory": len(runner.records),
         "records_total": runner.records_total,
         "frames_repeated": stats.frames_repeated, "frames_rejected": stats.frames_rejected,
@@ -489,7 +516,9 @@ def format_result(r: dict) -> str:
                    f"simulator's ground texture); RSS after set-up {r['rss_after_setup_mib']} MiB, "
                    f"largest in the loop {r['rss_loop_max_mib']} MiB (1 s samples); mean RSS first {r['rss_window_s']:g} s "
                    f"{r['rss_first_mib']} MiB, last {r['rss_window_s']:g} s {r['rss_last_mib']} MiB "
-                   f"(growth {_ms(growth)} MiB); {r['records_in_memory']} of {r['records_total']} status "
+                   f"(growth {_ms(growth)} MiB; trend after the first {r['rss_window_s']:g} s "
+                   f"{'n/a' if r['rss_slope_mib_per_min'] is None else format(r['rss_slope_mib_per_min'], '+.3f')}"
+                   f" MiB/min); {r['records_in_memory']} of {r['records_total']} status "
                    "records kept in memory by the runner (all of them in status.jsonl)"),
         ("states", ", ".join(f"{k} {v} %" for k, v in r["state_share_pct"].items())),
         ("longest setpoint gaps", "; ".join(
@@ -498,13 +527,15 @@ def format_result(r: dict) -> str:
         ("longest poll gaps", ", ".join(f"{g['gap_ms']} ms at {g['t_s']} s" for g in r["longest_poll_gaps"])
          or "n/a"),
         ("garbage collections", "; ".join(
-            f"{k}: {v['count']} ({v['per_min']}/min), mean {v['mean_ms']} ms, longest {v['max_ms']} ms, "
+            f"{k}: {v['count']} ({v['per_min']}/min), mean {v['mean_ms']} ms, longest {v['max_ms']} ms "
+            f"(CPU {v['max_cpu_ms']} ms), "
             f"total {v['total_ms']} ms" for k, v in r["gc"].items())
             + f"; thresholds {tuple(r['gc_threshold'])}, {r['gc_objects_setup']} tracked objects after "
               f"set-up, {r['gc_objects_end']} at the end, {r['gc_frozen']} frozen for the run; "
               f"switch interval {r['switch_interval_ms']:g} ms"
               + (f"; a forced full collection every {r['gc_collect_every_s']:g} s" if r["gc_collect_every_s"] else "")
-              + "; before the loop: " + (", ".join(f"gen{g} {ms} ms" for ms, g in r["gc_before_loop_ms"]) or "none")),
+              + "; before the loop: " + (", ".join(f"gen{g} {ms} ms (CPU {cpu} ms)" for ms, g, cpu in r["gc_before_loop_ms"])
+                                       or "none")),
         ("watchdog", f"woke every {r['watchdog']['period_ms']:g} ms: lateness median "
                      f"{r['watchdog']['median_ms']} ms, p99 {r['watchdog']['p99_ms']} ms, longest "
                      f"{r['watchdog']['max_ms']} ms; > 20 ms {r['watchdog']['over_20_ms']}×, "
