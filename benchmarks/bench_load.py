@@ -142,10 +142,11 @@ class _RssMonitor(threading.Thread):
 
 class _GcTimer:
     """Times every cyclic garbage collection (``gc.callbacks``): per generation the count, the
-    total and the longest pause; every collection of 1 ms or more and every full (generation 2)
-    one with the monotonic time it ended, to line them up with the longest set point gaps."""
+    total and the longest pause; every collection of 5 ms or more and every full (generation 2)
+    one with the monotonic time it ended (the first :attr:`KEEP`), to line them up with the
+    longest set point gaps."""
 
-    KEEP = 20_000
+    KEEP = 5_000
 
     def __init__(self, clock) -> None:
         self._clock = clock
@@ -174,7 +175,7 @@ class _GcTimer:
         self.total_s[g] += dur
         if dur > self.max_s[g]:
             self.max_s[g] = dur
-        if (dur >= 1e-3 or g == 2) and len(self.events) < self.KEEP:
+        if (dur >= 5e-3 or g == 2) and len(self.events) < self.KEEP:
             self.events.append((self._clock(), dur, g, info["collected"]))
 
     def __enter__(self) -> _GcTimer:
@@ -198,14 +199,14 @@ class _Watchdog(threading.Thread):
     scheduling lateness, i.e. how long no thread of ours could run Python code (the GIL held by
     one call, a collection) or the process was not scheduled (the OS)."""
 
-    KEEP = 20_000
+    KEEP = 5_000
 
     def __init__(self, clock, period_s: float = 0.01) -> None:
         super().__init__(name="watchdog", daemon=True)
         self._clock, self._period = clock, period_s
         self._halt = threading.Event()
         self.wakeups = 0
-        self.late: list[tuple[float, float]] = []  # (woke at, lateness) for lateness >= 10 ms
+        self.late: list[tuple[float, float]] = []  # (woke at, lateness) >= 20 ms, the first KEEP
         self.hist = [0] * 1001  # lateness in whole milliseconds (the last bin: 1 s or more)
         self.max_s = 0.0
         self.since_s: float | None = None  # counted from here (the first frame) on
@@ -221,7 +222,7 @@ class _Watchdog(threading.Thread):
             self.wakeups += 1
             self.hist[min(max(int(late * 1e3), 0), 1000)] += 1
             self.max_s = max(self.max_s, late)
-            if late >= 0.01 and len(self.late) < self.KEEP:
+            if late >= 0.02 and len(self.late) < self.KEEP:
                 self.late.append((now, late))
 
     def halt(self) -> None:
