@@ -524,7 +524,7 @@ def format_result(r: dict) -> str:
         ("states", ", ".join(f"{k} {v} %" for k, v in r["state_share_pct"].items())),
         ("longest setpoint gaps", "; ".join(
             f"{g['gap_ms']} ms at {g['t_s']} s (collections then: {', '.join(g['gc']) or 'none'}; "
-            f"watchdog {g['watchdog_late_ms']} ms late)" for g in r["longest_setpoint_gaps"]) or "n/a"),
+            f"watchdog {g['watchdog_late_ms'] or '< 20'} ms late)" for g in r["longest_setpoint_gaps"]) or "n/a"),
         ("longest poll gaps", ", ".join(f"{g['gap_ms']} ms at {g['t_s']} s" for g in r["longest_poll_gaps"])
          or "n/a"),
         ("garbage collections", "; ".join(
