@@ -20,7 +20,10 @@ ring (default)
     (open loop), so the simulated vehicle is tethered at the start pose (its motion undone
     after every physics step; the autopilot still takes and checks every setpoint) and the
     telemetry matches the pictures; the tracker, the app and the link do all their work. The ring's memory
-    (``--ring`` × 2.7 MB) is in the RSS and is printed.
+    (``--ring`` × 2.7 MB) is in the RSS and is printed. Each frame delivered is a copy with its
+    count in the top-left pixel, as a live sensor's noise makes every picture differ (the ring
+    played back and forth repeated a picture whenever the one at a turning point was dropped,
+    and the runner counted it as a frozen camera's).
 live
     Rendered on the fly from the simulated vehicle's pose (closed loop) — as fast as the
     renderer allows, at most ``--fps``; the delivered rate is printed.
@@ -361,7 +364,13 @@ def run_load(fps: float = 30.0, duration_s: float = 600.0, size: tuple[int, int]
         if ring:
             n = len(ring)
             i = k % (2 * n - 2) if n > 1 else 0
-            return True, ring[i if i < n else 2 * n - 2 - i]
+            # a fresh buffer per frame, as a camera's read gives, stamped with its count in the
+            # top-left pixel: a live sensor never repeats a picture byte for byte, and the runner
+            # takes one that does for a frozen camera (frames_repeated) — the ring played back
+            # and forth would, whenever the frame at a turning point is dropped
+            out = ring[i if i < n else 2 * n - 2 - i].copy()
+            out[0, 0, 0], out[0, 0, 1] = k % 256, k // 256 % 256
+            return True, out
         if state["t0"] is None:
             state["t0"] = clock()
         return True, render_at(clock() - state["t0"], ap.vehicle).image

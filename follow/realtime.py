@@ -13,7 +13,8 @@ Three loops, each in its own thread::
                 (the link sends zeros once the app's command is older than its stale limit)
 
 The lock is held only for ``decide`` and the polls (no tracking, no recording under it), so
-neither loop waits on the other for longer than a millisecond or so. A setpoint carries the
+neither loop waits on the other for longer than a millisecond or so. No thread waits for a full
+garbage collection over the set-up's heap either: it is frozen for the run (``gc_freeze``). A setpoint carries the
 newest command; the link's stream sends one per setpoint period (20 Hz), so the wait from a
 command to the setpoint that carries it is up to one period — unless the link sends a new
 command at once (see :class:`RealtimeStats`).
@@ -301,15 +302,17 @@ class RealtimeRunner:
         :attr:`state_counts` and :attr:`records_total` count all of them.
     gc_freeze : bool
         Before the loops start, collect once and move every object alive then (the tracker, the
-        simulator, the imported modules: ~150 000 objects) to the garbage collector's permanent
-        generation (``gc.freeze``) for the run; undone at the end. Python's full (generation 2)
-        collection, about once in ten minutes here, otherwise traverses that whole heap while
-        it holds the GIL — 0.1–0.3 s in which no thread runs, the link loop's set point stream
-        included (the one > 100 ms pause of the load benchmark). Frozen, a full collection
-        traverses only what the run itself keeps (the record window …), milliseconds. Objects
-        of the set-up that die during the run are still freed (reference counting); only
-        reference cycles among them wait for the end of the run. Skipped when something else
-        has frozen objects already.
+        simulator, the imported modules: ~157 000 objects in the load benchmark) to the garbage
+        collector's permanent generation (``gc.freeze``) for the run; undone at the end.
+        Unfrozen, Python's full (generation 2) collection traverses that whole heap while it
+        holds the GIL: ≈ 100 ms of CPU (0.17–0.26 s of wall time at load 6–10 on 2 CPUs) in
+        which no thread runs — the link loop's set point stream included: the > 100 ms pause
+        of the load benchmark, a few seconds into the loop (the set-up's leftovers) and then
+        every several minutes. Frozen, a full collection traverses only what the run itself
+        keeps (the record window …): ≈ 4 ms of CPU. The collection before the loop costs the
+        same ≈ 100 ms once, at start-up. Objects of the set-up that die during the run are
+        still freed (reference counting); only reference cycles among them wait for the end of
+        the run. Skipped when something else has frozen objects already.
     switch_interval_s : float or None
         ``sys.setswitchinterval`` for the run (restored after; a smaller one already set is
         kept); None (default) leaves the interpreter's (5 ms). A thread that wakes wanting the
