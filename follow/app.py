@@ -23,13 +23,21 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from follow.config import FollowConfig
-from follow.control import FollowCommand, FollowController, VehicleState, coast_speed_scale
+from follow.control import (
+    FollowCommand,
+    FollowController,
+    VehicleState,
+    coast_prediction_unsure,
+    coast_speed_scale,
+    steady_motion,
+)
 from follow.estimator import TargetEstimator, measurement_covariance
 from follow.geometry import (
     Attitude,
@@ -274,6 +282,9 @@ class FollowApp:
         self._last_conf = math.nan
         self._last_near = True
         self._last_frame_s = math.nan
+        self._coast_unsure_since_s = math.nan  # COAST: when the prediction's std passed the limit
+        self._coast_steady = False  # COAST: the target moved steadily before the loss
+        self._vel_history: deque[tuple[float, float, float]] = deque()  # (t, vn, ve) while following
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
@@ -506,6 +517,7 @@ class FollowApp:
             self.estimator.predict_to(frame_time_s)
             est_update = "coast" if est_update == "none" else est_update
         timings["estimate"] += 1000.0 * (self._perf() - t0)
+        self._record_velocity(now_s)
         self._apply_link_actions(act)
 
         # 6. control
@@ -527,7 +539,21 @@ class FollowApp:
             seen = act.output is Output.FOLLOW and fix is not None and fix.valid
             scale = 1.0
             if act.output is Output.COAST:
-                since = self.machine.since_s if self.machine.mode is Mode.COAST else now_s
+                # A target that moved steadily before the loss (a person walking on behind a
+                # wall) is coasted after at full speed while the prediction is precise, then
+                # the speed decays; after an unsteady one (turning, slowing) it decays at once.
+                if prev_mode is not Mode.COAST:
+                    self._coast_unsure_since_s = math.nan
+                    t_end = now_s - cfg.estimator.coast_rollback_s  # where the coast starts from
+                    self._coast_steady = steady_motion(
+                        [(vn, ve) for t, vn, ve in self._vel_history
+                         if t_end - cfg.control.coast_steady_window_s <= t <= t_end],
+                        cfg.control.coast_steady_mps)
+                unsure = (not self._coast_steady
+                          or coast_prediction_unsure(est_cmd.pos_std_m, cfg.control.coast_full_speed_std_m))
+                if unsure and not math.isfinite(self._coast_unsure_since_s):
+                    self._coast_unsure_since_s = now_s
+                since = self._coast_unsure_since_s if math.isfinite(self._coast_unsure_since_s) else now_s
                 scale = coast_speed_scale(now_s - since, cfg.control.coast_decay_s)
             cmd = self.controller.step(
                 vstate, est_cmd.pos_ne_m, est_cmd.vel_ne_mps, dt,
@@ -607,6 +633,21 @@ class FollowApp:
         )
 
     # -- helpers ------------------------------------------------------------------------------
+    def _record_velocity(self, now_s: float) -> None:
+        """Keep the estimated velocity of the last few seconds of FOLLOW (for the coast's
+        steadiness test); cleared whenever the machine is in another state."""
+        hist = self._vel_history
+        if self.machine.mode is not Mode.FOLLOW or not self.estimator.initialised:
+            if self.machine.mode is not Mode.COAST:
+                hist.clear()
+            return
+        est = self.estimator.predicted(now_s)
+        if est.valid and np.all(np.isfinite(est.vel_ne_mps)):
+            hist.append((now_s, float(est.vel_ne_mps[0]), float(est.vel_ne_mps[1])))
+        keep = self.config.control.coast_steady_window_s + self.config.estimator.coast_rollback_s + 1.0
+        while hist and hist[0][0] < now_s - keep:
+            hist.popleft()
+
     def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
         from follow.geometry import locate_target
 

@@ -322,6 +322,26 @@ class ControlParams(_Validated):
         source="mavlink-reference 9.2 (decay forward velocity); 1 s stopped within the coast "
         "and the person walked 3 m out of the set distance before being seen again",
     )
+    coast_full_speed_std_m: float = _param(
+        4.0, "while coasting, the vehicle keeps the full follow speed along the prediction as "
+        "long as the predicted position's standard deviation stays below this; from the moment "
+        "it exceeds it, the speed decays with coast_decay_s", unit="m", lo=0.0, hi=100.0,
+        source="measured in the simulator ('occlusion', first 40 s): a person walking on "
+        "behind a wall is still predicted within about 1 m after 9 s while the filter's std "
+        "reaches 4 m after about 1.7 s of coasting; 0 decays from the start of the coast",
+    )
+    coast_steady_mps: float = _param(
+        0.5, "the target counts as moving steadily when every estimated velocity over "
+        "coast_steady_window_s before the loss (before the coast's roll-back) is within this "
+        "of their mean: only then does coasting keep the full speed (coast_full_speed_std_m); "
+        "otherwise the speed decays from the start of the coast", unit="m/s", lo=0.0, hi=10.0,
+        source="our choice: a walker's estimate varies by < 0.2 m/s; a runner slowing or "
+        "turning before a loss ('long' at 85 s) by > 2 m/s",
+    )
+    coast_steady_window_s: float = _param(
+        1.0, "how much of the estimated motion before a loss the steadiness test looks at",
+        unit="s", lo=0.1, hi=10.0,
+    )
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
         "limited so that it can brake to a stop before brake_margin_m inside the set "
@@ -333,6 +353,14 @@ class ControlParams(_Validated):
         "simulator, PX4 MPC_ACC_HOR 3 m/s^2) and within max_horizontal_accel_mps2; without it "
         "ArduPilot overshot a runner stopping by 4.5 m ('stop-and-go') and backed off from a "
         "runner turning back so fast that it overshot again ('run' 94.0 -> 96.8 %)",
+    )
+    brake_reaction_s: float = _param(
+        0.6, "time the braking limit allows before the vehicle starts to brake (its velocity "
+        "loop and the estimate's lag): the closing speed beyond the person's also uses up "
+        "closing speed x this of the room; 0: brake at once", unit="s", lo=0.0, hi=5.0,
+        source="the simulated velocity loop's time constant (0.56 s, PX4 MPC_XY_VEL_P_ACC "
+        "1.8). Measured, ArduPilot full length: 'zigzag' 90.8 -> 93.4 % within +-2 m, 'run' "
+        "95.5 -> 96.7 %, 'stop-and-go' 96.3 -> 96.8 %; 0.4 s and 1.0 s: 'zigzag' 92.3 / 92.1 %",
     )
     brake_margin_m: float = _param(
         3.0, "how far inside the set distance the braking limit lets the vehicle come at most",

@@ -41,6 +41,8 @@ __all__ = [
     "FollowController",
     "wrap_pi",
     "coast_speed_scale",
+    "coast_prediction_unsure",
+    "steady_motion",
 ]
 
 _INF = math.inf
@@ -369,10 +371,30 @@ def limit_command(
 
 
 def coast_speed_scale(coasting_for_s: float, decay_s: float) -> float:
-    """Factor (0..1] on the horizontal speed after coasting for a while: ``exp(−t / τ)``."""
+    """Factor (0..1] on the horizontal speed after coasting for a while: ``exp(−t / τ)``.
+    The application counts ``t`` from the moment the prediction became unsure
+    (:func:`coast_prediction_unsure`), not from the start of the coast."""
     if not math.isfinite(coasting_for_s) or coasting_for_s <= 0.0:
         return 1.0
     return math.exp(-coasting_for_s / decay_s)
+
+
+def steady_motion(velocities_ne_mps, tolerance_mps: float) -> bool:
+    """Whether a target moved steadily: at least two velocity samples (north, east; m/s), all
+    within ``tolerance_mps`` of their mean. Non-finite samples or too few: not steady."""
+    v = np.asarray(list(velocities_ne_mps), dtype=np.float64).reshape(-1, 2)
+    if len(v) < 2 or not np.all(np.isfinite(v)):
+        return False
+    spread = np.hypot(*(v - v.mean(axis=0)).T)
+    return bool(np.max(spread) <= tolerance_mps)
+
+
+def coast_prediction_unsure(pos_std_m: float, full_speed_std_m: float) -> bool:
+    """Whether a coasting vehicle should start slowing down: the predicted position's standard
+    deviation exceeds ``full_speed_std_m`` (an unknown or non-finite std counts as unsure)."""
+    if not math.isfinite(pos_std_m):
+        return True
+    return pos_std_m > full_speed_std_m
 
 
 # ---------------------------------------------------------------------------------------------
@@ -450,7 +472,15 @@ class FollowController:
         a = c.brake_decel_mps2
         room = max(dist_m - max(d_set_m - c.brake_margin_m, 1.0), 0.0)
         v_t = max(target_away_mps, 0.0) if math.isfinite(target_away_mps) else 0.0
-        return math.hypot(math.sqrt(2.0 * a * room), v_t)  # hypot: no overflow for huge v_t
+        v = math.hypot(math.sqrt(2.0 * a * room), v_t)  # hypot: no overflow for huge v_t
+        t_r = c.brake_reaction_s
+        if t_r > 0.0 and v > v_t:
+            # the vehicle only starts braking t_r after the command (its velocity loop and the
+            # estimate's lag): the closing speed w = v − v_t also covers w·t_r of the room,
+            # (v² − v_t²)/2a + (v − v_t)·t_r ≤ room  →  v = −a·t_r + √((a·t_r + v_t)² + 2·a·room)
+            at = a * t_r
+            v = max(-at + math.hypot(at + v_t, math.sqrt(2.0 * a * room)), v_t)
+        return v
 
     def hold(self, vehicle: VehicleState, dt_s: float) -> FollowCommand:
         """Hover: zero velocity and yaw rate, gimbal where it is (through the limits)."""

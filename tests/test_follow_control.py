@@ -18,9 +18,11 @@ from follow.control import (
     PidGains,
     PidState,
     VehicleState,
+    coast_prediction_unsure,
     coast_speed_scale,
     limit_command,
     pid_step,
+    steady_motion,
     wrap_pi,
 )
 
@@ -328,20 +330,44 @@ def test_approach_speed_lets_the_vehicle_stop_short_of_the_person_should_they_st
     toward them is at most what brakes (at brake_decel) to a stop brake_margin inside the set
     distance, credited with the person's own stopping distance; a runner at the set distance
     is still matched."""
-    c = controller(distance_ki=0.0)
-    cp = c.control
-    for dist, v_t in [(10.0, 0.0), (12.0, 4.5), (8.5, 1.0), (6.0, 0.0)]:
-        cmd = None
+    for t_r in (0.0, 0.6):
+        c = controller(distance_ki=0.0, brake_reaction_s=t_r)
+        cp = c.control
+        a = cp.brake_decel_mps2
+        for dist, v_t in [(10.0, 0.0), (12.0, 4.5), (8.5, 1.0), (6.0, 0.0)]:
+            cmd = None
+            for _ in range(300):
+                cmd = c.step(level(), (dist, 0.0), (v_t, 0.0), 0.05)
+            room = max(dist - (cp.follow_distance_m - cp.brake_margin_m), 0.0)
+            # stopping distance beyond the person's own, with t_r of reaction at the closing speed
+            limit = -a * t_r + math.sqrt((a * t_r + v_t) ** 2 + 2 * a * room)
+            assert cmd.vn_mps <= limit + 1e-9
+            assert c.approach_speed_limit_mps(dist, cp.follow_distance_m, v_t) == pytest.approx(limit)
+            assert (limit**2 - v_t**2) / (2 * a) + (limit - v_t) * t_r == pytest.approx(room, abs=1e-9)
+        run = controller(distance_ki=0.0, brake_reaction_s=t_r)
         for _ in range(300):
-            cmd = c.step(level(), (dist, 0.0), (v_t, 0.0), 0.05)
-        room = max(dist - (cp.follow_distance_m - cp.brake_margin_m), 0.0)
-        limit = math.sqrt(2 * cp.brake_decel_mps2 * room + v_t**2)
-        assert cmd.vn_mps <= limit + 1e-9
-        assert c.approach_speed_limit_mps(dist, cp.follow_distance_m, v_t) == pytest.approx(limit)
-    run = controller(distance_ki=0.0)
-    for _ in range(300):
-        cmd = run.step(level(), (8.0, 0.0), (5.0, 0.0), 0.05)
-    assert cmd.vn_mps == pytest.approx(5.0, abs=1e-6)  # not limited while matching a runner
+            cmd = run.step(level(), (8.0, 0.0), (5.0, 0.0), 0.05)
+        assert cmd.vn_mps == pytest.approx(5.0, abs=1e-6)  # not limited while matching a runner
+
+
+@given(st.floats(0.0, 200.0), st.floats(1.0, 100.0), st.floats(-20.0, 20.0), st.floats(0.1, 20.0),
+       st.floats(0.0, 4.5), st.floats(0.0, 100.0))
+@settings(max_examples=300, deadline=None, derandomize=True)
+def test_approach_limit_never_below_the_persons_speed_and_stops_within_the_room(
+        dist, d_set, v_t, decel, t_r, margin):
+    """Invariants of the braking limit for any configuration: it is never below the person's
+    speed away (a runner is always matched), its stopping distance beyond the person's — with
+    the reaction time at the closing speed — never exceeds the room, it grows with the room
+    and shrinks with the reaction time."""
+    c = controller(brake_decel_mps2=decel, brake_reaction_s=t_r, brake_margin_m=margin)
+    v = c.approach_speed_limit_mps(dist, d_set, v_t)
+    vt = max(v_t, 0.0)
+    room = max(dist - max(d_set - margin, 1.0), 0.0)
+    assert math.isfinite(v) and v >= vt - 1e-12
+    assert (v**2 - vt**2) / (2 * decel) + (v - vt) * t_r <= room * (1 + 1e-9) + 1e-9
+    assert c.approach_speed_limit_mps(dist + 1.0, d_set, v_t) >= v - 1e-9
+    slower = controller(brake_decel_mps2=decel, brake_reaction_s=t_r + 0.5, brake_margin_m=margin)
+    assert slower.approach_speed_limit_mps(dist, d_set, v_t) <= v + 1e-9
 
 
 def test_backing_away_from_a_person_too_close_follows_the_square_root_law():
@@ -367,6 +393,40 @@ def test_coast_speed_scale_decays_from_one():
     assert coast_speed_scale(0.0, 1.0) == 1.0 and coast_speed_scale(math.nan, 1.0) == 1.0
     assert coast_speed_scale(1.0, 1.0) == pytest.approx(math.exp(-1.0))
     assert coast_speed_scale(2.0, 1.0) < coast_speed_scale(1.0, 1.0)
+
+
+def test_coast_keeps_full_speed_only_while_the_prediction_is_precise():
+    assert not coast_prediction_unsure(1.0, 4.0) and not coast_prediction_unsure(4.0, 4.0)
+    assert coast_prediction_unsure(4.01, 4.0)
+    assert coast_prediction_unsure(math.nan, 4.0) and coast_prediction_unsure(math.inf, 4.0)
+    assert coast_prediction_unsure(0.5, 0.0)  # 0: decay from the start of the coast
+
+
+def test_steady_motion_needs_every_velocity_near_the_mean():
+    walk = [(1.4 + 0.05 * math.sin(k), 0.02 * k / 30) for k in range(30)]
+    assert steady_motion(walk, 0.5)
+    slowing = [(4.4 - 0.06 * k, -2.0) for k in range(30)]  # a runner slowing 4.4 -> 2.6 m/s in 1 s
+    assert not steady_motion(slowing, 0.5)
+    turning = [(1.4 * math.cos(k / 20), 1.4 * math.sin(k / 20)) for k in range(30)]  # 85° in 1 s
+    assert not steady_motion(turning, 0.5)
+    assert not steady_motion([], 0.5) and not steady_motion([(1.0, 0.0)], 0.5)
+    assert not steady_motion([(1.0, 0.0), (math.nan, 0.0)], 0.5)
+
+
+@given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=2, max_size=40),
+       st.floats(0.0, 5.0), st.floats(-10, 10), st.floats(-10, 10))
+@settings(max_examples=200, deadline=None, derandomize=True)
+def test_steady_motion_is_invariant_to_a_common_velocity(vels, tol, dn, de):
+    """Steadiness is about the change of the motion, not its speed: adding the same velocity
+    to every sample changes nothing (up to rounding at the tolerance), and a larger tolerance
+    never makes a steady target unsteady."""
+    base = steady_motion(vels, tol)
+    v = np.asarray(vels)
+    spread = float(np.max(np.hypot(*(v - v.mean(axis=0)).T)))
+    assume(abs(spread - tol) > 1e-6)
+    assert steady_motion([(a + dn, b + de) for a, b in vels], tol) == base
+    if base:
+        assert steady_motion(vels, tol + 1.0)
 
 
 def test_unknown_target_gives_a_hover():
