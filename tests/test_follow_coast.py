@@ -1,0 +1,57 @@
+"""The coast policy end to end: a person walking steadily (the ``walk`` scenario) is painted
+over for 3 s (the ``occlusion-3s`` fault, short version, at low resolution). While the
+prediction is precise the vehicle goes on at the person's speed; once it is not, the speed
+decays; the ladder still enters HOLD at the coast timeout. With the steadiness test made
+impossible (``coast_steady_mps`` 0) the same run slows from the first coasting tick — the
+check is not vacuous."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from follow.config import FollowConfig
+from follow.faults import FaultLockstepSim, fault_scenario
+from follow.lockstep import SimOptions
+
+SMALL = dict(width_px=320, height_px=240, ground_size_m=80.0, ground_m_per_px=0.1)
+
+
+def _coast_ticks(config: FollowConfig):
+    sc = fault_scenario("occlusion-3s").short()
+    sim = FaultLockstepSim(sc, SimOptions(scenario="walk", duration_s=sc.duration_s, **SMALL), config)
+    try:
+        recs = sim.run().records
+    finally:
+        sim.close()
+    coast = [r for r in recs if r.state == "coast" and r.cmd_vel_ned_mps is not None]
+    hold = next((r.t_s for r in recs if r.state == "hold"), None)
+    return coast, hold
+
+
+def _speed(r) -> float:
+    return math.hypot(r.cmd_vel_ned_mps[0], r.cmd_vel_ned_mps[1])
+
+
+@pytest.mark.slow
+def test_coasting_after_a_steady_walker_keeps_the_speed_while_the_prediction_is_precise():
+    cfg = FollowConfig()
+    coast, hold = _coast_ticks(cfg)
+    assert coast and hold is not None
+    assert hold - coast[0].t_s == pytest.approx(cfg.state.coast_timeout_s, abs=0.1)  # the ladder
+    limit = cfg.control.coast_full_speed_std_m
+    precise = [r for r in coast if r.est_pos_std_m <= limit]
+    unsure = [r for r in coast if r.est_pos_std_m > limit]
+    assert len(precise) >= 15 and unsure  # about 1.5 s at full speed, then the decay
+    walk = 1.4  # the scenario's walking speed (m/s)
+    assert min(_speed(r) for r in precise[5:]) >= 0.8 * walk
+    assert _speed(coast[-1]) < _speed(unsure[0]) - 0.05  # slowing once the prediction is unsure
+
+    never_steady = replace(cfg, control=replace(cfg.control, coast_steady_mps=0.0))
+    coast0, _ = _coast_ticks(never_steady)
+    n = min(len(coast0), len(precise))
+    assert n >= 15
+    # the old policy: the speed decays with coast_decay_s from the start of the coast
+    assert _speed(coast0[n - 1]) < _speed(precise[n - 1]) - 0.1
