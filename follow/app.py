@@ -277,6 +277,7 @@ class FollowApp:
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
+        self._doubt_since_s = math.nan  # frame time since which the verifier doubts the box
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
 
@@ -396,22 +397,30 @@ class FollowApp:
             conf = self._last_conf  # the state machine judges the latest processed frame
         track_conf = conf  # the tracker's own figure, for the record
         verdict = None
+        doubt_age_s = math.nan
         if new_frame and self.verifier is not None:
             t0 = self._perf()
             if command is UserCommand.SELECT:
                 self.verifier.select(frame, box_sel)
             elif result is not None and math.isfinite(conf):
+                following = is_following_mode(self.machine.mode.value)
                 verdict = self.verifier.check(frame, result.box, conf,
-                                              conf >= cfg.state.confidence_threshold,
-                                              is_following_mode(self.machine.mode.value))
+                                              conf >= cfg.state.confidence_threshold, following)
+                if verdict.doubt <= 0:
+                    self._doubt_since_s = math.nan
+                elif not math.isfinite(self._doubt_since_s):
+                    self._doubt_since_s = frame_time_s
+                doubt_age_s = frame_time_s - self._doubt_since_s  # NaN: no doubt
                 if not verdict.accepted:
                     conf = 0.0  # not the person: the frame counts as "tracker unsure"
-                    found = self.verifier.search(frame) if verdict.redetect else None
-                    if found is not None:  # the person elsewhere: restart the tracker there
-                        from tracker.base import Box
+                found = self._redetect(frame, frame_time_s, result.box, following=following
+                                       ) if verdict.redetect else None
+                if found is not None:  # the person elsewhere: restart the tracker there
+                    from tracker.base import Box
 
-                        self.tracker.init(frame, Box(*found[0]))
-                        verdict = found[1]
+                    self.tracker.init(frame, Box(*found[0]))
+                    verdict = found[1]
+                    conf = 0.0  # this frame's box was not the person's
             timings["verify"] = 1000.0 * (self._perf() - t0)
 
         # 2. geometry at the frame's time
@@ -499,8 +508,12 @@ class FollowApp:
             nis = _finite_or_none(upd.nis)
             if upd.outcome == "accepted" and self.machine.mode is Mode.FOLLOW:
                 self._calibrate_person_height(fix)
+        rollback_s = cfg.estimator.coast_rollback_s
+        if math.isfinite(doubt_age_s):
+            # the box has been in doubt since then: its measurements are not the person's either
+            rollback_s += doubt_age_s
         if (self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW
-                and self.estimator.rollback(cfg.estimator.coast_rollback_s)):
+                and self.estimator.rollback(rollback_s)):
             est_update = "rollback"  # coast from before the frames that lost the target
         if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
@@ -615,6 +628,75 @@ class FollowApp:
             params = replace(params, person_height_m=self._person_height_m)
         return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
                              snap.height_agl_m, params)
+
+    def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool):
+        """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the
+        prediction.
+
+        With a valid prediction and a complete pose, the search box has the size a person of
+        the learned height has at the predicted position (:func:`follow.geometry.person_box`:
+        the range changes while the person is lost; their last box size would be wrong), and a
+        candidate is taken only where its fix passes the state machine's "near the
+        prediction" test. Following (the verifier doubts the tracker's box), only a window
+        around the predicted box is searched, and a candidate that overlaps ``box`` by half is
+        no news (None). Searching without a prediction, the whole frame at the last learned
+        size.
+
+        Returns
+        -------
+        ((x, y, w, h), Verdict) or None
+        """
+        assert self.verifier is not None
+        from follow.geometry import person_box
+        from tracker.base import Box
+
+        cfg = self.config
+        model = self.verifier.model
+        snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
+        est = self.estimator.predicted(frame_time_s) if self.estimator.initialised else None
+        size = window = accept = None
+        if (est is not None and est.valid and snap.complete and model.size_wh is not None
+                and model.size_wh[1] > 0.0):
+            try:
+                mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
+                                          snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
+                r_ned_cam = camera_to_ned(snap.attitude, mount)
+            except GeometryError:
+                r_ned_cam = None
+            expect = None
+            if r_ned_cam is not None:
+                expect = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
+                                    est.pos_ne_m, self._person_height_m,
+                                    model.size_wh[0] / model.size_wh[1])
+            rows = self.image_size[1]
+            if expect is not None and 4.0 <= expect[3] <= rows:
+                size = (expect[2], expect[3])
+                if following:
+                    ex, ey, ew, eh = expect
+                    window = (ex - 3.0 * ew, ey - 0.75 * eh, ex + 4.0 * ew, ey + 1.75 * eh)
+
+                def accept(cand, r_ned_cam=r_ned_cam, snap=snap) -> bool:
+                    try:
+                        fix = self._locate(Box(*cand), r_ned_cam, snap)
+                    except GeometryError:
+                        return False
+                    if not fix.valid:
+                        return False
+                    r = measurement_covariance(fix.cov_ne_m2, fix.range_m, 1.0, cfg.estimator)
+                    return self.estimator.is_consistent(fix.pos_ne_m, r, frame_time_s,
+                                                        radius_m=cfg.state.reacquire_radius_m)
+        if following and accept is None:
+            return None  # no prediction to look near: leave the tracker alone
+        found = self.verifier.search(frame, size_wh=size, window=window, accept=accept)
+        if found is not None and following:
+            fx, fy, fw, fh = found[0]
+            ix = max(0.0, min(fx + fw, box.x + box.w) - max(fx, box.x))
+            iy = max(0.0, min(fy + fh, box.y + box.h) - max(fy, box.y))
+            inter = ix * iy
+            union = fw * fh + box.w * box.h - inter
+            if union > 0.0 and inter / union >= 0.5:
+                return None  # the tracker's own box: nothing better found
+        return found
 
     def _calibrate_person_height(self, fix: TargetFix) -> None:
         """Learn the person's apparent height from a fix the estimator accepted, where the

@@ -566,6 +566,20 @@ class VerifyParams(_Validated):
         "person, look for the person's colours in the whole frame and restart the tracker "
         "there (the state machine still needs that box near the prediction for several frames)",
     )
+    doubt_frames: int = _param(
+        8, "while following, a box that has not passed the match rule (match_score and "
+        "match_similarity) for this many frames in a row is in doubt: the application looks "
+        "for the person near the predicted position and restarts the tracker there if it finds "
+        "them (0: never)", unit="frames", lo=0, hi=1000,
+        source="measured in the simulator ('occlusion'): the tracker slid from the person onto "
+        "a post the colour of their trousers (score 0.5-0.65, colour mix 0.66-0.68 for seconds, "
+        "the person 0.9-1.0 / 0.95-0.99)",
+    )
+    doubt_reject_frames: int = _param(
+        30, "while following, a box in doubt for this many frames in a row counts as 'tracker "
+        "unsure' (coast; the estimate goes back to before the doubt began); 0: never",
+        unit="frames", lo=0, hi=10000,
+    )
     search_peaks: int = _param(
         5, "re-detection scores this many separate most person-like places of the frame",
         unit="1", lo=1, hi=100,
@@ -583,6 +597,9 @@ class VerifyParams(_Validated):
         if self.mismatch_score > self.match_score:
             self._fail("mismatch_score", f"{self.mismatch_score:g} must not exceed match_score "
                        f"({self.match_score:g})")
+        if self.doubt_reject_frames and self.doubt_frames > self.doubt_reject_frames:
+            self._fail("doubt_frames", f"{self.doubt_frames} must not exceed doubt_reject_frames "
+                       f"({self.doubt_reject_frames})")
         if self.mismatch_similarity > self.match_similarity:
             self._fail("mismatch_similarity", f"{self.mismatch_similarity:g} must not exceed "
                        f"match_similarity ({self.match_similarity:g})")

@@ -57,6 +57,7 @@ __all__ = [
     "image_errors",
     "fuse_estimates",
     "locate_target",
+    "person_box",
     "interpolate_angles",
 ]
 
@@ -658,6 +659,54 @@ def locate_target(
         bearing_ned_rad=az_c,
         elevation_ned_rad=el_c,
     )
+
+
+def person_box(
+    intr: CameraIntrinsics,
+    r_ned_cam: np.ndarray,
+    vehicle_ne_m: Sequence[float],
+    height_agl_m: float,
+    target_ne_m: Sequence[float],
+    person_height_m: float,
+    aspect_w_over_h: float,
+) -> tuple[float, float, float, float] | None:
+    """The box an upright person of ``person_height_m`` standing at ``target_ne_m`` has in the
+    image: the inverse of :func:`locate_target` (same flat ground, camera at the vehicle).
+
+    The feet (on the ground) and the head (``person_height_m`` above them) are projected;
+    the box spans them vertically and is ``aspect_w_over_h`` times its height wide, centred on
+    the feet's column.
+
+    Returns
+    -------
+    (x, y, w, h) in pixels (0-based top-left, ``Box`` convention), or None when the person is
+    behind the camera or an input is not finite. The box may lie partly or wholly outside the
+    image.
+    """
+    vals = (*np.asarray(vehicle_ne_m, dtype=np.float64).reshape(-1)[:2],
+            *np.asarray(target_ne_m, dtype=np.float64).reshape(-1)[:2],
+            height_agl_m, person_height_m, aspect_w_over_h)
+    if len(vals) != 7 or not all(math.isfinite(v) for v in vals) or person_height_m <= 0.0:
+        return None
+    vn, ve, tn, te = vals[:4]
+    r = np.asarray(r_ned_cam, dtype=np.float64)
+    # vectors from the camera to feet and head, NED, then into the optical frame
+    rel = np.array([[tn - vn, te - ve, height_agl_m],
+                    [tn - vn, te - ve, height_agl_m - person_height_m]])
+    opt = rel @ r  # (Rᵀ · v)ᵀ for each row
+    if np.any(opt[:, 2] <= 1e-6):
+        return None
+    try:
+        (u_f, v_f), (_, v_h) = ray_to_pixel(intr, opt)
+    except GeometryError:
+        return None
+    top, bottom = float(v_h), float(v_f)
+    h = bottom - top
+    if not h > 0.0:
+        return None
+    w = h * float(aspect_w_over_h)
+    # locate_target's conventions: pixel edges at ±0.5, centre column u = x + (w - 1) / 2
+    return (float(u_f) - (w - 1.0) / 2.0, top + 0.5, w, h)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -70,6 +70,7 @@ the prediction, several good frames) still decide whether it is taken as the tar
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -334,8 +335,13 @@ class Verdict:
     learned : bool
         This frame updated the models.
     redetect : bool
-        Searching, and the tracker's box itself is unlike the person: worth looking for the
-        person elsewhere (:meth:`AppearanceVerifier.search`).
+        Worth looking for the person elsewhere (:meth:`AppearanceVerifier.search`): searching,
+        and the tracker's box itself is unlike the person; or following, and the box has not
+        matched for ``doubt_frames`` frames in a row.
+    doubt : int
+        Following: frames in a row whose box was scored and did not pass the match rule
+        (score ≥ ``match_score`` and similarity ≥ ``match_similarity``) — milder than a
+        mismatch (a post the colour of the person's trousers, a person half hidden).
     note : str
         Why, for the status record (empty when the box was accepted without comment).
     """
@@ -349,6 +355,7 @@ class Verdict:
     learned: bool = False
     note: str = ""
     redetect: bool = False
+    doubt: int = 0
 
 
 class AppearanceVerifier:
@@ -364,12 +371,13 @@ class AppearanceVerifier:
         self.model = AppearanceModel(self.params)
         self._match_streak = 0
         self._mismatch_streak = 0
+        self._doubt_streak = 0
         self._searches = 0
 
     def reset(self) -> None:
         """Forget the person (a new selection)."""
         self.model = AppearanceModel(self.params)
-        self._match_streak = self._mismatch_streak = self._searches = 0
+        self._match_streak = self._mismatch_streak = self._doubt_streak = self._searches = 0
 
     @property
     def ready(self) -> bool:
@@ -415,17 +423,30 @@ class AppearanceVerifier:
                 self._mismatch_streak += 1
             elif scored:
                 self._mismatch_streak = 0
+            if scored and not (score >= p.match_score and sim_v >= p.match_similarity):
+                self._doubt_streak += 1
+            elif scored:
+                self._doubt_streak = 0
             learned = False
             if (fg is not None and bg is not None and confidence >= p.learn_min_confidence
                     and (not scored or (score >= p.learn_min_score and sim_v >= p.match_similarity))):
                 self.model.learn(fg, bg, (box.w, box.h))
                 learned = True
+            doubt = self._doubt_streak
             accepted = self._mismatch_streak < p.mismatch_frames
-            note = "" if accepted else (
-                f"appearance unlike the person for {self._mismatch_streak} frames "
-                f"(score {score:.2f}, similarity {sim_v:.2f})")
-            return Verdict(accepted, score, contrast, sim, judged, self._mismatch_streak, learned, note)
+            note = ""
+            if not accepted:
+                note = (f"appearance unlike the person for {self._mismatch_streak} frames "
+                        f"(score {score:.2f}, similarity {sim_v:.2f})")
+            elif p.doubt_reject_frames and doubt >= p.doubt_reject_frames:
+                accepted = False
+                note = (f"appearance not the person's for {doubt} frames "
+                        f"(score {score:.2f}, similarity {sim_v:.2f})")
+            redetect = p.redetect and p.doubt_frames > 0 and doubt >= p.doubt_frames
+            return Verdict(accepted, score, contrast, sim, judged, self._mismatch_streak, learned, note,
+                           redetect=redetect, doubt=doubt)
         self._mismatch_streak = 0
+        self._doubt_streak = 0
         if not judged:
             # No usable model: the check abstains, the tracker decides alone.
             self._match_streak = self._match_streak + 1 if tracked else 0
@@ -450,15 +471,34 @@ class AppearanceVerifier:
         return Verdict(accepted, score, contrast, sim, True, self._match_streak, False, note,
                        redetect=p.redetect and unlike)
 
-    def search(self, frame: np.ndarray) -> tuple[tuple[float, float, float, float], Verdict] | None:
-        """The most person-like window of the person's last box size in ``frame``, if it
-        passes the match rule (score ≥ ``match_score``, similarity ≥ ``match_similarity``).
+    def search(self, frame: np.ndarray, size_wh: tuple[float, float] | None = None,
+               window: tuple[float, float, float, float] | None = None,
+               accept: Callable[[tuple[float, float, float, float]], bool] | None = None,
+               ) -> tuple[tuple[float, float, float, float], Verdict] | None:
+        """The most person-like window of the person's size in ``frame``, if it passes the
+        match rule (score ≥ ``match_score``, similarity ≥ ``match_similarity``).
+
+        Parameters
+        ----------
+        frame : ndarray, uint8, (H, W, 3) BGR
+        size_wh : (w, h), optional
+            The size a box of the person has now (the application projects the predicted
+            position: :func:`follow.geometry.person_box`); default the person's box size when
+            the models last learned (wrong once the range has changed).
+        window : (x0, y0, x1, y1), optional
+            Search only this part of the frame (px; clipped to the image); default the whole
+            frame. A window around the predicted box is a fraction of the cost.
+        accept : callable, optional
+            ``accept((x, y, w, h)) -> bool``: a candidate that passes the match rule is handed
+            back only if this accepts it too (the application's "near the prediction" test);
+            the most similar accepted candidate wins.
 
         Returns
         -------
         ((x, y, w, h), Verdict) or None
-            None without a usable model or when no window matches. The verdict is not
-            counted toward the match streak (the tracker restarted there must confirm it).
+            None without a usable model, on a frame skipped by ``search_interval_frames``, or
+            when no window matches. The verdict is not counted toward the match streak (the
+            tracker restarted there must confirm it).
         """
         p = self.params
         m = self.model
@@ -469,11 +509,21 @@ class AppearanceVerifier:
             return None
         assert m.fg is not None and m.bg is not None
         rows, cols = frame.shape[:2]
-        w, h = m.size_wh
-        if not (2.0 <= w <= cols and 2.0 <= h <= rows):
+        w, h = size_wh if size_wh is not None else m.size_wh
+        w, h = float(w), float(h)
+        if not (math.isfinite(w) and math.isfinite(h) and 2.0 <= w <= cols and 2.0 <= h <= rows):
             return None
-        step = max(1, int(math.ceil(math.sqrt(rows * cols / (4.0 * p.max_pixels)))))
-        pmap = person_map(frame, m.fg, m.bg, p, step)
+        if window is None:
+            x0, y0, x1, y1 = 0, 0, cols, rows
+        else:
+            if not all(math.isfinite(float(c)) for c in window):
+                return None
+            x0, x1 = _clip_span(float(window[0]), float(window[2]), cols)
+            y0, y1 = _clip_span(float(window[1]), float(window[3]), rows)
+            if x1 - x0 < w or y1 - y0 < h:
+                return None  # the window is (mostly) outside the picture
+        step = max(1, int(math.ceil(math.sqrt((y1 - y0) * (x1 - x0) / (4.0 * p.max_pixels)))))
+        pmap = person_map(frame[y0:y1, x0:x1], m.fg, m.bg, p, step)
         # the middle of the box (where the person is; the kernel weights it the same way)
         kw = max(1, int(round(0.6 * w / step)))
         kh = max(1, int(round(0.8 * h / step)))
@@ -484,15 +534,20 @@ class AppearanceVerifier:
             if not mean[iy, ix] > 0.0:
                 break
             mean[max(iy - kh, 0):iy + kh + 1, max(ix - kw, 0):ix + kw + 1] = -1.0  # next peak elsewhere
-            cx, cy = (ix + 0.5) * step, (iy + 0.5) * step
+            cx, cy = x0 + (ix + 0.5) * step, y0 + (iy + 0.5) * step
             box = _Box(float(cx - 0.5 * w), float(cy - 0.5 * h), w, h)
             fg, _ = region_histograms(frame, box, p, with_ring=False)
             if fg is None:
                 continue
             score, contrast = m.score(fg)
             sim = m.similarity(fg)
-            if score >= p.match_score and sim >= p.match_similarity and (best is None or sim > best[3]):
-                best = (box, score, contrast, sim)
+            if not (score >= p.match_score and sim >= p.match_similarity):
+                continue
+            if best is not None and sim <= best[3]:
+                continue
+            if accept is not None and not accept((box.x, box.y, box.w, box.h)):
+                continue
+            best = (box, score, contrast, sim)
         if best is None:
             return None
         box, score, contrast, sim = best

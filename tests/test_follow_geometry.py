@@ -372,3 +372,42 @@ def test_intrinsics_and_mount_from_the_configuration(tmp_path):
     assert gimbal == GimbalMount(-0.5, 0.1, stabilised=False)
     with pytest.raises(GeometryError, match="unknown"):
         mount_from_params(GeometryParams())
+
+
+@given(st.floats(-30, 30), st.floats(-30, 30), st.floats(4, 30), angle)
+@settings(max_examples=40, deadline=None, derandomize=True)
+def test_person_box_is_the_projection_locate_target_inverts(dn, de, h, yaw):
+    """Given the predicted position of a person, when ``geometry.person_box`` draws the box
+    such a person has in the image, then its height is the projected head-to-feet span (the
+    oracle above) and locating that box gives the position back."""
+    from follow.geometry import person_box as project_person_box
+
+    if math.hypot(dn, de) < 3.0:
+        dn += 6.0
+    az = math.atan2(de, dn)
+    dep = math.atan2(h - 0.875, math.hypot(dn, de))
+    r = camera_to_ned(Attitude(0.0, 0.0, az), GimbalMount(-dep, 0.0, stabilised=True))
+    cam = np.array([3.0, -4.0, -h])
+    target = (3.0 + dn, -4.0 + de)
+    got = project_person_box(INTR, r, cam[:2], h, target, 1.75, 0.4)
+    want = person_box(INTR, r, cam, target, 1.75)
+    assert got is not None
+    x, y, w, bh = got
+    assert bh == pytest.approx(want.h, rel=1e-9) and w == pytest.approx(0.4 * bh)
+    assert y == pytest.approx(want.y, abs=1e-6)
+    assert x + (w - 1.0) / 2.0 == pytest.approx(want.x + (want.w - 1.0) / 2.0, abs=1e-6)
+    if y < 2 or y + bh > 478 or bh < 8:
+        return
+    fix = locate_target(Box(x, y, w, bh), INTR, r, cam[:2], h, GeometryParams())
+    assert fix.valid
+    assert np.allclose(fix.pos_ne_m, target, atol=1e-6 * max(1.0, math.hypot(dn, de)))
+
+
+def test_person_box_behind_the_camera_or_not_finite_is_none():
+    from follow.geometry import person_box as project_person_box
+
+    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-20), 0.0, stabilised=True))
+    assert project_person_box(INTR, r, (0.0, 0.0), 10.0, (12.0, 0.0), 1.75, 0.4) is not None
+    assert project_person_box(INTR, r, (0.0, 0.0), 10.0, (-12.0, 0.0), 1.75, 0.4) is None  # behind
+    assert project_person_box(INTR, r, (0.0, 0.0), math.nan, (12.0, 0.0), 1.75, 0.4) is None
+    assert project_person_box(INTR, r, (0.0, 0.0), 10.0, (12.0, 0.0), 0.0, 0.4) is None

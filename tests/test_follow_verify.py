@@ -281,3 +281,78 @@ def test_search_runs_once_every_search_interval_frames():
     draw_person(img, 200, 100)
     got = [v.search(img) is not None for _ in range(6)]
     assert got == [True, False, False, True, False, False]
+
+
+def test_following_a_box_that_stops_matching_is_doubted_then_searched_around_then_rejected():
+    # a post in the person's trouser colour: "person-like", but not the person's mix of colours
+    p = VerifyParams(doubt_frames=3, doubt_reject_frames=6, mismatch_frames=100)
+    v = learned_verifier(p)
+    got = []
+    for k in range(8):
+        img = grass(1400 + k)
+        post = draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS)
+        verdict = v.check(img, post, 0.99, True, following=True)
+        assert not verdict.learned
+        got.append((verdict.doubt, verdict.redetect, verdict.accepted))
+    assert got == [(1, False, True), (2, False, True), (3, True, True), (4, True, True),
+                   (5, True, True), (6, True, False), (7, True, False), (8, True, False)]
+    assert "not the person's for 9 frames" in v.check(img, post, 0.99, True, following=True).note
+    # the person again: the doubt is over at once
+    img = grass(1420)
+    back = v.check(img, draw_person(img, 150, 100), 0.99, True, following=True)
+    assert back.accepted and back.doubt == 0 and not back.redetect
+
+
+def test_doubt_needs_a_judging_model_and_is_off_with_zero_frames():
+    img = grass(1430)
+    post = draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS)
+    off = learned_verifier(VerifyParams(doubt_frames=0, doubt_reject_frames=0))
+    for _ in range(40):
+        verdict = off.check(img, post, 0.99, True, following=True)
+        assert verdict.accepted and not verdict.redetect
+    fresh = AppearanceVerifier(VerifyParams(doubt_frames=1, doubt_reject_frames=2))
+    for _ in range(5):  # no model yet: no judgement, no doubt
+        verdict = fresh.check(img, post, 0.99, True, following=True)
+        assert verdict.doubt == 0 and verdict.accepted
+
+
+def test_doubt_frames_may_not_exceed_doubt_reject_frames():
+    with pytest.raises(ConfigError):
+        VerifyParams(doubt_frames=40, doubt_reject_frames=30)
+    VerifyParams(doubt_frames=40, doubt_reject_frames=0)  # 0: never rejected
+
+
+def test_search_uses_the_size_it_is_given_and_only_the_window_and_candidates_accepted():
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1500)
+    left = draw_person(img, 40, 60, w=20, h=56)  # the person seen nearer: bigger than learned
+    right = draw_person(img, 250, 150, w=20, h=56)  # a look-alike
+
+    def centre_off(box, person):
+        x, y, w, h = box
+        return abs(x + w / 2 - (person.x + person.w / 2)), abs(y + h / 2 - (person.y + person.h / 2))
+
+    (box, verdict) = v.search(img, size_wh=(20.0, 56.0))
+    assert box[2:] == (20.0, 56.0) and verdict.similarity >= v.params.match_similarity
+    # only the window around the left one
+    box, _ = v.search(img, size_wh=(20.0, 56.0), window=(0.0, 0.0, 120.0, 200.0))
+    dx, dy = centre_off(box, left)
+    assert dx <= 4 and dy <= 8
+    box, _ = v.search(img, size_wh=(20.0, 56.0), window=(200.0, 100.0, 320.0, 240.0))
+    dx, dy = centre_off(box, right)
+    assert dx <= 4 and dy <= 8
+    # the application's test rejects the left one: the right one is handed back
+    seen = []
+
+    def not_left(cand):
+        seen.append(cand)
+        return cand[0] > 160.0
+
+    box, _ = v.search(img, size_wh=(20.0, 56.0), accept=not_left)
+    dx, dy = centre_off(box, right)
+    assert dx <= 4 and dy <= 8 and seen
+    assert v.search(img, size_wh=(20.0, 56.0), accept=lambda cand: False) is None
+    # a window outside the picture, or a size that does not fit, finds nothing
+    assert v.search(img, size_wh=(20.0, 56.0), window=(400.0, 0.0, 500.0, 100.0)) is None
+    assert v.search(img, size_wh=(20.0, 500.0)) is None
+    assert v.search(img, size_wh=(math.nan, 56.0)) is None
