@@ -631,16 +631,19 @@ class FollowApp:
 
     def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool):
         """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the
-        prediction.
+        geometry.
 
-        With a valid prediction and a complete pose, the search box has the size a person of
-        the learned height has at the predicted position (:func:`follow.geometry.person_box`:
-        the range changes while the person is lost; their last box size would be wrong), and a
-        candidate is taken only where its fix passes the state machine's "near the
-        prediction" test. Following (the verifier doubts the tracker's box), only a window
-        around the predicted box is searched, and a candidate that overlaps ``box`` by half is
-        no news (None). Searching without a prediction, the whole frame at the last learned
-        size.
+        With a complete pose, a candidate is taken only where its box is a whole upright
+        person (ground and size ranges agree, :func:`ground_size_disagreement`) and, with a
+        valid prediction, where its fix passes the state machine's "near the prediction" test.
+        A candidate whose feet are on the ground must also be as tall as a person of the
+        learned height standing there (within ``search_size_tolerance``). The search box has
+        the size a person of the learned height has at the predicted position (:func:`follow.geometry.person_box`: the range changes while the person is
+        lost, their last box size would be wrong); searching (coast, hold, re-acquire, lost)
+        it also tries ``search_scale_steps`` larger and smaller sizes, for a prediction that
+        is off (the height test keeps a box on part of a person out). Following (the verifier
+        doubts the tracker's box), only a window around the predicted box is searched, at the
+        predicted size, and a candidate that overlaps ``box`` by half is no news (None).
 
         Returns
         -------
@@ -654,40 +657,54 @@ class FollowApp:
         model = self.verifier.model
         snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
         est = self.estimator.predicted(frame_time_s) if self.estimator.initialised else None
-        size = window = accept = None
-        if (est is not None and est.valid and snap.complete and model.size_wh is not None
-                and model.size_wh[1] > 0.0):
+        predicted = est is not None and est.valid
+        size = window = accept = r_ned_cam = None
+        if snap.complete:
             try:
                 mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
                                           snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
                 r_ned_cam = camera_to_ned(snap.attitude, mount)
             except GeometryError:
                 r_ned_cam = None
-            expect = None
-            if r_ned_cam is not None:
+        if r_ned_cam is not None:
+            if predicted and model.size_wh is not None and model.size_wh[1] > 0.0:
                 expect = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
                                     est.pos_ne_m, self._person_height_m,
                                     model.size_wh[0] / model.size_wh[1])
-            rows = self.image_size[1]
-            if expect is not None and 4.0 <= expect[3] <= rows:
-                size = (expect[2], expect[3])
-                if following:
-                    ex, ey, ew, eh = expect
-                    window = (ex - 3.0 * ew, ey - 0.75 * eh, ex + 4.0 * ew, ey + 1.75 * eh)
+                if expect is not None and 4.0 <= expect[3] <= self.image_size[1]:
+                    size = (expect[2], expect[3])
+                    if following:
+                        ex, ey, ew, eh = expect
+                        window = (ex - 3.0 * ew, ey - 0.75 * eh, ex + 4.0 * ew, ey + 1.75 * eh)
 
-                def accept(cand, r_ned_cam=r_ned_cam, snap=snap) -> bool:
-                    try:
-                        fix = self._locate(Box(*cand), r_ned_cam, snap)
-                    except GeometryError:
+            def accept(cand, r_ned_cam=r_ned_cam, snap=snap) -> bool:
+                try:
+                    fix = self._locate(Box(*cand), r_ned_cam, snap)
+                except GeometryError:
+                    return False
+                if not fix.valid or ground_size_disagreement(fix) > cfg.estimator.gate_chi2:
+                    return False
+                if fix.ground.valid:
+                    # as tall as a person of the learned height standing where its feet are
+                    feet = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
+                                      np.asarray(snap.pos_ned_m[:2]) + fix.ground.offset_ne_m,
+                                      self._person_height_m, 0.4)
+                    tol = cfg.verify.search_size_tolerance
+                    if feet is None or not feet[3] / tol <= cand[3] <= feet[3] * tol:
                         return False
-                    if not fix.valid:
-                        return False
-                    r = measurement_covariance(fix.cov_ne_m2, fix.range_m, 1.0, cfg.estimator)
-                    return self.estimator.is_consistent(fix.pos_ne_m, r, frame_time_s,
-                                                        radius_m=cfg.state.reacquire_radius_m)
-        if following and accept is None:
+                if not predicted:
+                    return True
+                r = measurement_covariance(fix.cov_ne_m2, fix.range_m, 1.0, cfg.estimator)
+                return self.estimator.is_consistent(fix.pos_ne_m, r, frame_time_s,
+                                                    radius_m=cfg.state.reacquire_radius_m)
+        if following and size is None:
             return None  # no prediction to look near: leave the tracker alone
-        found = self.verifier.search(frame, size_wh=size, window=window, accept=accept)
+        scales: tuple[float, ...] = (1.0,)
+        if not following:
+            vp = cfg.verify
+            scales = (1.0, *(vp.search_scale_ratio ** (sign * k) for k in range(1, vp.search_scale_steps + 1)
+                             for sign in (-1, 1)))
+        found = self.verifier.search(frame, size_wh=size, window=window, accept=accept, scales=scales)
         if found is not None and following:
             fx, fy, fw, fh = found[0]
             ix = max(0.0, min(fx + fw, box.x + box.w) - max(fx, box.x))

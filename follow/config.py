@@ -580,6 +580,21 @@ class VerifyParams(_Validated):
         "unsure' (coast; the estimate goes back to before the doubt began); 0: never",
         unit="frames", lo=0, hi=10000,
     )
+    search_scale_steps: int = _param(
+        2, "while coasting, holding or re-acquiring, re-detection also tries boxes "
+        "search_scale_ratio^±k times the expected size, k = 1 … this (the person lost for "
+        "seconds is nearer or farther than predicted); 0: the expected size only",
+        unit="1", lo=0, hi=6,
+    )
+    search_scale_ratio: float = _param(
+        1.5, "ratio between the box sizes re-detection tries", unit="1", lo=1.05, hi=4.0,
+    )
+    search_size_tolerance: float = _param(
+        1.35, "a re-detected box is taken only if its height is within this factor of the "
+        "height a person of the learned height has with their feet at its bottom edge (a box "
+        "on the person's shirt alone, or on the person and the grass around them, is not)",
+        unit="1", lo=1.0, hi=10.0,
+    )
     search_peaks: int = _param(
         5, "re-detection scores this many separate most person-like places of the frame",
         unit="1", lo=1, hi=100,

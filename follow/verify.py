@@ -70,7 +70,7 @@ the prediction, several good frames) still decide whether it is taken as the tar
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -474,6 +474,7 @@ class AppearanceVerifier:
     def search(self, frame: np.ndarray, size_wh: tuple[float, float] | None = None,
                window: tuple[float, float, float, float] | None = None,
                accept: Callable[[tuple[float, float, float, float]], bool] | None = None,
+               scales: Sequence[float] = (1.0,),
                ) -> tuple[tuple[float, float, float, float], Verdict] | None:
         """The most person-like window of the person's size in ``frame``, if it passes the
         match rule (score ≥ ``match_score``, similarity ≥ ``match_similarity``).
@@ -492,6 +493,10 @@ class AppearanceVerifier:
             ``accept((x, y, w, h)) -> bool``: a candidate that passes the match rule is handed
             back only if this accepts it too (the application's "near the prediction" test);
             the most similar accepted candidate wins.
+        scales : sequence of float
+            Also try boxes of these multiples of the size (the range may be off: a person
+            lost for seconds is nearer or farther than predicted); the person-probability map
+            is computed once, the peaks and scores per scale.
 
         Returns
         -------
@@ -524,33 +529,42 @@ class AppearanceVerifier:
                 return None  # the window is (mostly) outside the picture
         step = max(1, int(math.ceil(math.sqrt((y1 - y0) * (x1 - x0) / (4.0 * p.max_pixels)))))
         pmap = person_map(frame[y0:y1, x0:x1], m.fg, m.bg, p, step)
-        # the middle of the box (where the person is; the kernel weights it the same way)
-        kw = max(1, int(round(0.6 * w / step)))
-        kh = max(1, int(round(0.8 * h / step)))
-        mean = cv2.boxFilter(pmap, -1, (kw, kh), normalize=True, borderType=cv2.BORDER_CONSTANT)
         best = None
-        for _ in range(p.search_peaks):
-            iy, ix = np.unravel_index(int(np.argmax(mean)), mean.shape)
-            if not mean[iy, ix] > 0.0:
-                break
-            mean[max(iy - kh, 0):iy + kh + 1, max(ix - kw, 0):ix + kw + 1] = -1.0  # next peak elsewhere
-            cx, cy = x0 + (ix + 0.5) * step, y0 + (iy + 0.5) * step
-            box = _Box(float(cx - 0.5 * w), float(cy - 0.5 * h), w, h)
-            fg, _ = region_histograms(frame, box, p, with_ring=False)
-            if fg is None:
+        base_w, base_h = w, h
+        for scale in scales:
+            w, h = base_w * float(scale), base_h * float(scale)
+            if not (2.0 <= w <= cols and 2.0 <= h <= rows and h <= y1 - y0 and w <= x1 - x0):
                 continue
-            score, contrast = m.score(fg)
-            sim = m.similarity(fg)
-            if not (score >= p.match_score and sim >= p.match_similarity):
-                continue
-            if best is not None and sim <= best[3]:
-                continue
-            if accept is not None and not accept((box.x, box.y, box.w, box.h)):
-                continue
-            best = (box, score, contrast, sim)
+            # the middle of the box (where the person is; the kernel weights it the same way)
+            kw = max(1, int(round(0.6 * w / step)))
+            kh = max(1, int(round(0.8 * h / step)))
+            mean = cv2.boxFilter(pmap, -1, (kw, kh), normalize=True, borderType=cv2.BORDER_CONSTANT)
+            for _ in range(p.search_peaks):
+                iy, ix = np.unravel_index(int(np.argmax(mean)), mean.shape)
+                if not mean[iy, ix] > 0.0:
+                    break
+                mean[max(iy - kh, 0):iy + kh + 1, max(ix - kw, 0):ix + kw + 1] = -1.0  # next peak elsewhere
+                cx, cy = x0 + (ix + 0.5) * step, y0 + (iy + 0.5) * step
+                box = _Box(float(cx - 0.5 * w), float(cy - 0.5 * h), w, h)
+                fg, ring = region_histograms(frame, box, p, with_ring=True)
+                if fg is None:
+                    continue
+                score, contrast = m.score(fg)
+                sim = m.similarity(fg)
+                if not (score >= p.match_score and sim >= p.match_similarity):
+                    continue
+                # the person inside, not around: a box too small leaves the person in the
+                # ring, one too large takes grass inside
+                ring_score = m.score(ring)[0] if ring is not None else math.nan
+                merit = score - (ring_score if math.isfinite(ring_score) else 0.0)
+                if best is not None and merit <= best[4]:
+                    continue
+                if accept is not None and not accept((box.x, box.y, box.w, box.h)):
+                    continue
+                best = (box, score, contrast, sim, merit)
         if best is None:
             return None
-        box, score, contrast, sim = best
+        box, score, contrast, sim, _ = best
         return (box.x, box.y, box.w, box.h), Verdict(False, score, contrast, sim, True, 0, False,
                                                      f"re-detected by colour (appearance {score:.2f}, "
                                                      f"colour mix {sim:.2f})")

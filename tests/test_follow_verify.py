@@ -356,3 +356,72 @@ def test_search_uses_the_size_it_is_given_and_only_the_window_and_candidates_acc
     assert v.search(img, size_wh=(20.0, 56.0), window=(400.0, 0.0, 500.0, 100.0)) is None
     assert v.search(img, size_wh=(20.0, 500.0)) is None
     assert v.search(img, size_wh=(math.nan, 56.0)) is None
+
+
+class _StillVehicle:
+    """Telemetry stand-in for :meth:`FollowApp._redetect`: the pose comes from the patched
+    ``vehicle_snapshot``."""
+
+    telemetry = None
+    follow_state = None
+
+
+def _app_looking_at(monkeypatch, target_ne=(5.0, 0.0)):
+    """A FollowApp whose camera (4 m up, looking north and down at ``target_ne``) has a
+    learned verifier and an estimate of the person at ``target_ne``; a fix counts as near the
+    prediction within 1 m."""
+    import follow.app as app_mod
+    from follow.app import FollowApp, VehicleSnapshot
+    from follow.config import FollowConfig
+
+    class _NoTracker:
+        def init(self, frame, box):
+            pass
+
+        def update(self, frame):
+            raise AssertionError("not used")
+
+    snap = VehicleSnapshot((0.0, 0.0, -4.0), 0.0, 0.0, 0.0, 4.0,
+                           -math.atan2(4.0 - 0.9, target_ne[0]), 0.0)
+    monkeypatch.setattr(app_mod, "vehicle_snapshot", lambda tel, t_s, max_gap_s=0.25: snap)
+    cfg = FollowConfig(verify=VerifyParams(search_interval_frames=1))
+    cfg = replace(cfg, state=replace(cfg.state, reacquire_radius_m=1.0))
+    app = FollowApp(_StillVehicle(), _NoTracker(), cfg, (W, H))
+    app.verifier = learned_verifier(app.config.verify)
+    app.estimator.reset(np.array(target_ne), np.eye(2) * 0.05, 0.0)
+    return app, snap
+
+
+def _expected_box(app, snap, ne):
+    from follow.geometry import camera_to_ned, mount_from_params, person_box
+
+    r = camera_to_ned(snap.attitude, mount_from_params(app.config.camera, snap.gimbal_pitch_rad, 0.0))
+    w, h = app.verifier.model.size_wh
+    return person_box(app.intrinsics, r, snap.pos_ned_m[:2], snap.height_agl_m, ne,
+                      app.config.camera.person_height_m, w / h)
+
+
+def test_the_app_searches_at_the_predicted_size_and_takes_only_a_candidate_near_the_prediction(monkeypatch):
+    app, snap = _app_looking_at(monkeypatch)
+    near = _expected_box(app, snap, (5.0, 0.0))  # where the estimate says the person is
+    far = _expected_box(app, snap, (5.0, 2.5))   # a look-alike 2.5 m to the side
+    assert near is not None and far is not None
+    assert near[3] > 1.2 * app.verifier.model.size_wh[1]  # nearer than when learned: bigger
+    img = grass(1600)
+    draw_person(img, int(far[0]), int(far[1]), w=int(round(far[2])), h=int(round(far[3])))
+    # alone, the look-alike is far from the prediction: not handed back
+    assert app._redetect(img.copy(), 0.1, Box(*far), following=False) is None
+    person = draw_person(img, int(near[0]), int(near[1]), w=int(round(near[2])), h=int(round(near[3])))
+    found = app._redetect(img, 0.1, Box(5.0, 5.0, 10.0, 30.0), following=False)
+    assert found is not None
+    x, y, w, h = found[0]
+    assert (w, h) == pytest.approx(near[2:])  # the predicted size, not the learned one
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4 and abs(y + h / 2 - (person.y + person.h / 2)) <= 8
+    # following: a candidate that is the tracker's own box is no news; one beside it is
+    assert app._redetect(img, 0.1, Box(*found[0]), following=True) is None
+    beside = Box(person.x + 2.5 * person.w, person.y, person.w, person.h)
+    again = app._redetect(img, 0.1, beside, following=True)
+    assert again is not None and abs(again[0][0] - found[0][0]) <= 4
+    # following without an estimate: nothing to look near, the tracker is left alone
+    app.estimator.clear()
+    assert app._redetect(img, 0.1, beside, following=True) is None
