@@ -50,6 +50,12 @@ Decision (:class:`AppearanceVerifier`)
 * *following* (CONFIRM, ENGAGE, FOLLOW): the box is accepted unless its score has stayed below
   ``mismatch_score`` for ``mismatch_frames`` frames in a row; confident (≥
   ``learn_min_confidence``), matching (≥ ``learn_min_score``) frames update the models.
+  A milder sign is *doubt*: the box has not passed the match rule (``match_score`` and
+  ``match_similarity``) for ``doubt_frames`` frames in a row — a tracker that slid onto a post
+  the colour of the person's trousers scores 0.5–0.65 with a colour mix of 0.66–0.68 for
+  seconds, never low enough for a mismatch. In doubt the application looks for the person
+  near the predicted position (``redetect``); after ``doubt_reject_frames`` the box counts as
+  "tracker unsure" (the application coasts, its estimate rolled back to before the doubt).
 * *searching* (COAST, HOLD, REACQUIRE, LOST): a box is accepted only once it has been tracked
   (tracker confidence at the state machine's threshold) *and* matching (≥ ``match_score``)
   for ``match_frames`` frames in a row; nothing is learned.
@@ -57,14 +63,20 @@ Decision (:class:`AppearanceVerifier`)
 Re-detection (:meth:`AppearanceVerifier.search`)
 -------------------------------------------------
 While searching, a tracker that sits on the wrong thing (the tree the person walked behind)
-never finds the person again by itself. A person-probability map of the whole frame — ``P``
-recomputed against the mean of the ring model and the frame's own histogram ``G``,
-``F_k / (F_k + (B_k + G_k)/2)``, so that a colour the ring never showed but the frame is full
-of (a path, a roof) does not light up — is averaged over windows of the person's last box size
-(a box filter); its ``search_peaks`` highest separate peaks are scored against the model, and
-the best one that passes the match rule (score and similarity) is handed back so that the
-application can restart the tracker on it. The state machine's checks (near
-the prediction, several good frames) still decide whether it is taken as the target.
+never finds the person again by itself. A person-probability map of the frame (or of a
+window of it) — ``P`` recomputed against the mean of the ring model and the frame's own
+histogram ``G``, ``F_k / (F_k + (B_k + G_k)/2)``, so that a colour the ring never showed but
+the frame is full of (a path, a roof) does not light up — is averaged over windows of the
+box size the caller gives (a box filter; the application projects a person of the learned
+height at the predicted position, :func:`follow.geometry.person_box` — the person's last box
+size is wrong once the range has changed), for each of the ``scales`` asked for; its
+``search_peaks`` highest separate peaks per scale are scored against the model. Among those
+that pass the match rule (score and similarity) and the caller's ``accept`` test (the
+application's: a whole upright person of the learned height, near the prediction), the one
+with the best score inside minus score of its ring (a box too small leaves the person in the
+ring, one too large takes grass inside) is handed back so that the application can restart
+the tracker on it. The state machine's checks (near the prediction, several good frames)
+still decide whether it is taken as the target.
 """
 
 from __future__ import annotations
