@@ -563,8 +563,9 @@ class VerifyParams(_Validated):
     )
     redetect: bool = _param(
         True, "while coasting, holding or re-acquiring with the tracker on something unlike the "
-        "person, look for the person's colours in the whole frame and restart the tracker "
-        "there (the state machine still needs that box near the prediction for several frames)",
+        "person (or following a box in doubt), look for the person's colours in the frame and "
+        "restart the tracker there (the state machine still needs that box near the "
+        "prediction for several frames)",
     )
     doubt_frames: int = _param(
         8, "while following, a box that has not passed the match rule (match_score and "

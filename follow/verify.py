@@ -558,7 +558,7 @@ class AppearanceVerifier:
                 mean[max(iy - kh, 0):iy + kh + 1, max(ix - kw, 0):ix + kw + 1] = -1.0  # next peak elsewhere
                 cx, cy = x0 + (ix + 0.5) * step, y0 + (iy + 0.5) * step
                 box = _Box(float(cx - 0.5 * w), float(cy - 0.5 * h), w, h)
-                fg, ring = region_histograms(frame, box, p, with_ring=True)
+                fg, _ = region_histograms(frame, box, p, with_ring=False)
                 if fg is None:
                     continue
                 score, contrast = m.score(fg)
@@ -567,6 +567,7 @@ class AppearanceVerifier:
                     continue
                 # the person inside, not around: a box too small leaves the person in the
                 # ring, one too large takes grass inside
+                ring = region_histograms(frame, box, p)[1]
                 ring_score = m.score(ring)[0] if ring is not None else math.nan
                 merit = score - (ring_score if math.isfinite(ring_score) else 0.0)
                 if best is not None and merit <= best[4]:
