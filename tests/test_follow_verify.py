@@ -425,3 +425,16 @@ def test_the_app_searches_at_the_predicted_size_and_takes_only_a_candidate_near_
     # following without an estimate: nothing to look near, the tracker is left alone
     app.estimator.clear()
     assert app._redetect(img, 0.1, beside, following=True) is None
+
+
+def test_search_over_several_sizes_takes_the_one_that_holds_the_person_and_not_their_surroundings():
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1700)
+    person = draw_person(img, 150, 80, w=20, h=56)
+    # the prediction says half the size (the person is nearer than predicted)
+    (x, y, w, h), verdict = v.search(img, size_wh=(10.0, 28.0), scales=(1.0, 2.0, 0.5, 4.0))
+    assert (w, h) == (20.0, 56.0)
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4 and abs(y + h / 2 - (person.y + person.h / 2)) <= 8
+    # at the predicted size alone, a box on part of the person is all it can offer
+    (_, _, w1, h1), _ = v.search(img, size_wh=(10.0, 28.0))
+    assert (w1, h1) == (10.0, 28.0)
