@@ -281,3 +281,160 @@ def test_search_runs_once_every_search_interval_frames():
     draw_person(img, 200, 100)
     got = [v.search(img) is not None for _ in range(6)]
     assert got == [True, False, False, True, False, False]
+
+
+def test_following_a_box_that_stops_matching_is_doubted_then_searched_around_then_rejected():
+    # a post in the person's trouser colour: "person-like", but not the person's mix of colours
+    p = VerifyParams(doubt_frames=3, doubt_reject_frames=6, mismatch_frames=100)
+    v = learned_verifier(p)
+    got = []
+    for k in range(8):
+        img = grass(1400 + k)
+        post = draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS)
+        verdict = v.check(img, post, 0.99, True, following=True)
+        assert not verdict.learned
+        got.append((verdict.doubt, verdict.redetect, verdict.accepted))
+    assert got == [(1, False, True), (2, False, True), (3, True, True), (4, True, True),
+                   (5, True, True), (6, True, False), (7, True, False), (8, True, False)]
+    assert "not the person's for 9 frames" in v.check(img, post, 0.99, True, following=True).note
+    # the person again: the doubt is over at once
+    img = grass(1420)
+    back = v.check(img, draw_person(img, 150, 100), 0.99, True, following=True)
+    assert back.accepted and back.doubt == 0 and not back.redetect
+
+
+def test_doubt_needs_a_judging_model_and_is_off_with_zero_frames():
+    img = grass(1430)
+    post = draw_person(img, 150, 100, top=BLUE_JEANS, trousers=BLUE_JEANS)
+    off = learned_verifier(VerifyParams(doubt_frames=0, doubt_reject_frames=0))
+    for _ in range(40):
+        verdict = off.check(img, post, 0.99, True, following=True)
+        assert verdict.accepted and not verdict.redetect
+    fresh = AppearanceVerifier(VerifyParams(doubt_frames=1, doubt_reject_frames=2))
+    for _ in range(5):  # no model yet: no judgement, no doubt
+        verdict = fresh.check(img, post, 0.99, True, following=True)
+        assert verdict.doubt == 0 and verdict.accepted
+
+
+def test_doubt_frames_may_not_exceed_doubt_reject_frames():
+    with pytest.raises(ConfigError):
+        VerifyParams(doubt_frames=40, doubt_reject_frames=30)
+    VerifyParams(doubt_frames=40, doubt_reject_frames=0)  # 0: never rejected
+
+
+def test_search_uses_the_size_it_is_given_and_only_the_window_and_candidates_accepted():
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1500)
+    left = draw_person(img, 40, 60, w=20, h=56)  # the person seen nearer: bigger than learned
+    right = draw_person(img, 250, 150, w=20, h=56)  # a look-alike
+
+    def centre_off(box, person):
+        x, y, w, h = box
+        return abs(x + w / 2 - (person.x + person.w / 2)), abs(y + h / 2 - (person.y + person.h / 2))
+
+    (box, verdict) = v.search(img, size_wh=(20.0, 56.0))
+    assert box[2:] == (20.0, 56.0) and verdict.similarity >= v.params.match_similarity
+    # only the window around the left one
+    box, _ = v.search(img, size_wh=(20.0, 56.0), window=(0.0, 0.0, 120.0, 200.0))
+    dx, dy = centre_off(box, left)
+    assert dx <= 4 and dy <= 8
+    box, _ = v.search(img, size_wh=(20.0, 56.0), window=(200.0, 100.0, 320.0, 240.0))
+    dx, dy = centre_off(box, right)
+    assert dx <= 4 and dy <= 8
+    # the application's test rejects the left one: the right one is handed back
+    seen = []
+
+    def not_left(cand):
+        seen.append(cand)
+        return cand[0] > 160.0
+
+    box, _ = v.search(img, size_wh=(20.0, 56.0), accept=not_left)
+    dx, dy = centre_off(box, right)
+    assert dx <= 4 and dy <= 8 and seen
+    assert v.search(img, size_wh=(20.0, 56.0), accept=lambda cand: False) is None
+    # a window outside the picture, or a size that does not fit, finds nothing
+    assert v.search(img, size_wh=(20.0, 56.0), window=(400.0, 0.0, 500.0, 100.0)) is None
+    assert v.search(img, size_wh=(20.0, 500.0)) is None
+    assert v.search(img, size_wh=(math.nan, 56.0)) is None
+
+
+class _StillVehicle:
+    """Telemetry stand-in for :meth:`FollowApp._redetect`: the pose comes from the patched
+    ``vehicle_snapshot``."""
+
+    telemetry = None
+    follow_state = None
+
+
+def _app_looking_at(monkeypatch, target_ne=(5.0, 0.0)):
+    """A FollowApp whose camera (4 m up, looking north and down at ``target_ne``) has a
+    learned verifier and an estimate of the person at ``target_ne``; a fix counts as near the
+    prediction within 1 m."""
+    import follow.app as app_mod
+    from follow.app import FollowApp, VehicleSnapshot
+    from follow.config import FollowConfig
+
+    class _NoTracker:
+        def init(self, frame, box):
+            pass
+
+        def update(self, frame):
+            raise AssertionError("not used")
+
+    snap = VehicleSnapshot((0.0, 0.0, -4.0), 0.0, 0.0, 0.0, 4.0,
+                           -math.atan2(4.0 - 0.9, target_ne[0]), 0.0)
+    monkeypatch.setattr(app_mod, "vehicle_snapshot", lambda tel, t_s, max_gap_s=0.25: snap)
+    cfg = FollowConfig(verify=VerifyParams(search_interval_frames=1))
+    cfg = replace(cfg, state=replace(cfg.state, reacquire_radius_m=1.0))
+    app = FollowApp(_StillVehicle(), _NoTracker(), cfg, (W, H))
+    app.verifier = learned_verifier(app.config.verify)
+    app.estimator.reset(np.array(target_ne), np.eye(2) * 0.05, 0.0)
+    return app, snap
+
+
+def _expected_box(app, snap, ne):
+    from follow.geometry import camera_to_ned, mount_from_params, person_box
+
+    r = camera_to_ned(snap.attitude, mount_from_params(app.config.camera, snap.gimbal_pitch_rad, 0.0))
+    w, h = app.verifier.model.size_wh
+    return person_box(app.intrinsics, r, snap.pos_ned_m[:2], snap.height_agl_m, ne,
+                      app.config.camera.person_height_m, w / h)
+
+
+def test_the_app_searches_at_the_predicted_size_and_takes_only_a_candidate_near_the_prediction(monkeypatch):
+    app, snap = _app_looking_at(monkeypatch)
+    near = _expected_box(app, snap, (5.0, 0.0))  # where the estimate says the person is
+    far = _expected_box(app, snap, (5.0, 2.5))   # a look-alike 2.5 m to the side
+    assert near is not None and far is not None
+    assert near[3] > 1.2 * app.verifier.model.size_wh[1]  # nearer than when learned: bigger
+    img = grass(1600)
+    draw_person(img, int(far[0]), int(far[1]), w=int(round(far[2])), h=int(round(far[3])))
+    # alone, the look-alike is far from the prediction: not handed back
+    assert app._redetect(img.copy(), 0.1, Box(*far), following=False) is None
+    person = draw_person(img, int(near[0]), int(near[1]), w=int(round(near[2])), h=int(round(near[3])))
+    found = app._redetect(img, 0.1, Box(5.0, 5.0, 10.0, 30.0), following=False)
+    assert found is not None
+    x, y, w, h = found[0]
+    assert (w, h) == pytest.approx(near[2:])  # the predicted size, not the learned one
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4 and abs(y + h / 2 - (person.y + person.h / 2)) <= 8
+    # following: a candidate that is the tracker's own box is no news; one beside it is
+    assert app._redetect(img, 0.1, Box(*found[0]), following=True) is None
+    beside = Box(person.x + 2.5 * person.w, person.y, person.w, person.h)
+    again = app._redetect(img, 0.1, beside, following=True)
+    assert again is not None and abs(again[0][0] - found[0][0]) <= 4
+    # following without an estimate: nothing to look near, the tracker is left alone
+    app.estimator.clear()
+    assert app._redetect(img, 0.1, beside, following=True) is None
+
+
+def test_search_over_several_sizes_takes_the_one_that_holds_the_person_and_not_their_surroundings():
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1700)
+    person = draw_person(img, 150, 80, w=20, h=56)
+    # the prediction says half the size (the person is nearer than predicted)
+    (x, y, w, h), verdict = v.search(img, size_wh=(10.0, 28.0), scales=(1.0, 2.0, 0.5, 4.0))
+    assert (w, h) == (20.0, 56.0)
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4 and abs(y + h / 2 - (person.y + person.h / 2)) <= 8
+    # at the predicted size alone, a box on part of the person is all it can offer
+    (_, _, w1, h1), _ = v.search(img, size_wh=(10.0, 28.0))
+    assert (w1, h1) == (10.0, 28.0)
