@@ -69,6 +69,7 @@ the prediction, several good frames) still decide whether it is taken as the tar
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -118,19 +119,41 @@ def colour_bins(bgr: np.ndarray, params: VerifyParams) -> np.ndarray:
         ``h · saturation_bins + s`` (0 ≤ h < hue_bins) for pixels with a reliable hue,
         ``hue_bins · saturation_bins + v`` (0 ≤ v < value_bins) for the others.
     """
-    px = np.ascontiguousarray(bgr, dtype=np.uint8).reshape(-1, 1, 3)
-    hsv = cv2.cvtColor(px, cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.int64)
-    hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]  # hue 0..179, sat/val 0..255
-    nh, ns, nv = params.hue_bins, params.saturation_bins, params.value_bins
-    s_min = int(round(params.min_saturation * 255.0))
-    v_min = int(round(params.min_value * 255.0))
-    chroma = (sat >= s_min) & (val >= v_min)
+    # one row of pixels: OpenCV converts it in one go (a column of single-pixel rows costs
+    # ten times as much); the bins are looked up in tables of every (hue, saturation) and
+    # value, made once per parameter set from the integer formulas (:func:`_bin_tables`):
+    # the same bins, ≈ 3× faster
+    px = np.ascontiguousarray(bgr, dtype=np.uint8).reshape(1, -1, 3)
+    hsv = cv2.cvtColor(px, cv2.COLOR_BGR2HSV).reshape(-1, 3)  # hue 0..179, sat/val 0..255
+    hs_bin, v_bin, v_ok = _bin_tables(params.hue_bins, params.saturation_bins, params.value_bins,
+                                      params.min_saturation, params.min_value)
+    hs = hs_bin.take((hsv[:, 0].astype(np.intp) << 8) | hsv[:, 1])  # -1: saturation too low
+    val = hsv[:, 2]
+    out = np.where(v_ok[val] & (hs >= 0), hs, v_bin[val])
+    return out.reshape(bgr.shape[:-1])
+
+
+@functools.lru_cache(maxsize=16)
+def _bin_tables(nh: int, ns: int, nv: int, min_saturation: float,
+                min_value: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`colour_bins`' tables: the chromatic bin of every (hue, saturation) pair at
+    ``hue · 256 + saturation`` (−1 below the minimum saturation), the grey bin of every value,
+    and whether a value is bright enough for a hue."""
+    s_min = int(round(min_saturation * 255.0))
+    v_min = int(round(min_value * 255.0))
+    hue = np.arange(256, dtype=np.int64)[:, None]
+    sat = np.arange(256, dtype=np.int64)[None, :]
     # Half a bin of hue shift centres a bin on red (hue 0 = 180).
     h_bin = ((2 * hue * nh + 180) // 360) % nh
     s_bin = np.minimum((sat - s_min).clip(0) * ns // max(256 - s_min, 1), ns - 1)
-    v_bin = np.minimum(val * nv // 256, nv - 1)
-    out = np.where(chroma, h_bin * ns + s_bin, nh * ns + v_bin)
-    return out.reshape(bgr.shape[:-1])
+    hs_bin = np.where(sat >= s_min, h_bin * ns + s_bin, -1).ravel()
+    val = np.arange(256, dtype=np.int64)
+    v_bin = nh * ns + np.minimum(val * nv // 256, nv - 1)
+    for t in (hs_bin, v_bin):
+        t.flags.writeable = False
+    v_ok = val >= v_min
+    v_ok.flags.writeable = False
+    return hs_bin, v_bin, v_ok
 
 
 def _clip_span(lo: float, hi: float, size: int) -> tuple[int, int]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import bisect
 import enum
 import math
+import operator
 from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -222,6 +223,9 @@ class StatusText:
 T = TypeVar("T")
 
 
+_sample_time = operator.attrgetter("t_s")
+
+
 class History(Generic[T]):
     """Ring buffer of the last ``maxlen`` samples of one kind, ordered by ``t_s``."""
 
@@ -243,15 +247,15 @@ class History(Generic[T]):
     def __iter__(self) -> Iterator[T]:
         return iter(self._items)
 
-    def _times(self) -> list[float]:
-        return [s.t_s for s in self._items]  # type: ignore[attr-defined]
-
     def bracket(self, t_s: float) -> tuple[T | None, T | None]:
         """(last sample at or before ``t_s``, first sample after it); either may be None."""
-        times = self._times()
-        i = bisect.bisect_right(times, t_s)
-        before = self._items[i - 1] if i > 0 else None
-        after = self._items[i] if i < len(times) else None
+        # the binary search reads the samples' times in place: the same probes, and so the
+        # same index, as a search over a list of all the times, without building that list
+        # (the app asks 16 times a frame, a list of 200 times each: ≈ 0.3 ms a frame)
+        items = self._items
+        i = bisect.bisect_right(items, t_s, key=_sample_time)
+        before = items[i - 1] if i > 0 else None
+        after = items[i] if i < len(items) else None
         return before, after
 
     def nearest(self, t_s: float, max_gap_s: float = math.inf) -> T | None:

@@ -217,6 +217,37 @@ def test_colour_bins_put_both_ends_of_red_together_and_grey_into_the_brightness_
     assert b[3] < b[2] < b[4]
 
 
+def _colour_bins_by_formula(bgr: np.ndarray, params: VerifyParams) -> np.ndarray:
+    """The bins straight from the module's definition, pixel arithmetic on int64 (the oracle
+    of the table look-up in ``colour_bins``)."""
+    import cv2
+
+    hsv = cv2.cvtColor(bgr.reshape(-1, 1, 3), cv2.COLOR_BGR2HSV).reshape(-1, 3).astype(np.int64)
+    hue, sat, val = hsv[:, 0], hsv[:, 1], hsv[:, 2]
+    nh, ns, nv = params.hue_bins, params.saturation_bins, params.value_bins
+    s_min, v_min = int(round(params.min_saturation * 255.0)), int(round(params.min_value * 255.0))
+    h_bin = ((2 * hue * nh + 180) // 360) % nh
+    s_bin = np.minimum((sat - s_min).clip(0) * ns // max(256 - s_min, 1), ns - 1)
+    v_bin = np.minimum(val * nv // 256, nv - 1)
+    out = np.where((sat >= s_min) & (val >= v_min), h_bin * ns + s_bin, nh * ns + v_bin)
+    return out.reshape(bgr.shape[:-1])
+
+
+@pytest.mark.parametrize("params", [VerifyParams(),
+                                    VerifyParams(hue_bins=7, saturation_bins=3, value_bins=5,
+                                                 min_saturation=0.05, min_value=0.3)])
+def test_colour_bins_equal_the_per_pixel_formula_for_every_colour_sampled(params):
+    rng = np.random.default_rng(7)
+    px = rng.integers(0, 256, (300, 211, 3), dtype=np.uint8)  # 63k colours, odd row length
+    px[0, :6] = [[0, 0, 0], [255, 255, 255], [0, 0, 255], [255, 0, 0], [0, 255, 0], [1, 2, 3]]
+    got = colour_bins(px, params)
+    assert got.dtype == np.int64 and got.shape == px.shape[:2]
+    np.testing.assert_array_equal(got, _colour_bins_by_formula(px, params))
+    strided = px[::3, ::2]  # a non-contiguous view, as region_histograms passes
+    np.testing.assert_array_equal(colour_bins(strided, params),
+                                  _colour_bins_by_formula(np.ascontiguousarray(strided), params))
+
+
 def test_score_scale_is_zero_for_the_surroundings_and_one_for_the_person():
     fg = np.array([0.6, 0.4, 0.0])
     bg = np.array([0.0, 0.3, 0.7])
