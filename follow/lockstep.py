@@ -252,8 +252,7 @@ class _FrameTlog:
         return out
 
     def write_records(self, items) -> None:
-        for now_s, packet, direction in items:
-            self.writer.write(now_s, packet, direction)
+        self.writer.write_many(items)
 
     def close(self) -> None:
         self.write_records(self.take())

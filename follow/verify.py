@@ -196,20 +196,21 @@ def region_histograms(frame: np.ndarray, box, params: VerifyParams,
     # pixel centres of the subsampled grid, normalised to the box's half sizes
     u = (np.arange(x0, x1, step, dtype=np.float64) + 0.5 - cx) / (0.5 * w)
     v = (np.arange(y0, y1, step, dtype=np.float64) + 0.5 - cy) / (0.5 * h)
-    uu, vv = np.meshgrid(u, v)
-    r2 = (uu * uu + vv * vv).ravel()
+    # the grid's values by broadcasting a row against a column (no meshgrid copies; the same
+    # numbers: u² + v² is computed per pixel as before)
+    au, av = np.abs(u), np.abs(v)
+    r2 = np.add(u * u, (v * v)[:, None]).ravel()
     k_in = np.clip(1.0 - r2, 0.0, None)
-    inside_box = (np.abs(uu) <= 1.0) & (np.abs(vv) <= 1.0)
     interior = None
-    if int(np.count_nonzero(inside_box)) >= 16 and k_in.sum() > 0.0:
+    if int(np.count_nonzero(au <= 1.0)) * int(np.count_nonzero(av <= 1.0)) >= 16 and k_in.sum() > 0.0:
         hist = np.bincount(bins, weights=k_in, minlength=n)
         interior = hist / hist.sum()
     ring = None
     if with_ring:
         lim_in = 1.0 + 2.0 * params.ring_gap_frac  # in half sizes
         lim_out = 1.0 + 2.0 * out_w
-        au, av = np.abs(uu).ravel(), np.abs(vv).ravel()
-        in_ring = ((au <= lim_out) & (av <= lim_out)) & ~((au <= lim_in) & (av <= lim_in))
+        in_ring = (((au <= lim_out) & (av <= lim_out)[:, None])
+                   & ~((au <= lim_in) & (av <= lim_in)[:, None])).ravel()
         if int(np.count_nonzero(in_ring)) >= 16:
             hist = np.bincount(bins[in_ring], minlength=n).astype(np.float64)
             ring = hist / hist.sum()

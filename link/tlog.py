@@ -90,6 +90,22 @@ class TlogWriter:
         self._f.flush()
         self.records += 1
 
+    def write_many(self, items) -> None:
+        """Write ``(now_s, packet, direction)`` records in order, as :meth:`write` would, with one
+        write and one flush for them all (the same bytes; one system call instead of one per
+        packet, which also lets other threads take the GIL once instead of once a packet)."""
+        offset = self.unix_offset_s
+        parts = []
+        for now_s, packet, direction in items:
+            usec = max(0, int(round((now_s + offset) * 1e6)))
+            parts.append(_STAMP.pack((usec & ~3) | (int(direction) & 3)))
+            parts.append(bytes(packet))
+        if not parts:
+            return
+        self._f.write(b"".join(parts))
+        self._f.flush()
+        self.records += len(parts) // 2
+
     def close(self) -> None:
         self._f.close()
 

@@ -320,6 +320,25 @@ def test_tlog_flushes_every_record(tmp_path):
     writer.close()
 
 
+def test_tlog_write_many_writes_the_bytes_of_one_write_per_record_and_flushes_them(tmp_path):
+    enc = MavEncoder(1, 1)
+    items = [(1.0, enc.encode(heartbeat(2, 12)), DIRECTION_RECEIVED),
+             (1.0000017, bytearray(enc.encode(heartbeat(6, 8))), DIRECTION_SENT),
+             (2.5, enc.encode(heartbeat(2, 12)), DIRECTION_RECEIVED)]
+    one, many = TlogWriter(tmp_path / "one.tlog", 1.7e9), TlogWriter(tmp_path / "many.tlog", 1.7e9)
+    for item in items:
+        one.write(*item)
+    many.write_many(items[:2])
+    many.write_many([])
+    many.write_many(iter(items[2:]))
+    assert many.records == one.records == 3
+    # flushed: readable from another handle while the writer is open
+    assert (tmp_path / "many.tlog").read_bytes() == (tmp_path / "one.tlog").read_bytes()
+    assert [r.direction for r in TlogReader(tmp_path / "many.tlog")] == [0, 3, 0]
+    one.close()
+    many.close()
+
+
 def test_non_tlog_file_is_a_clear_error(tmp_path):
     path = tmp_path / "notes.tlog"
     path.write_bytes(b"this is not a telemetry log at all")
