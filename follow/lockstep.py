@@ -346,7 +346,9 @@ class LockstepSim:
                                 else self.scenario.duration_s)
         cam = self.config.camera
         self.camera = PinholeCamera(options.width_px, options.height_px, cam.hfov_rad)
-        rp = RenderParams(noise_seed=self.scenario.seed)
+        # serial: the ground is warped on a helper thread beside the scene's projection (the
+        # same frames; pipelined, the tracker's thread has the second core)
+        rp = RenderParams(noise_seed=self.scenario.seed, overlap_ground=not options.pipeline)
         if options.noise_std_dn is not None:
             rp = replace(rp, noise_std_dn=float(options.noise_std_dn))
         self.renderer = Renderer(self.camera, self.scenario.world, rp)

@@ -30,7 +30,9 @@ one scratch id buffer (so one renderer serves one thread); a frame is a pure fun
 
 from __future__ import annotations
 
+import concurrent.futures
 import math
+import weakref
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -159,6 +161,10 @@ class RenderParams:
         Anti-aliased edges for people and occluders (LINE_AA). Default True.
     sky_bgr, haze_bgr : tuple of int
         Sky colour above the horizon, haze colour at the horizon.
+    overlap_ground : bool
+        Draw the ground (OpenCV's perspective warps, which release the GIL) on a helper thread
+        while this thread projects the scene's primitives (Python): the same image, less wall
+        time when a second core is free. Default False (everything on the calling thread).
     """
 
     noise_std_dn: float = 2.5
@@ -171,6 +177,7 @@ class RenderParams:
     antialias: bool = True
     sky_bgr: tuple[int, int, int] = (225, 190, 150)
     haze_bgr: tuple[int, int, int] = (215, 205, 195)
+    overlap_ground: bool = False
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.noise_std_dn <= 30.0:
@@ -183,6 +190,10 @@ class RenderParams:
             raise RenderError(f"jpeg_quality {self.jpeg_quality} is outside 10..100 (or None)")
         if not 0.01 <= self.z_near_m <= 5.0:
             raise RenderError(f"z_near_m {self.z_near_m} is outside 0.01..5 m")
+
+
+#: Rays at least this far (≈ 0.06°) below the horizon line see the ground.
+_GROUND_EPS = 1e-3
 
 
 def angular_rate_between(pose_a: CameraPose, pose_b: CameraPose, dt_s: float) -> np.ndarray:
@@ -496,8 +507,20 @@ class Renderer:
         W, H = cam.size
         img = np.empty((H, W, 3), np.uint8)
         Hg = cam.ground_homography(pose)
-        sky_poly = self._draw_ground(img, pose, Hg)
-        prims, person_prims, shadows, states = self._collect(pose, t_s)
+        if self.params.overlap_ground:
+            # The ground's warps touch only ``img``, the primitives only read the world: the
+            # warps (planned here, in Python) run on the helper thread meanwhile, then the sky
+            # is drawn over them here — the same drawing order on the image.
+            plan = self._ground_plan(pose, Hg)
+            warping = self._ground_pool().submit(self._warp_ground, img, plan)
+            try:
+                prims, person_prims, shadows, states = self._collect(pose, t_s)
+            finally:
+                warping.result()
+            sky_poly = self._finish_ground(img, plan)
+        else:
+            sky_poly = self._draw_ground(img, pose, Hg)
+            prims, person_prims, shadows, states = self._collect(pose, t_s)
         if self.params.shadows:
             self._draw_shadows(img, shadows, Hg)
         truths = self._draw_solids(img, prims, person_prims, states, pose)
@@ -516,30 +539,62 @@ class Renderer:
             rel_p = rel_v = None
         return RenderedFrame(img, FrameTruth(float(t_s), target, distractors, rel_p, rel_v, pose))
 
+    def _ground_pool(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The helper thread of ``overlap_ground`` (made on first use; it ends with the
+        renderer)."""
+        pool = self.__dict__.get("_pool")
+        if pool is None:
+            pool = self._pool = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="render-ground")
+            weakref.finalize(self, pool.shutdown, wait=False)
+        return pool
+
     # -- ground ---------------------------------------------------------------------------------
     def _draw_ground(self, img: np.ndarray, pose: CameraPose, Hg: np.ndarray):
+        plan = self._ground_plan(pose, Hg)
+        self._warp_ground(img, plan)
+        return self._finish_ground(img, plan)
+
+    def _ground_plan(self, pose: CameraPose, Hg: np.ndarray):
+        """What :meth:`_draw_ground` draws: (horizon line, image corners, their sides of it,
+        warps (level, matrix, first row, end row) or None for an all-sky image)."""
         cam = self.camera
         W, H = cam.size
         line = cam.horizon_line(pose)
-        eps = 1e-3  # rays at least ~0.06° below the horizon see the ground
         corners = np.array([[0.0, 0.0], [W - 1.0, 0.0], [W - 1.0, H - 1.0], [0.0, H - 1.0]])
         side = corners @ line[:2] + line[2]
-        if np.all(side <= eps):
-            img[:] = self.params.sky_bgr
-            return corners
+        if np.all(side <= _GROUND_EPS):
+            return line, corners, side, None
         try:
             Hinv = np.linalg.inv(Hg)
         except np.linalg.LinAlgError:
+            return line, corners, side, None
+        warps = [(level, self._tex_affines[level] @ Hinv
+                  @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]]), r0, r1)
+                 for r0, r1, level in self._bands(Hinv, line, _GROUND_EPS)]
+        return line, corners, side, warps
+
+    def _warp_ground(self, img: np.ndarray, plan) -> None:
+        """The ground texture into the image (OpenCV only: it may run on another thread)."""
+        warps = plan[3]
+        if warps is None:
             img[:] = self.params.sky_bgr
-            return corners
-        bands = self._bands(Hinv, line, eps)
-        for r0, r1, level in bands:
-            M = self._tex_affines[level] @ Hinv @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]])
+            return
+        W = self.camera.size[0]
+        for level, M, r0, r1 in warps:
             cv2.warpPerspective(
                 self._levels[level], M, (W, r1 - r0), dst=img[r0:r1],
                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                 borderMode=cv2.BORDER_CONSTANT, borderValue=self._far_bgr,
             )
+
+    def _finish_ground(self, img: np.ndarray, plan):
+        """The sky and the haze over the warped ground; returns the sky polygon (None: none)."""
+        line, corners, side, warps = plan
+        if warps is None:
+            return corners
+        eps = _GROUND_EPS
+        W, H = self.camera.size
         if np.all(side > eps):
             return None
         # sky: the image rectangle clipped to the half-plane a·u + b·v + c ≤ eps

@@ -166,6 +166,27 @@ def test_same_inputs_give_identical_frames_and_another_noise_seed_differs():
     assert _digest(other) != hashes[0][0]
 
 
+def test_overlapping_the_ground_with_the_primitives_gives_the_same_frames_and_truth():
+    world = _world([Person(1, Appearance(), WalkPath((0, 0), [Leg((20, 0))])),
+                    _standing(2, (2, 1.5))],
+                   [Tree((3, 2), seed=3), Wall((4, -2), (4, -6)), Post((2, -1))])
+    poses = [(_behind_pose((t, 0)), t) for t in (0.0, 1.0, 2.5)]
+    poses += [(camera_pose([0, 0, -6], 0, 0, 0, math.radians(5)), 0.5),  # ground and sky
+              (camera_pose([0, 0, -6], 0, 0, 0, 1.2), 0.5),  # all sky
+              (camera_pose([0, 0, -10], 0, 0, 0, -math.pi / 2), 0.5)]  # all ground
+    plain = Renderer(CAM, world, RenderParams(noise_seed=7))
+    overlapped = Renderer(CAM, world, RenderParams(noise_seed=7, overlap_ground=True))
+    for pose, t in poses:
+        a = plain.render(pose, t, (0.0, 0.3, 0.1))
+        b = overlapped.render(pose, t, (0.0, 0.3, 0.1))
+        assert _digest(a.image) == _digest(b.image)
+        ta, tb = a.truth.target, b.truth.target
+        assert (ta is None) == (tb is None)
+        if ta is not None:
+            assert ta.box == tb.box and ta.visible_fraction == tb.visible_fraction
+    assert overlapped.__dict__.get("_pool") is not None and plain.__dict__.get("_pool") is None
+
+
 def test_angular_rate_blurs_the_image():
     world = World(GROUND)
     pose = _behind_pose()
