@@ -322,11 +322,19 @@ class LockstepSim:
         Run the tracker once on a throw-away frame during set-up
         (:func:`follow.realtime.warm_up_tracker`): the same frames and commands, the one-time
         start-up cost counted in ``setup_wall_s`` instead of the frame loop.
+    helper_threads : bool
+        Serial loop only: let the renderer warp the ground on a helper thread while it
+        projects the scene (``RenderParams.overlap_ground``) and KAOT compute half of a
+        sample stack's features on another (``KaotParams.feature_threads`` 2, unless the
+        options set it). The same frames, boxes and commands; less wall time per frame when the
+        second core has room (it also runs the recorder's writer thread). Pipelined runs never
+        use them (the tracker's thread has the second core).
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
-                 perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True) -> None:
+                 perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
+                 helper_threads: bool = True) -> None:
         import tracker as tracker_pkg
         from link.camera import CameraConfig
         from link.tlog import TlogWriter
@@ -336,6 +344,7 @@ class LockstepSim:
         from sim.camera import PinholeCamera
         from sim.render import Renderer, RenderParams
         from sim.vehicle import MulticopterState
+        from tracker.kaot import KaotParams
 
         self.options = options
         self.config = config or FollowConfig()
@@ -346,9 +355,8 @@ class LockstepSim:
                                 else self.scenario.duration_s)
         cam = self.config.camera
         self.camera = PinholeCamera(options.width_px, options.height_px, cam.hfov_rad)
-        # serial: the ground is warped on a helper thread beside the scene's projection (the
-        # same frames; pipelined, the tracker's thread has the second core)
-        rp = RenderParams(noise_seed=self.scenario.seed, overlap_ground=not options.pipeline)
+        helpers = bool(helper_threads) and not options.pipeline
+        rp = RenderParams(noise_seed=self.scenario.seed, overlap_ground=helpers)
         if options.noise_std_dn is not None:
             rp = replace(rp, noise_std_dn=float(options.noise_std_dn))
         self.renderer = Renderer(self.camera, self.scenario.world, rp)
@@ -367,7 +375,10 @@ class LockstepSim:
         self.vehicle = Vehicle(self._counting, LinkConfig(
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
-            trk = tracker_pkg.create(options.tracker, **app_tracker_params(options.tracker, options.tracker_params))
+            params = app_tracker_params(options.tracker, options.tracker_params)
+            trk = tracker_pkg.create(options.tracker, **params)
+            if helpers and "feature_threads" not in params and isinstance(getattr(trk, "params", None), KaotParams):
+                trk.params = replace(trk.params, feature_threads=2)  # before init: same numbers
         except Exception:
             if tlog is not None:
                 tlog.close()

@@ -215,6 +215,27 @@ def test_reusing_the_detection_sample_for_training_changes_nothing():
     assert [r.score for r in a] == [r.score for r in b]
 
 
+def test_a_second_feature_thread_changes_no_number_and_uses_the_helper():
+    import threading
+
+    extract = _features_or_skip()
+    frames, gt = moving_blob_sequence(20, seed=4, velocity_px=(0.6, -0.4))
+    threads = []
+
+    def noting_thread(patches, kinds, cell):
+        threads.append(threading.get_ident())
+        return extract(patches, kinds, cell)
+
+    one = tracker.create("kaot")
+    two = tracker.create("kaot", feature_threads=2, feature_fn=noting_thread)
+    a, b = _run(one, frames, gt), _run(two, frames, gt)  # frame 1 has all 8 context samples
+    assert [(r.box, r.confidence, r.score) for r in a] == [(r.box, r.confidence, r.score) for r in b]
+    np.testing.assert_array_equal(one.filter_spectrum, two.filter_spectrum)
+    assert len(set(threads)) == 2  # the stacks were split between two threads
+    with pytest.raises(BadParamError):
+        KaotParams(feature_threads=3)
+
+
 def test_state_stays_small():
     frames, gt = moving_blob_sequence(9)
     t = tracker.create("kaot_paper", feature_fn=gray_cells)

@@ -113,6 +113,12 @@ class KaotParams:
         speed option). Default "auto". *kaot*: "linear" — ≈3 ms less per 1280×720 frame (the
         six samples of a frame shrink ≈1.4×, where INTER_AREA costs ≈0.45 ms each), dev set
         0.881 / 0.569 against 0.874 / 0.569 with "auto".
+    feature_threads : int
+        Threads that compute a stack of samples' features and spectra (1 or 2): with 2, the
+        second half of the stack (detection's scales, the context samples) goes to a helper
+        thread (the features are per patch and the FFTs per map, so the numbers are the
+        same; FHOG's kernel and scipy.fft release the GIL). Default 1. Less wall time only
+        when a second core is free.
     n_scales : int
         Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
     scale_step : float
@@ -204,6 +210,7 @@ class KaotParams:
     context_offset_factor: float = 1.0
     context_solver: str = "exact"
     resize_interpolation: str = "auto"
+    feature_threads: int = 1
     n_scales: int = 5
     scale_step: float = 1.01
     newton_iterations: int = 5
@@ -269,6 +276,7 @@ class KaotParams:
             raise BadParamError(
                 f"resize_interpolation must be 'auto' or 'linear', got {self.resize_interpolation!r}"
             )
+        _check_int(self, "feature_threads", 1, 2)
         _check_int(self, "n_scales", 1, 15)
         if self.n_scales % 2 == 0:
             raise BadParamError(f"n_scales must be odd (centred on 1), got {self.n_scales}")

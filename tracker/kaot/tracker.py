@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import logging
 import math
+import weakref
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -353,7 +355,32 @@ class KaotTracker:
         return frame
 
     def _spectra(self, patches: np.ndarray) -> np.ndarray:
-        """Windowed feature spectra of a patch stack: (n, D, F, F//2+1) complex64 (§3.5)."""
+        """Windowed feature spectra of a patch stack: (n, D, F, F//2+1) complex64 (§3.5).
+
+        With ``feature_threads`` 2 the stack's second half is computed on a helper thread
+        meanwhile (each patch's features and each map's FFT do not depend on the others: the
+        same numbers)."""
+        n = patches.shape[0]
+        if self.params.feature_threads < 2 or n < 2:
+            return self._spectra_of(patches)
+        half = (n + 1) // 2
+        second = self._helper().submit(self._spectra_of, patches[half:])
+        try:
+            first = self._spectra_of(patches[:half])
+        finally:
+            rest = second.result()
+        return np.concatenate((first, rest))
+
+    def _helper(self) -> concurrent.futures.ThreadPoolExecutor:
+        """The ``feature_threads`` helper thread (made on first use, ends with the tracker)."""
+        pool = self.__dict__.get("_pool")
+        if pool is None:
+            pool = self._pool = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="kaot-features")
+            weakref.finalize(self, pool.shutdown, wait=False)
+        return pool
+
+    def _spectra_of(self, patches: np.ndarray) -> np.ndarray:
         f = self._geom.grid
         feats = self._feature_fn(patches, self._kinds, self._geom.cell)
         if (
