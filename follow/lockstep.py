@@ -324,11 +324,13 @@ class LockstepSim:
         start-up cost counted in ``setup_wall_s`` instead of the frame loop.
     helper_threads : bool
         Serial loop only: let the renderer warp the ground on a helper thread while it
-        projects the scene (``RenderParams.overlap_ground``) and KAOT compute half of a
-        sample stack's features on another (``KaotParams.feature_threads`` 2, unless the
-        options set it). The same frames, boxes and commands; less wall time per frame when the
-        second core has room (it also runs the recorder's writer thread). Pipelined runs never
-        use them (the tracker's thread has the second core).
+        projects the scene (``RenderParams.overlap_ground``), and KAOT compute half of a
+        sample stack's features on another (``KaotParams.feature_threads`` 2) and learn each
+        frame's model on a third while the loop decides, steps the physics and renders the
+        next frame (``KaotParams.train_in_background``; unless the options set them). The same
+        frames, boxes and commands; less wall time per frame when the second core has room (it
+        also runs the recorder's writer thread). Pipelined runs never use them (the tracker's
+        thread has the second core).
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
@@ -377,8 +379,11 @@ class LockstepSim:
         try:
             params = app_tracker_params(options.tracker, options.tracker_params)
             trk = tracker_pkg.create(options.tracker, **params)
-            if helpers and "feature_threads" not in params and isinstance(getattr(trk, "params", None), KaotParams):
-                trk.params = replace(trk.params, feature_threads=2)  # before init: same numbers
+            if helpers and isinstance(getattr(trk, "params", None), KaotParams):
+                # before init; the same numbers (tracker.kaot.params)
+                extra = {k: v for k, v in (("feature_threads", 2), ("train_in_background", True))
+                         if k not in params}
+                trk.params = replace(trk.params, **extra)
         except Exception:
             if tlog is not None:
                 tlog.close()

@@ -236,6 +236,38 @@ def test_a_second_feature_thread_changes_no_number_and_uses_the_helper():
         KaotParams(feature_threads=3)
 
 
+def test_training_in_the_background_changes_no_number_and_waits_before_a_reinit():
+    import threading
+
+    extract = _features_or_skip()
+    frames, gt = moving_blob_sequence(24, seed=5, velocity_px=(0.5, 0.4))
+    threads = set()
+
+    def noting_thread(patches, kinds, cell):
+        threads.add(threading.current_thread().name)
+        return extract(patches, kinds, cell)
+
+    one = tracker.create("kaot")
+    two = tracker.create("kaot", train_in_background=True, feature_threads=2, feature_fn=noting_thread)
+    for t in (one, two):
+        t.init(frames[0], Box(*gt[0]))
+    a, b = [], []
+    for k, f in enumerate(frames[1:], start=1):
+        if k == 12:  # a re-selection in the middle (the app's re-detection does this)
+            for t in (one, two):
+                t.init(f, Box(*gt[k]))
+            continue
+        a.append(one.update(f))
+        b.append(two.update(f))
+        if k == 6:  # reading the filter waits for the frame's training
+            np.testing.assert_array_equal(one.filter_spectrum, two.filter_spectrum)
+    assert [(r.box, r.confidence, r.score) for r in a] == [(r.box, r.confidence, r.score) for r in b]
+    np.testing.assert_array_equal(one.filter_spectrum, two.filter_spectrum)
+    assert any(n.startswith("kaot-train") for n in threads)  # trained on the helper thread
+    with pytest.raises(BadParamError):
+        KaotParams(train_in_background=1)
+
+
 def test_state_stays_small():
     frames, gt = moving_blob_sequence(9)
     t = tracker.create("kaot_paper", feature_fn=gray_cells)

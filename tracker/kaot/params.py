@@ -119,6 +119,13 @@ class KaotParams:
         thread (the features are per patch and the FFTs per map, so the numbers are the
         same; FHOG's kernel and scipy.fft release the GIL). Default 1. Less wall time only
         when a second core is free.
+    train_in_background : bool
+        ``update`` returns once the target is found and leaves the frame's model update
+        (TRAIN(k): sample, ADMM, keyfilter) to a helper thread; the next ``update``, ``init``
+        or read of the filter waits for it first, so every detection sees the same filter
+        and the numbers are the same. The frame must not be changed until the next call.
+        Default False. Less wall time when the caller has other work to do in between (the
+        lock-step simulator: decide, physics, render) and a second core is free.
     n_scales : int
         Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
     scale_step : float
@@ -211,6 +218,7 @@ class KaotParams:
     context_solver: str = "exact"
     resize_interpolation: str = "auto"
     feature_threads: int = 1
+    train_in_background: bool = False
     n_scales: int = 5
     scale_step: float = 1.01
     newton_iterations: int = 5
@@ -277,6 +285,8 @@ class KaotParams:
                 f"resize_interpolation must be 'auto' or 'linear', got {self.resize_interpolation!r}"
             )
         _check_int(self, "feature_threads", 1, 2)
+        if not isinstance(self.train_in_background, bool):
+            raise BadParamError(f"train_in_background must be True or False, got {self.train_in_background!r}")
         _check_int(self, "n_scales", 1, 15)
         if self.n_scales % 2 == 0:
             raise BadParamError(f"n_scales must be odd (centred on 1), got {self.n_scales}")

@@ -108,6 +108,7 @@ class KaotTracker:
         BadFrameError, BadBoxError
             For frames or boxes the tracker cannot use (see ``tracker.base``).
         """
+        self._finish_training()
         frame = check_frame(frame)
         b = check_init_box(box, frame.shape)
         p = self.params
@@ -181,6 +182,7 @@ class KaotTracker:
         """
         if not self._initialised:
             raise NotInitialisedError("call init(frame, box) before update(frame)")
+        self._finish_training()
         frame = check_frame(frame, self._frame_shape)
         img = self._prepare(frame)
         p, geom = self.params, self._geom
@@ -241,14 +243,31 @@ class KaotTracker:
             same = np.flatnonzero(sides == side)
             if same.size:
                 reuse = z_f[same[0]]
+        result = TrackResult(self.box, float(confidence), float(det.value))
         if frozen:
             # Unreliable frame (occlusion, loss): keep the model instead of learning the
             # occluder. With context_spread the schedule needs every frame's training.
-            return TrackResult(self.box, float(confidence), float(det.value))
+            return result
+        if p.train_in_background:
+            # the box is final (training changes the model, not the position or the scale)
+            self._training = self._helper("train").submit(self._learn, img, reuse)
+        else:
+            self._learn(img, reuse)
+        return result
+
+    def _learn(self, img: np.ndarray, reuse: np.ndarray | None) -> None:
+        """The model update at the end of a tracked frame."""
         self._train(img, reuse)
         if self._scale_filter is not None:
             self._scale_filter.train(img, self._pos, self._target_side_px())
-        return TrackResult(self.box, float(confidence), float(det.value))
+
+    def _finish_training(self) -> None:
+        """Wait for a frame's model update left to the helper thread (``train_in_background``);
+        its error, if any, is raised here."""
+        pending = self.__dict__.get("_training")
+        if pending is not None:
+            self._training = None
+            pending.result()
 
     # ------------------------------------------------------------------ read-only state
     @property
@@ -296,11 +315,13 @@ class KaotTracker:
     @property
     def filter_spectrum(self) -> np.ndarray:
         """The detection filter ĝ, (D, F, F//2+1) complex64 (a copy)."""
+        self._finish_training()
         return self._g_f.copy()
 
     def state_nbytes(self) -> int:
         """Bytes held by the per-sequence arrays (model, filter, keyfilter, label, window and
         context samples gathered ahead with ``context_spread``)."""
+        self._finish_training()
         arrays = [self._model_f, self._g_f, self._keyfilter, self._window, self._label_f]
         arrays += list(self._context_store.values())
         return int(sum(a.nbytes for a in arrays if a is not None))
@@ -364,19 +385,22 @@ class KaotTracker:
         if self.params.feature_threads < 2 or n < 2:
             return self._spectra_of(patches)
         half = (n + 1) // 2
-        second = self._helper().submit(self._spectra_of, patches[half:])
+        second = self._helper("features").submit(self._spectra_of, patches[half:])
         try:
             first = self._spectra_of(patches[:half])
         finally:
             rest = second.result()
         return np.concatenate((first, rest))
 
-    def _helper(self) -> concurrent.futures.ThreadPoolExecutor:
-        """The ``feature_threads`` helper thread (made on first use, ends with the tracker)."""
-        pool = self.__dict__.get("_pool")
+    def _helper(self, role: str) -> concurrent.futures.ThreadPoolExecutor:
+        """The helper thread for ``role`` ("features": ``feature_threads``, "train":
+        ``train_in_background``; separate, so that a training on its helper can still hand half
+        of its samples to the other). Made on first use; it ends with the tracker."""
+        pools = self.__dict__.setdefault("_pools", {})
+        pool = pools.get(role)
         if pool is None:
-            pool = self._pool = concurrent.futures.ThreadPoolExecutor(
-                max_workers=1, thread_name_prefix="kaot-features")
+            pool = pools[role] = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix=f"kaot-{role}")
             weakref.finalize(self, pool.shutdown, wait=False)
         return pool
 
