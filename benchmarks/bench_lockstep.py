@@ -19,9 +19,10 @@ frame's own time. Pipelined: ``track`` runs on a worker thread while the loop th
 the physics and renders the next frame; ``wait`` is the loop thread waiting for it (what the
 overlap did not hide), and track's figures are the worker's own (wall and that thread's CPU).
 
-Serial runs use the lock-step runner's helper threads (the ground warp, half of each feature stack;
-``--no-helper-threads`` turns them off): the stage figures are the loop thread's, the helpers' CPU
-is in "other threads' CPU".
+Serial runs use the lock-step runner's helper threads when the machine has a core to spare
+(the ground warp, half of each feature stack, the tracker's model update; ``--helper-threads
+on|off`` forces them; the header says when they ran): the stage figures are then the loop
+thread's, the helpers' CPU is in "other threads' CPU", and ``track`` is the detection only.
 
 Stages:
 
@@ -136,7 +137,7 @@ def measure(args, pipeline: bool) -> dict:
 
     sim = LockstepSim(opts, config, tlog_path=recorder.tlog_path,
                       frame_sink=timer.wrap("record", recorder), progress=progress,
-                      helper_threads=not args.no_helper_threads)
+                      helper_threads={"auto": None, "on": True, "off": False}[args.helper_threads])
     sim.autopilot.poll = timer.wrap("autopilot", sim.autopilot.poll)
     sim.vehicle.poll = timer.wrap("link", sim.vehicle.poll)
     sim.renderer.render = timer.wrap("render", sim.renderer.render)
@@ -167,7 +168,7 @@ def measure(args, pipeline: bool) -> dict:
     print(f"lock-step {mode}: {args.scenario}/{args.autopilot}/{args.tracker} {w}x{h} @ {args.fps:g} fps, "
           f"{run.sim_time_s:g} s simulated, video {'off' if args.no_video else 'on'}, recorder "
           f"{'in the loop' if args.sync_recorder else 'on its writer thread'}"
-          f"{'' if pipeline or args.no_helper_threads else ', helper threads (ground warp, half the features)'}; "
+          f"{', helper threads (ground warp, half the features, model update)' if sim.helper_threads else ''}; "
           f"{n} frames (the first, with the tracker's initialisation, left out), ms per frame:")
     print(f"  {'stage':10s} {'median':>8s} {'p99':>8s} {'mean':>8s} {'share':>7s} {'cpu mean':>9s}"
           "   (wall ms; cpu: the loop thread's CPU ms, less sensitive to other load)")
@@ -218,8 +219,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-video", action="store_true")
     ap.add_argument("--sync-recorder", action="store_true",
                     help="write the run folder in the loop's thread (the recorder before its writer thread)")
-    ap.add_argument("--no-helper-threads", action="store_true",
-                    help="serial: no ground-warp and feature helper threads (LockstepSim(helper_threads=False))")
+    ap.add_argument("--helper-threads", choices=("auto", "on", "off"), default="auto",
+                    help="serial: the runner's helper threads (ground warp, half the features, the "
+                         "model update); auto: when the load leaves a core free (follow.lockstep.spare_core)")
     ap.add_argument("--switch-interval-ms", type=float, default=None,
                     help="sys.setswitchinterval for the run (Python's default: 5 ms)")
     ap.add_argument("--keep", default=None, metavar="DIR", help="write the run folders under here")

@@ -286,6 +286,21 @@ class _CountingTransport:
         self.inner.close()
 
 
+def spare_core() -> bool:
+    """Whether this machine has a CPU core to spare for helper threads: at least two cores
+    and a one-minute load average below ``cores − 0.5`` (1.5 on two cores: the loop itself,
+    and an earlier run in the same process, fit under it; other work that keeps both cores
+    busy does not)."""
+    import os
+
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # not on every platform
+        return False
+    return cores >= 2 and load < cores - 0.5
+
+
 def build_scenario(options: SimOptions):
     """The simulator scenario that ``options`` name, with its ground overrides applied
     (shared by the lock-step runner and the real-time simulator server)."""
@@ -322,7 +337,7 @@ class LockstepSim:
         Run the tracker once on a throw-away frame during set-up
         (:func:`follow.realtime.warm_up_tracker`): the same frames and commands, the one-time
         start-up cost counted in ``setup_wall_s`` instead of the frame loop.
-    helper_threads : bool
+    helper_threads : bool or None
         Serial loop only: let the renderer warp the ground on a helper thread while it
         projects the scene (``RenderParams.overlap_ground``), and KAOT compute half of a
         sample stack's features on another (``KaotParams.feature_threads`` 2) and learn each
@@ -330,13 +345,15 @@ class LockstepSim:
         next frame (``KaotParams.train_in_background``; unless the options set them). The same
         frames, boxes and commands; less wall time per frame when the second core has room (it
         also runs the recorder's writer thread). Pipelined runs never use them (the tracker's
-        thread has the second core).
+        thread has the second core). None (default): only when the machine has a core to
+        spare (:func:`spare_core`) — on a busy machine the hand-overs cost more than they
+        save. :attr:`helper_threads` says what was chosen.
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
                  perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
-                 helper_threads: bool = True) -> None:
+                 helper_threads: bool | None = None) -> None:
         import tracker as tracker_pkg
         from link.camera import CameraConfig
         from link.tlog import TlogWriter
@@ -357,7 +374,9 @@ class LockstepSim:
                                 else self.scenario.duration_s)
         cam = self.config.camera
         self.camera = PinholeCamera(options.width_px, options.height_px, cam.hfov_rad)
-        helpers = bool(helper_threads) and not options.pipeline
+        if helper_threads is None:
+            helper_threads = spare_core()
+        helpers = self.helper_threads = bool(helper_threads) and not options.pipeline
         rp = RenderParams(noise_seed=self.scenario.seed, overlap_ground=helpers)
         if options.noise_std_dn is not None:
             rp = replace(rp, noise_std_dn=float(options.noise_std_dn))

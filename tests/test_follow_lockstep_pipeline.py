@@ -166,6 +166,31 @@ def test_a_runner_whose_app_is_wrapped_runs_serially_and_its_result_says_so():
     assert all(r.t_s == r.frame_time_s for r in result.records)
 
 
+def test_the_serial_loops_helper_threads_change_no_record_truth_or_setpoint():
+    runs = {}
+    for helpers in (False, True):
+        sim = LockstepSim(SimOptions(duration_s=3.0, **SMALL), FollowConfig(), helper_threads=helpers)
+        try:
+            assert sim.helper_threads is helpers
+            assert sim.renderer.params.overlap_ground is helpers
+            assert sim.app.tracker.params.train_in_background is helpers
+            runs[helpers] = sim.run()
+        finally:
+            sim.close()
+    plain, helped = runs[False], runs[True]
+    assert _decisions(plain) == _decisions(helped)
+    assert [t.to_dict() for t in plain.truth] == [t.to_dict() for t in helped.truth]
+    assert plain.setpoint_samples == helped.setpoint_samples
+    assert "follow" in {r.state for r in helped.records}
+    # a pipelined run never uses them: the tracker's thread has the second core
+    piped = LockstepSim(SimOptions(duration_s=1.0, pipeline=True, **SMALL), FollowConfig(),
+                        helper_threads=True)
+    try:
+        assert piped.helper_threads is False and piped.renderer.params.overlap_ground is False
+    finally:
+        piped.close()
+
+
 def test_pipeline_must_be_a_boolean():
     with pytest.raises(SimError, match="pipeline must be true or false"):
         SimOptions(pipeline="yes")
