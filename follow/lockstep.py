@@ -557,13 +557,19 @@ class LockstepSim:
 
     def _run_serial(self, t0: float, n_frames: int) -> None:
         """Frame k: physics to t_k, render, track + decide at t_k, the command leaves at t_k."""
-        for k in range(n_frames):
-            t = self._to_frame(t0, k)
-            frame, truth = self._capture(t, k)
-            self._select_if_due(truth)
-            rec = self.app.step(frame.image, t, t)
-            self.vehicle.poll(t)
-            self._finish_tick(rec, frame.image, truth, k, n_frames)
+        switch_s = sys.getswitchinterval()
+        if self.helper_threads:  # as pipelined: a thread waiting for the GIL waits ≤ 1 ms
+            sys.setswitchinterval(min(switch_s, PIPELINE_SWITCH_INTERVAL_S))
+        try:
+            for k in range(n_frames):
+                t = self._to_frame(t0, k)
+                frame, truth = self._capture(t, k)
+                self._select_if_due(truth)
+                rec = self.app.step(frame.image, t, t)
+                self.vehicle.poll(t)
+                self._finish_tick(rec, frame.image, truth, k, n_frames)
+        finally:
+            sys.setswitchinterval(switch_s)
 
     def _run_pipelined(self, t0: float, n_frames: int) -> None:
         """Frame k's tracker on a worker thread while the main thread advances the physics to
