@@ -251,7 +251,7 @@ class History(Generic[T]):
         """(last sample at or before ``t_s``, first sample after it); either may be None."""
         # the binary search reads the samples' times in place: the same probes, and so the
         # same index, as a search over a list of all the times, without building that list
-        # (the app asks 16 times a frame, a list of 200 times each: ≈ 0.3 ms a frame)
+        # (the app asks ≈ 16 times a frame; follow.app.vehicle_snapshot: 45 → 10 µs CPU)
         items = self._items
         i = bisect.bisect_right(items, t_s, key=_sample_time)
         before = items[i - 1] if i > 0 else None
