@@ -141,6 +141,28 @@ def test_patch_inside_image_equals_the_slice_when_sizes_match():
     assert np.array_equal(p, img[21:41, 31:51])
 
 
+@pytest.mark.parametrize("channels", [None, 3])
+def test_patches_written_into_a_stack_equal_the_patches_made_alone(channels):
+    from tracker.kaot.sampling import extract_patches
+
+    rng = np.random.default_rng(2)
+    shape = (90, 120) if channels is None else (90, 120, channels)
+    img = rng.integers(0, 256, shape, dtype=np.uint8)
+    # inside (resized up, down, not at all), across a border, far outside, mostly outside
+    centres = np.array([[45.0, 60.0], [45.0, 60.0], [45.0, 60.0], [5.0, 118.0], [-80.0, 300.0],
+                        [20.0, 10.0]])
+    sides = np.array([30, 64, 40, 50, 20, 200])
+    for area in (True, False):
+        stack = extract_patches(img, centres, sides, 40, area)
+        for i in range(len(sides)):
+            alone = extract_patch(img, tuple(centres[i]), int(sides[i]), 40, area)
+            np.testing.assert_array_equal(stack[i], alone)
+            into = np.zeros_like(alone)
+            got = extract_patch(img, tuple(centres[i]), int(sides[i]), 40, area, out=into)
+            assert got is into
+            np.testing.assert_array_equal(into, alone)
+
+
 def test_patch_outside_the_image_is_replicate_padded_by_index_clamping():
     rng = np.random.default_rng(1)
     img = rng.integers(0, 256, (40, 50), dtype=np.uint8)

@@ -24,17 +24,27 @@ def patch_indices(centre: float, side: int) -> tuple[int, int]:
     return start, start + side
 
 
-def _resize(patch: np.ndarray, out_side: int, area_when_shrinking: bool = True) -> np.ndarray:
+def _resize(patch: np.ndarray, out_side: int, area_when_shrinking: bool = True,
+            dst: np.ndarray | None = None) -> np.ndarray:
     """Resize a square patch to ``out_side`` with INTER_LINEAR up, INTER_AREA down (§3.1.3).
 
-    With ``area_when_shrinking=False`` INTER_LINEAR is used both ways (speed option).
+    With ``area_when_shrinking=False`` INTER_LINEAR is used both ways (speed option). ``dst``:
+    an (out_side, out_side[, C]) uint8 C-contiguous array to resize into (returned).
     """
     side = patch.shape[0]
     if side == out_side:
+        if dst is not None:
+            dst[...] = patch
+            return dst
         return patch
     shrink = out_side < side and area_when_shrinking
     interp = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-    return cv2.resize(patch, (out_side, out_side), interpolation=interp)
+    if dst is None:
+        return cv2.resize(patch, (out_side, out_side), interpolation=interp)
+    got = cv2.resize(patch, (out_side, out_side), dst=dst, interpolation=interp)
+    if got.ctypes.data != dst.ctypes.data:  # OpenCV allocated its own: copy it over
+        dst[...] = got.reshape(dst.shape)
+    return dst
 
 
 def extract_patch(
@@ -43,6 +53,7 @@ def extract_patch(
     side: int,
     out_side: int,
     area_when_shrinking: bool = True,
+    out: np.ndarray | None = None,
 ) -> np.ndarray:
     """One square sample: ``side``×``side`` source px around ``centre``, resized to ``out_side``.
 
@@ -57,6 +68,9 @@ def extract_patch(
         Output side S, px.
     area_when_shrinking : bool
         INTER_AREA when shrinking (the spec's rule); False uses INTER_LINEAR always.
+    out : ndarray, optional
+        A C-contiguous (S, S[, C]) uint8 array that receives the sample (and is returned);
+        the values are the same.
 
     Returns
     -------
@@ -73,6 +87,8 @@ def extract_patch(
     vc0, vc1 = max(c_start, 0), min(c_stop, cols)
     inside = r_start >= 0 and c_start >= 0 and r_stop <= rows and c_stop <= cols
     if inside:
+        if out is not None:  # straight into the caller's array (no intermediate copy)
+            return _resize(image[r_start:r_stop, c_start:c_stop], out_side, area_when_shrinking, out)
         return np.ascontiguousarray(_resize(image[r_start:r_stop, c_start:c_stop], out_side, area_when_shrinking))
     if vr0 >= vr1 or vc0 >= vc1 or side <= _CROP_FIRST_RATIO * out_side:
         # Exact replicate padding: the source indices clamped to the image (§3.1.2).
@@ -90,7 +106,7 @@ def extract_patch(
             r_idx = np.clip(np.arange(r_start, r_stop), 0, rows - 1)
             c_idx = np.clip(np.arange(c_start, c_stop), 0, cols - 1)
             padded = image[np.ix_(r_idx, c_idx)]
-        return np.ascontiguousarray(_resize(padded, out_side, area_when_shrinking))
+        return _into(out, _resize(padded, out_side, area_when_shrinking))
     # Large patch mostly outside the image (§8.3): replicate-pad the visible part by a small
     # margin (a few output pixels' worth), resize that, and replicate-pad at output scale. The
     # outermost resized rows then hold the resized edge row, as in the exact path; the result
@@ -114,12 +130,20 @@ def extract_patch(
     small = cv2.resize(crop, (vw, vh), interpolation=interp)
     if small.ndim == 2 and image.ndim == 3:
         small = small[:, :, None]
-    out = cv2.copyMakeBorder(
+    sample = cv2.copyMakeBorder(
         small, o_r0, out_side - o_r1, o_c0, out_side - o_c1, cv2.BORDER_REPLICATE
     )
-    if out.ndim == 2 and image.ndim == 3:
-        out = out[:, :, None]
-    return np.ascontiguousarray(out)
+    if sample.ndim == 2 and image.ndim == 3:
+        sample = sample[:, :, None]
+    return _into(out, sample)
+
+
+def _into(out: np.ndarray | None, sample: np.ndarray) -> np.ndarray:
+    """``sample`` copied into ``out`` (returned), or ``sample`` C-contiguous without one."""
+    if out is None:
+        return np.ascontiguousarray(sample)
+    out[...] = sample
+    return out
 
 
 def extract_patches(
@@ -138,7 +162,8 @@ def extract_patches(
     shape = (centres.shape[0], out_side, out_side) + image.shape[2:]
     out = np.empty(shape, dtype=np.uint8)
     for i in range(centres.shape[0]):
-        out[i] = extract_patch(
-            image, (centres[i, 0], centres[i, 1]), int(sides[i]), out_side, area_when_shrinking
+        dst = out[i]
+        extract_patch(
+            image, (centres[i, 0], centres[i, 1]), int(sides[i]), out_side, area_when_shrinking, dst
         )
     return out
