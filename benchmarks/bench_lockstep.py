@@ -19,9 +19,9 @@ frame's own time. Pipelined: ``track`` runs on a worker thread while the loop th
 the physics and renders the next frame; ``wait`` is the loop thread waiting for it (what the
 overlap did not hide), and track's figures are the worker's own (wall and that thread's CPU).
 
-Serial runs use the lock-step runner's helper threads when the machine has a core to spare
-(the ground warp, half of each feature stack, the tracker's model update; ``--helper-threads
-on|off`` forces them; the header says when they ran): the stage figures are then the loop
+``--helper-threads on`` (or ``auto``: when the machine has a core to spare) gives the serial loop
+the runner's experimental helper threads (the ground warp, half of each feature stack, the
+tracker's model update; the header says when they ran): the stage figures are then the loop
 thread's, the helpers' CPU is in "other threads' CPU", and ``track`` is the detection only.
 
 Stages:
@@ -219,9 +219,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-video", action="store_true")
     ap.add_argument("--sync-recorder", action="store_true",
                     help="write the run folder in the loop's thread (the recorder before its writer thread)")
-    ap.add_argument("--helper-threads", choices=("auto", "on", "off"), default="auto",
+    ap.add_argument("--helper-threads", choices=("auto", "on", "off"), default="off",
                     help="serial: the runner's helper threads (ground warp, half the features, the "
-                         "model update); auto: when the load leaves a core free (follow.lockstep.spare_core)")
+                         "model update; off by default, as in follow sim); auto: when the load leaves "
+                         "a core free (follow.lockstep.spare_core)")
     ap.add_argument("--switch-interval-ms", type=float, default=None,
                     help="sys.setswitchinterval for the run (Python's default: 5 ms)")
     ap.add_argument("--keep", default=None, metavar="DIR", help="write the run folders under here")

@@ -345,15 +345,17 @@ class LockstepSim:
         next frame (``KaotParams.train_in_background``; unless the options set them). The same
         frames, boxes and commands; less wall time per frame when the second core has room (it
         also runs the recorder's writer thread). Pipelined runs never use them (the tracker's
-        thread has the second core). None (default): only when the machine has a core to
-        spare (:func:`spare_core`) — on a busy machine the hand-overs cost more than they
-        save. :attr:`helper_threads` says what was chosen.
+        thread has the second core). None: only when the machine has a core to spare
+        (:func:`spare_core`). Default False: measured on the 2-core development machine at
+        load ≈ 1.7, they made the loop slower (2.35× → 1.76× real time; the helpers used
+        ≈ 7 ms CPU a frame more for ≈ 4 ms of work moved — GIL hand-overs between Python on
+        both sides), so they stay an experiment. :attr:`helper_threads` says what was chosen.
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
                  perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
-                 helper_threads: bool | None = None) -> None:
+                 helper_threads: bool | None = False) -> None:
         import tracker as tracker_pkg
         from link.camera import CameraConfig
         from link.tlog import TlogWriter
