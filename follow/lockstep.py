@@ -252,8 +252,7 @@ class _FrameTlog:
         return out
 
     def write_records(self, items) -> None:
-        for now_s, packet, direction in items:
-            self.writer.write(now_s, packet, direction)
+        self.writer.write_many(items)
 
     def close(self) -> None:
         self.write_records(self.take())
@@ -285,6 +284,21 @@ class _CountingTransport:
 
     def close(self) -> None:
         self.inner.close()
+
+
+def spare_core() -> bool:
+    """Whether this machine has a CPU core to spare for helper threads: at least two cores
+    and a one-minute load average below ``cores − 0.5`` (1.5 on two cores: the loop itself,
+    and an earlier run in the same process, fit under it; other work that keeps both cores
+    busy does not)."""
+    import os
+
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # not on every platform
+        return False
+    return cores >= 2 and load < cores - 0.5
 
 
 def build_scenario(options: SimOptions):
@@ -323,11 +337,25 @@ class LockstepSim:
         Run the tracker once on a throw-away frame during set-up
         (:func:`follow.realtime.warm_up_tracker`): the same frames and commands, the one-time
         start-up cost counted in ``setup_wall_s`` instead of the frame loop.
+    helper_threads : bool or None
+        Serial loop only: let the renderer warp the ground on a helper thread while it
+        projects the scene (``RenderParams.overlap_ground``), and KAOT compute half of a
+        sample stack's features on another (``KaotParams.feature_threads`` 2) and learn each
+        frame's model on a third while the loop decides, steps the physics and renders the
+        next frame (``KaotParams.train_in_background``; unless the options set them). The same
+        frames, boxes and commands; less wall time per frame when the second core has room (it
+        also runs the recorder's writer thread). Pipelined runs never use them (the tracker's
+        thread has the second core). None: only when the machine has a core to spare
+        (:func:`spare_core`). Default False: measured on the 2-core development machine at
+        load ≈ 1.7, they made the loop slower (2.35× → 1.76× real time; the helpers used
+        ≈ 7 ms CPU a frame more for ≈ 4 ms of work moved — GIL hand-overs between Python on
+        both sides), so they stay an experiment. :attr:`helper_threads` says what was chosen.
     """
 
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
-                 perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True) -> None:
+                 perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
+                 helper_threads: bool | None = False) -> None:
         import tracker as tracker_pkg
         from link.camera import CameraConfig
         from link.tlog import TlogWriter
@@ -337,6 +365,7 @@ class LockstepSim:
         from sim.camera import PinholeCamera
         from sim.render import Renderer, RenderParams
         from sim.vehicle import MulticopterState
+        from tracker.kaot import KaotParams
 
         self.options = options
         self.config = config or FollowConfig()
@@ -347,7 +376,10 @@ class LockstepSim:
                                 else self.scenario.duration_s)
         cam = self.config.camera
         self.camera = PinholeCamera(options.width_px, options.height_px, cam.hfov_rad)
-        rp = RenderParams(noise_seed=self.scenario.seed)
+        if helper_threads is None:
+            helper_threads = spare_core()
+        helpers = self.helper_threads = bool(helper_threads) and not options.pipeline
+        rp = RenderParams(noise_seed=self.scenario.seed, overlap_ground=helpers)
         if options.noise_std_dn is not None:
             rp = replace(rp, noise_std_dn=float(options.noise_std_dn))
         self.renderer = Renderer(self.camera, self.scenario.world, rp)
@@ -366,7 +398,13 @@ class LockstepSim:
         self.vehicle = Vehicle(self._counting, LinkConfig(
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
-            trk = tracker_pkg.create(options.tracker, **app_tracker_params(options.tracker, options.tracker_params))
+            params = app_tracker_params(options.tracker, options.tracker_params)
+            trk = tracker_pkg.create(options.tracker, **params)
+            if helpers and isinstance(getattr(trk, "params", None), KaotParams):
+                # before init; the same numbers (tracker.kaot.params)
+                extra = {k: v for k, v in (("feature_threads", 2), ("train_in_background", True))
+                         if k not in params}
+                trk.params = replace(trk.params, **extra)
         except Exception:
             if tlog is not None:
                 tlog.close()
@@ -521,13 +559,19 @@ class LockstepSim:
 
     def _run_serial(self, t0: float, n_frames: int) -> None:
         """Frame k: physics to t_k, render, track + decide at t_k, the command leaves at t_k."""
-        for k in range(n_frames):
-            t = self._to_frame(t0, k)
-            frame, truth = self._capture(t, k)
-            self._select_if_due(truth)
-            rec = self.app.step(frame.image, t, t)
-            self.vehicle.poll(t)
-            self._finish_tick(rec, frame.image, truth, k, n_frames)
+        switch_s = sys.getswitchinterval()
+        if self.helper_threads:  # as pipelined: a thread waiting for the GIL waits ≤ 1 ms
+            sys.setswitchinterval(min(switch_s, PIPELINE_SWITCH_INTERVAL_S))
+        try:
+            for k in range(n_frames):
+                t = self._to_frame(t0, k)
+                frame, truth = self._capture(t, k)
+                self._select_if_due(truth)
+                rec = self.app.step(frame.image, t, t)
+                self.vehicle.poll(t)
+                self._finish_tick(rec, frame.image, truth, k, n_frames)
+        finally:
+            sys.setswitchinterval(switch_s)
 
     def _run_pipelined(self, t0: float, n_frames: int) -> None:
         """Frame k's tracker on a worker thread while the main thread advances the physics to
