@@ -460,3 +460,12 @@ def test_the_runner_freezes_the_set_up_heap_for_the_run_and_restores_the_interpr
             assert gc.get_freeze_count() <= frozen_before
         finally:
             gc.unfreeze()
+
+
+def test_follow_run_bounds_the_frames_waiting_for_the_writer_by_bytes():
+    from follow.commands.run import RECORDER_QUEUE_BYTES, recorder_queue_ticks
+
+    assert recorder_queue_ticks(640, 480) == 32  # small frames: the recorder's usual lag
+    ticks = recorder_queue_ticks(1280, 720)
+    assert ticks * 1280 * 720 * 3 <= RECORDER_QUEUE_BYTES < (ticks + 1) * 1280 * 720 * 3
+    assert recorder_queue_ticks(7680, 4320) == 4  # never fewer than 4

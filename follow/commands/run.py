@@ -52,6 +52,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="do not record raw and annotated video (the run then cannot be replayed)")
 
 
+#: Frames the run folder's writer thread may have waiting, in bytes (follow run at 1280×720
+#: must stay within the 400 MB resident budget: 32 waiting ticks of 1280×720 were 88 MB).
+RECORDER_QUEUE_BYTES = 32_000_000
+
+
+def recorder_queue_ticks(width_px: int, height_px: int) -> int:
+    """How many ticks the writer thread may lag: RECORDER_QUEUE_BYTES of BGR frames, 4..32."""
+    return max(4, min(32, RECORDER_QUEUE_BYTES // max(1, 3 * int(width_px) * int(height_px))))
+
+
 def _err(msg: str) -> int:
     print(f"follow run: {msg}", file=sys.stderr)
     return 2
@@ -144,8 +154,12 @@ def run(args: argparse.Namespace) -> int:
     video_fps = fps or 30.0  # a live source's rate is not known up front: the videos say 30
     try:
         # the writer thread takes the status line and both videos off the processing thread
+        # ... with at most RECORDER_QUEUE_BYTES of frames waiting for it (32 ticks at 640×480,
+        # 11 at 1280×720): a writer that falls behind holds the processing thread up (frames
+        # are then dropped, never queued) instead of the resident memory growing by 88 MB
         recorder = RunRecorder(folder, video_fps, video=not args.no_video,
-                               threshold=config.state.confidence_threshold, truth=False)
+                               threshold=config.state.confidence_threshold, truth=False,
+                               queue_ticks=recorder_queue_ticks(w, h))
     except (RecordingError, OSError) as exc:
         cap.release()
         vehicle.close()
