@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import random
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -217,18 +217,26 @@ def _tracking_command(draw):
     return command, params
 
 
-def _params_valid(command, p) -> bool:
+def _params_valid(command, p, resolution_px, min_side_px) -> bool:
     unit = [v for v in (p[:3] if command == mav.MAV_CMD_CAMERA_TRACK_POINT else p[:4])]
     if not all(math.isfinite(v) and 0.0 <= v <= 1.0 for v in unit):
         return False
     cam = p[3] if command == mav.MAV_CMD_CAMERA_TRACK_POINT else p[4]
     if cam not in (0.0, 100.0):
         return False
-    return command == mav.MAV_CMD_CAMERA_TRACK_POINT or (p[0] < p[2] and p[1] < p[3])
+    if command == mav.MAV_CMD_CAMERA_TRACK_POINT:
+        return True
+    if not (p[0] < p[2] and p[1] < p[3]):
+        return False
+    # a rectangle narrower or lower than the minimum side (in pixels) is denied, not tracked
+    w, h = resolution_px
+    return p[2] * w - p[0] * w >= min_side_px - 1e-9 and p[3] * h - p[1] * h >= min_side_px - 1e-9
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(_tracking_command(), min_size=1, max_size=10))
+# found by a CI run: a rectangle 1.4e-45 wide is valid by the protocol's ranges but too small
+@example([(mav.MAV_CMD_CAMERA_TRACK_RECTANGLE, [0.0, 0.0, 1.401298464324817e-45, 0.5, 0.0, 0.0, 0.0])])
 def test_fuzzed_tracking_commands_are_accepted_exactly_when_valid(commands):
     rig = Rig(ARDUPILOT, config=LinkConfig(request_streams=False, system_id=1)).connect()
     expected = []
@@ -239,7 +247,8 @@ def test_fuzzed_tracking_commands_are_accepted_exactly_when_valid(commands):
         _inject(rig, msg.pack(GCS))
         rig.run(0.01)
         ack = rig.peer.of_type("COMMAND_ACK")[-1]
-        valid = _params_valid(command, params)
+        cam_cfg = rig.vehicle.camera.config
+        valid = _params_valid(command, params, cam_cfg.resolution_px, cam_cfg.min_rectangle_side_px)
         assert ack.result == (mav.MAV_RESULT_ACCEPTED if valid else mav.MAV_RESULT_DENIED)
         expected.append(valid)
     handed = rig.vehicle.camera.take_requests()
