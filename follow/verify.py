@@ -528,7 +528,8 @@ class AppearanceVerifier:
         accept : callable, optional
             ``accept((x, y, w, h)) -> bool``: a candidate that passes the match rule is handed
             back only if this accepts it too (the application's "near the prediction" test);
-            the most similar accepted candidate wins.
+            among the accepted candidates the one with the best score inside minus score of
+            its ring wins.
         scales : sequence of float
             Also try boxes of these multiples of the size (the range may be off: a person
             lost for seconds is nearer or farther than predicted); the person-probability map

@@ -82,11 +82,14 @@ class TlogWriter:
         self._f = open(self.path, "ab" if append else "wb")  # noqa: SIM115 - closed in close()
         self.records = 0
 
+    def _record(self, now_s: float, packet: bytes, direction: int) -> bytes:
+        """One record's bytes: the stamp (direction in its two low bits), then the packet."""
+        usec = max(0, int(round((now_s + self.unix_offset_s) * 1e6)))
+        return _STAMP.pack((usec & ~3) | (int(direction) & 3)) + bytes(packet)
+
     def write(self, now_s: float, packet: bytes, direction: int = DIRECTION_RECEIVED) -> None:
         """Write one packet seen at ``now_s`` (s, the link's clock) in ``direction`` (0 or 3)."""
-        usec = max(0, int(round((now_s + self.unix_offset_s) * 1e6)))
-        usec = (usec & ~3) | (int(direction) & 3)
-        self._f.write(_STAMP.pack(usec) + bytes(packet))
+        self._f.write(self._record(now_s, packet, direction))
         self._f.flush()
         self.records += 1
 
@@ -94,17 +97,12 @@ class TlogWriter:
         """Write ``(now_s, packet, direction)`` records in order, as :meth:`write` would, with one
         write and one flush for them all (the same bytes; one system call instead of one per
         packet, which also lets other threads take the GIL once instead of once a packet)."""
-        offset = self.unix_offset_s
-        parts = []
-        for now_s, packet, direction in items:
-            usec = max(0, int(round((now_s + offset) * 1e6)))
-            parts.append(_STAMP.pack((usec & ~3) | (int(direction) & 3)))
-            parts.append(bytes(packet))
+        parts = [self._record(now_s, packet, direction) for now_s, packet, direction in items]
         if not parts:
             return
         self._f.write(b"".join(parts))
         self._f.flush()
-        self.records += len(parts) // 2
+        self.records += len(parts)
 
     def close(self) -> None:
         self._f.close()

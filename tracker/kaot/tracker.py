@@ -98,6 +98,8 @@ class KaotTracker:
         self.params = params if params is not None else KaotParams.paper()
         self._feature_fn = feature_fn
         self._initialised = False
+        self._training: concurrent.futures.Future | None = None  # train_in_background's update
+        self._pools: dict[str, concurrent.futures.ThreadPoolExecutor] = {}  # helper threads by role
 
     # ------------------------------------------------------------------ public interface
     def init(self, frame: np.ndarray, box: Box | Sequence[float]) -> None:
@@ -264,7 +266,7 @@ class KaotTracker:
     def _finish_training(self) -> None:
         """Wait for a frame's model update left to the helper thread (``train_in_background``);
         its error, if any, is raised here."""
-        pending = self.__dict__.get("_training")
+        pending = self._training
         if pending is not None:
             self._training = None
             pending.result()
@@ -396,10 +398,9 @@ class KaotTracker:
         """The helper thread for ``role`` ("features": ``feature_threads``, "train":
         ``train_in_background``; separate, so that a training on its helper can still hand half
         of its samples to the other). Made on first use; it ends with the tracker."""
-        pools = self.__dict__.setdefault("_pools", {})
-        pool = pools.get(role)
+        pool = self._pools.get(role)
         if pool is None:
-            pool = pools[role] = concurrent.futures.ThreadPoolExecutor(
+            pool = self._pools[role] = concurrent.futures.ThreadPoolExecutor(
                 max_workers=1, thread_name_prefix=f"kaot-{role}")
             weakref.finalize(self, pool.shutdown, wait=False)
         return pool
