@@ -711,7 +711,7 @@ class FollowApp:
             if predicted and model.size_wh is not None and model.size_wh[1] > 0.0:
                 expect = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
                                     est.pos_ne_m, self._person_height_m,
-                                    model.size_wh[0] / model.size_wh[1])
+                                    model.size_wh[0] / model.size_wh[1], cfg.camera.feet_offset_m)
                 if expect is not None and 4.0 <= expect[3] <= self.image_size[1]:
                     size = (expect[2], expect[3])
                     if following:
@@ -729,7 +729,7 @@ class FollowApp:
                     # as tall as a person of the learned height standing where its feet are
                     feet = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
                                       np.asarray(snap.pos_ned_m[:2]) + fix.ground.offset_ne_m,
-                                      self._person_height_m, 0.4)
+                                      self._person_height_m, 0.4, cfg.camera.feet_offset_m)
                     tol = cfg.verify.search_size_tolerance
                     if feet is None or not feet[3] / tol <= cand[3] <= feet[3] * tol:
                         return False

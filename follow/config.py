@@ -200,6 +200,15 @@ class GeometryParams(_Validated):
         4.0, "the ground intersection is used only when the feet ray points at least this far "
         "below the horizon", unit="deg", lo=0.5, hi=45.0, deg=True,
     )
+    feet_offset_m: float = _param(
+        0.3, "how far the person's centre lies beyond the ground point under the box's bottom "
+        "edge: that edge is the near edge of the nearer foot, so the ground intersection is "
+        "moved this far along the line of sight", unit="m", lo=0.0, hi=2.0,
+        source="measured in the simulator: without it the fused fix fell 0.33-0.35 m short "
+        "along the line of sight (median, 'walk' and 'zigzag', 450 and 1480 frames); a walking "
+        "person's nearer foot is up to half a stride (about 0.35 m) ahead of their centre, a "
+        "standing one's toes about 0.1 m",
+    )
     min_box_height_px: float = _param(
         8.0, "the range from the box height is used only for boxes at least this tall",
         unit="px", lo=1.0, hi=1000.0,
@@ -363,9 +372,13 @@ class ControlParams(_Validated):
         "95.5 -> 96.7 %, 'stop-and-go' 96.3 -> 96.8 %; 0.4 s and 1.0 s: 'zigzag' 92.3 / 92.1 %",
     )
     brake_margin_m: float = _param(
-        3.0, "how far inside the set distance the braking limit lets the vehicle come at most",
-        unit="m", lo=0.0, hi=100.0, source="our choice: a runner at 5 m/s is still followed at "
-        "full speed at the set distance (sqrt(2*2*3 + 5^2) = 6.1 m/s)",
+        1.5, "how far inside the set distance the braking limit lets the vehicle come at most",
+        unit="m", lo=0.0, hi=100.0, source="inside the +-2 m band the distance is held to, with "
+        "0.5 m for the estimate's error; a runner at 5 m/s is still followed at full speed at "
+        "the set distance (-2*0.6 + sqrt((2*0.6 + 5)^2 + 2*2*1.5) = 5.5 m/s). Measured with "
+        "feet_offset_m 0.3, full length, +-2 m: ArduPilot 'zigzag' 91.9 -> 94.4 %, "
+        "'stop-and-go' 97.0 -> 98.3 %; 3 m (before) let the turn back of a jogger bring the "
+        "vehicle 3.9 m inside",
     )
     fence_brake_s: float = _param(
         2.0, "near the radius and height limits, the outward speed is at most the remaining "

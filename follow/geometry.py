@@ -457,6 +457,14 @@ def ground_intersection(
     return PositionEstimate(True, offset, _los_covariance(az, max(along, 1e-6), across), d)
 
 
+def _beyond(est: PositionEstimate, extra_m: float) -> PositionEstimate:
+    """``est`` moved ``extra_m`` farther along its own line of sight (covariance unchanged)."""
+    d = est.range_m
+    if not d > 0.0:
+        return est
+    return PositionEstimate(True, est.offset_ne_m * ((d + extra_m) / d), est.cov_ne_m2, d + extra_m)
+
+
 def range_from_box_height(depression_top_rad: float, depression_bottom_rad: float,
                           person_height_m: float) -> float:
     """Horizontal distance (m) at which an upright person of height H spans the top and bottom
@@ -611,6 +619,9 @@ def locate_target(
             ray_bot, height_agl_m, angle_std_rad=angle_std, height_std_m=params.height_agl_std_m,
             min_depression_rad=params.min_depression_rad, max_range_m=params.max_range_m,
         )
+        if ground.valid and params.feet_offset_m > 0.0:
+            # the box's bottom edge is the near edge of the nearer foot, not the person's centre
+            ground = _beyond(ground, params.feet_offset_m)
 
     if cut_top or cut_bottom:
         size = _invalid("box cut by the image edge (height not the person's)")
@@ -669,13 +680,15 @@ def person_box(
     target_ne_m: Sequence[float],
     person_height_m: float,
     aspect_w_over_h: float,
+    feet_offset_m: float = 0.0,
 ) -> tuple[float, float, float, float] | None:
     """The box an upright person of ``person_height_m`` standing at ``target_ne_m`` has in the
     image: the inverse of :func:`locate_target` (same flat ground, camera at the vehicle).
 
-    The feet (on the ground) and the head (``person_height_m`` above them) are projected;
-    the box spans them vertically and is ``aspect_w_over_h`` times its height wide, centred on
-    the feet's column.
+    The feet (on the ground, ``feet_offset_m`` nearer the camera than ``target_ne_m``, as
+    :class:`GeometryParams` ``feet_offset_m``) and the head (``person_height_m`` above them)
+    are projected; the box spans them vertically and is ``aspect_w_over_h`` times its height
+    wide, centred on the feet's column.
 
     Returns
     -------
@@ -689,6 +702,10 @@ def person_box(
     if len(vals) != 7 or not all(math.isfinite(v) for v in vals) or person_height_m <= 0.0:
         return None
     vn, ve, tn, te = vals[:4]
+    if feet_offset_m > 0.0:
+        d = math.hypot(tn - vn, te - ve)
+        k = max(d - float(feet_offset_m), 0.0) / d if d > 0.0 else 0.0
+        tn, te = vn + (tn - vn) * k, ve + (te - ve) * k
     r = np.asarray(r_ned_cam, dtype=np.float64)
     # vectors from the camera to feet and head, NED, then into the optical frame
     rel = np.array([[tn - vn, te - ve, height_agl_m],

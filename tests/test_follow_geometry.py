@@ -193,7 +193,8 @@ def test_ground_intersection_inverts_the_projection_of_the_feet(dn, de, h, yaw, 
     box = person_box(INTR, r, cam, (10.0 + dn, -5.0 + de), 1.75)
     if box.y < 2 or box.y + box.h > 478 or box.h < 8:
         return  # not a usable view of the person
-    params = GeometryParams(height_agl_std_m=0.0)
+    # the oracle's person is a line standing on one point: no feet in front of it
+    params = GeometryParams(height_agl_std_m=0.0, feet_offset_m=0.0)
     fix = locate_target(box, INTR, r, cam[:2], h, params)
     feet_depression = math.atan2(h, math.hypot(dn, de))
     if feet_depression < params.min_depression_rad - 1e-3:
@@ -218,7 +219,7 @@ def test_rolled_body_fixed_camera_still_locates_the_person_within_a_few_per_cent
     cam = np.array([0.0, 0.0, -10.0])
     feet = cam + axis * (10.0 / axis[2])  # where the optical axis meets the ground
     box = person_box(INTR, r, cam, feet[:2], 1.75)
-    fix = locate_target(box, INTR, r, cam[:2], 10.0, GeometryParams())
+    fix = locate_target(box, INTR, r, cam[:2], 10.0, GeometryParams(feet_offset_m=0.0))
     assert fix.method == "fused"
     assert np.linalg.norm(fix.pos_ne_m - feet[:2]) < 0.03 * np.linalg.norm(feet[:2])
 
@@ -398,9 +399,32 @@ def test_person_box_is_the_projection_locate_target_inverts(dn, de, h, yaw):
     assert x + (w - 1.0) / 2.0 == pytest.approx(want.x + (want.w - 1.0) / 2.0, abs=1e-6)
     if y < 2 or y + bh > 478 or bh < 8:
         return
-    fix = locate_target(Box(x, y, w, bh), INTR, r, cam[:2], h, GeometryParams())
+    fix = locate_target(Box(x, y, w, bh), INTR, r, cam[:2], h, GeometryParams(feet_offset_m=0.0))
     assert fix.valid
     assert np.allclose(fix.pos_ne_m, target, atol=1e-6 * max(1.0, math.hypot(dn, de)))
+    # with feet in front of the person's centre, both sides agree on the same offset
+    got = project_person_box(INTR, r, cam[:2], h, target, 1.75, 0.4, 0.3)
+    if got is None or got[1] < 2 or got[1] + got[3] > 478:
+        return
+    fix = locate_target(Box(*got), INTR, r, cam[:2], h, GeometryParams(feet_offset_m=0.3))
+    assert fix.ground.valid
+    assert np.allclose(np.asarray(cam[:2]) + fix.ground.offset_ne_m, target,
+                       atol=1e-6 * max(1.0, math.hypot(dn, de)))
+
+
+def test_feet_offset_moves_the_ground_estimate_along_the_line_of_sight():
+    """Given a box whose bottom edge is the near edge of a person's feet, when the feet offset
+    is set, then the ground estimate lies that much farther along the line of sight, across it
+    nothing moves, and its covariance is that of the plain intersection."""
+    r = camera_to_ned(Attitude(0.0, 0.0, 0.7), GimbalMount(math.radians(-35), 0.0))
+    box = Box.from_center(INTR.cx + 40, INTR.cy + 30, 20, 60)
+    plain = locate_target(box, INTR, r, (2.0, 3.0), 10.0, GeometryParams(feet_offset_m=0.0)).ground
+    moved = locate_target(box, INTR, r, (2.0, 3.0), 10.0, GeometryParams(feet_offset_m=0.4)).ground
+    assert plain.valid and moved.valid
+    assert moved.range_m == pytest.approx(plain.range_m + 0.4)
+    los = plain.offset_ne_m / np.linalg.norm(plain.offset_ne_m)
+    assert np.allclose(moved.offset_ne_m - plain.offset_ne_m, 0.4 * los, atol=1e-12)
+    assert np.array_equal(moved.cov_ne_m2, plain.cov_ne_m2)
 
 
 def test_person_box_behind_the_camera_or_not_finite_is_none():

@@ -429,7 +429,7 @@ def _expected_box(app, snap, ne):
     r = camera_to_ned(snap.attitude, mount_from_params(app.config.camera, snap.gimbal_pitch_rad, 0.0))
     w, h = app.verifier.model.size_wh
     return person_box(app.intrinsics, r, snap.pos_ned_m[:2], snap.height_agl_m, ne,
-                      app.config.camera.person_height_m, w / h)
+                      app.config.camera.person_height_m, w / h, app.config.camera.feet_offset_m)
 
 
 def test_the_app_searches_at_the_predicted_size_and_takes_only_a_candidate_near_the_prediction(monkeypatch):
