@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import functools
+import gc
 import logging
 import math
 import sys
@@ -315,6 +316,26 @@ def build_scenario(options: SimOptions):
     return make_scenario(options.scenario, options.seed, gp)
 
 
+def _freeze_heap() -> bool:
+    """Collect once and move every object alive now (the scenario, the renderer's textures'
+    owners, the tracker, the imported modules: ≈ 160 000 objects) to the collector's permanent
+    generation (``gc.freeze``) for the frame loop; True when it did (False when something else
+    froze objects already: the caller then leaves them as they are).
+
+    Unfrozen, each full (generation 2) collection in the loop traverses that whole heap with the
+    GIL held: ≈ 95 ms of CPU once every few hundred frames, 0.35 ms a frame on average over a
+    10 s walk (measured with ``gc.callbacks``); frozen, 0.01 ms. The same idea and numbers as
+    :class:`follow.realtime.RealtimeRunner`'s ``gc_freeze``. Collection never changes a result
+    (the run holds no reference cycles whose finalisers matter), so the frames, boxes and
+    commands are the same.
+    """
+    if gc.get_freeze_count():
+        return False
+    gc.collect()
+    gc.freeze()
+    return True
+
+
 class LockstepSim:
     """Set up a scenario, a fake autopilot, the renderer and the app; :meth:`run` it.
 
@@ -540,15 +561,20 @@ class LockstepSim:
         self._selected = False
         self._override_at: float | None = None
         self._tracker_wait_s = 0.0
-        wall0 = self._perf()
-        if pipelined:
-            self._run_pipelined(t0, n_frames)
-        else:
-            self._run_serial(t0, n_frames)
-        flush = getattr(self.frame_sink, "flush", None)
-        if flush is not None:
-            flush()  # a recorder's writer thread: its backlog counts in the wall time
-        wall = self._perf() - wall0
+        frozen = _freeze_heap()
+        try:
+            wall0 = self._perf()
+            if pipelined:
+                self._run_pipelined(t0, n_frames)
+            else:
+                self._run_serial(t0, n_frames)
+            flush = getattr(self.frame_sink, "flush", None)
+            if flush is not None:
+                flush()  # a recorder's writer thread: its backlog counts in the wall time
+            wall = self._perf() - wall0
+        finally:
+            if frozen:
+                gc.unfreeze()  # back to the oldest generation: collected as usual from now on
         if not self._selected:
             log.warning("the target was never visible enough to be selected")
         ran = opts if opts.pipeline == pipelined else replace(opts, pipeline=pipelined)
