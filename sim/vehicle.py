@@ -452,25 +452,31 @@ def _limit(value: float, vehicle_max: float) -> float:
 
 
 def _velocity_setpoint(state: MulticopterState, cmd: MulticopterCommand,
-                       params: MulticopterParams) -> np.ndarray:
-    v_sp = np.where(np.isnan(cmd.velocity_ned_mps), 0.0, cmd.velocity_ned_mps)
-    err = cmd.position_ned_m - state.position_ned_m
-    held = ~np.isnan(err)
-    if held.any():
-        gains = np.array([params.pos_p_xy_per_s, params.pos_p_xy_per_s, params.pos_p_z_per_s])
-        v_sp[held] += gains[held] * err[held]
+                       params: MulticopterParams) -> list[float]:
+    """Velocity setpoint (m/s, NED) as 3 floats: feed-forward + position gain, then the
+    horizontal-speed and climb/descent limits."""
+    v_sp = [0.0 if math.isnan(v) else v for v in cmd.velocity_ned_mps.tolist()]
+    target = cmd.position_ned_m.tolist()
+    here = state.position_ned_m.tolist()
+    gains = (params.pos_p_xy_per_s, params.pos_p_xy_per_s, params.pos_p_z_per_s)
+    for i in range(3):
+        err = target[i] - here[i]
+        if not math.isnan(err):
+            v_sp[i] += gains[i] * err
     limit_xy = _limit(cmd.speed_limit_xy_mps, params.max_speed_xy_mps)
     speed_xy = math.hypot(v_sp[0], v_sp[1])
     if speed_xy > limit_xy:
-        v_sp[:2] *= limit_xy / speed_xy
+        k = limit_xy / speed_xy
+        v_sp[0] *= k
+        v_sp[1] *= k
     v_sp[2] = min(max(v_sp[2], -_limit(cmd.speed_limit_up_mps, params.max_speed_up_mps)),
                   _limit(cmd.speed_limit_down_mps, params.max_speed_down_mps))
     return v_sp
 
 
-def _tilt_from_thrust(f: np.ndarray, yaw_rad: float, max_tilt_rad: float) -> tuple[float, float]:
-    """Roll and pitch (rad) whose body z axis points along ``-f`` at heading ``yaw_rad``,
-    with the thrust axis clipped to the tilt cone (as the attitude setpoint is)."""
+def _tilt_from_thrust(f, yaw_rad: float, max_tilt_rad: float) -> tuple[float, float]:
+    """Roll and pitch (rad) whose body z axis points along ``-f`` (3 numbers) at heading
+    ``yaw_rad``, with the thrust axis clipped to the tilt cone (as the attitude setpoint is)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
     fx = c * f[0] + s * f[1]      # forward component in the heading frame
     fy = -s * f[0] + c * f[1]     # right component
@@ -489,6 +495,13 @@ def _tilt_from_thrust(f: np.ndarray, yaw_rad: float, max_tilt_rad: float) -> tup
 def tilt_rad(roll_rad: float, pitch_rad: float) -> float:
     """Angle between the body z axis and the vertical (rad) for ZYX roll and pitch."""
     return math.acos(max(-1.0, min(1.0, math.cos(roll_rad) * math.cos(pitch_rad))))
+
+
+def _wind3(wind: WindParams | None, t_s: float) -> list[float]:
+    """:func:`wind_ned_mps` as 3 floats (0.0 in calm air)."""
+    if wind is None:
+        return [0.0, 0.0, 0.0]
+    return wind_ned_mps(wind, t_s).tolist()
 
 
 def step(state: MulticopterState, command: MulticopterCommand, params: MulticopterParams,
@@ -510,24 +523,36 @@ def step(state: MulticopterState, command: MulticopterCommand, params: Multicopt
     -------
     MulticopterState
         The vehicle at ``state.t_s + dt_s``. See the module docstring for the equations.
+
+    Notes
+    -----
+    The 3-vectors are worked on as Python floats, component by component: numpy's per-call
+    cost dominated on arrays of 3 (≈ 6 steps a frame in the lock-step simulator). Every
+    component is the same IEEE double expression in the same order as the array code it
+    replaced (element-wise +, −, ×, ÷; the gusts' sums and exponentials still in numpy), so
+    the states are bit for bit the same; ``tests/test_sim_vehicle_floats.py`` keeps the array
+    version as the oracle.
     """
     dt = _check_dt(dt_s)
     t_new = state.t_s + dt
-    g_vec = np.array([0.0, 0.0, G_MPS2])
-    wind_now = wind_ned_mps(params.wind, state.t_s)
+    g = G_MPS2
+    wind_now = _wind3(params.wind, state.t_s)
 
-    v_old = state.velocity_ned_mps
-    d_old = state.gust_offset_ned_mps
-    v_ref_old = v_old - d_old
+    v_old = state.velocity_ned_mps.tolist()
+    d_old = state.gust_offset_ned_mps.tolist()
+    v_ref_old = [v_old[i] - d_old[i] for i in range(3)]
+    drag_k = params.drag_per_s
 
     if not command.motors_on:
         if state.landed:
             return _landed(state, state, t_new, dt, motors_on=False)
         # Free fall with drag; nothing is controlled.
-        accel = g_vec - params.drag_per_s * (v_old - wind_now)
-        return _integrate(state, t_new, dt, accel, v_old + accel * dt, np.zeros(3),
-                          state.roll_rad, state.pitch_rad, state.yaw_rate_rads, params,
-                          motors_on=False)
+        accel = [(0.0 - drag_k * (v_old[0] - wind_now[0])),
+                 (0.0 - drag_k * (v_old[1] - wind_now[1])),
+                 (g - drag_k * (v_old[2] - wind_now[2]))]
+        return _integrate(state, t_new, dt, accel, [v_old[i] + accel[i] * dt for i in range(3)],
+                          [0.0, 0.0, 0.0], state.roll_rad, state.pitch_rad, state.yaw_rate_rads,
+                          params, motors_on=False)
 
     v_sp = _velocity_setpoint(state, command, params)
     if state.landed and v_sp[2] >= 0.0:
@@ -535,36 +560,42 @@ def step(state: MulticopterState, command: MulticopterCommand, params: Multicopt
         return _landed(state, state, t_new, dt, motors_on=True)
 
     # First-order lag of the reference velocity (exact for the unconstrained case).
-    decay = np.array([math.exp(-dt / params.tau_xy_s)] * 2 + [math.exp(-dt / params.tau_z_s)])
-    v_ref_lag = v_sp + (v_ref_old - v_sp) * decay
-    a = (v_ref_lag - v_ref_old) / dt
+    e_xy = math.exp(-dt / params.tau_xy_s)
+    decay = (e_xy, e_xy, math.exp(-dt / params.tau_z_s))
+    a = [((v_sp[i] + (v_ref_old[i] - v_sp[i]) * decay[i]) - v_ref_old[i]) / dt for i in range(3)]
     a_xy = math.hypot(a[0], a[1])
     if a_xy > params.max_accel_xy_mps2:
-        a[:2] *= params.max_accel_xy_mps2 / a_xy
+        k = params.max_accel_xy_mps2 / a_xy
+        a[0] *= k
+        a[1] *= k
     a[2] = min(max(a[2], -params.max_accel_up_mps2), params.max_accel_down_mps2)
     # Tilt cone: the horizontal specific thrust may be at most tan(max_tilt) times the
     # vertical one; keep the drag part and give up acceleration first.
-    drag = params.drag_per_s * (v_old - wind_now)
-    f = a - g_vec + drag
+    drag = [drag_k * (v_old[i] - wind_now[i]) for i in range(3)]
+    f = [(a[0] - 0.0) + drag[0], (a[1] - 0.0) + drag[1], (a[2] - g) + drag[2]]
     f_xy = math.hypot(f[0], f[1])
     f_xy_max = max(-f[2], 0.0) * math.tan(params.max_tilt_rad)
     if f_xy > f_xy_max:
-        f[:2] *= f_xy_max / f_xy
-        a[:2] = f[:2] - drag[:2]
-    v_ref_new = v_ref_old + a * dt
+        k = f_xy_max / f_xy
+        for i in (0, 1):
+            f[i] *= k
+            a[i] = f[i] - drag[i]
+    v_ref_new = [v_ref_old[i] + a[i] * dt for i in range(3)]
 
     # Gust offset: pushed by drag on the gust, pulled back by the velocity loop.
     if params.wind is not None and params.wind.has_gusts:
         gust = _gust_ned_mps(params.wind, state.t_s)
         rate = params.drag_per_s + 1.0 / np.array([params.tau_xy_s, params.tau_xy_s, params.tau_z_s])
         target = params.drag_per_s * gust / rate
-        d_new = target + (d_old - target) * np.exp(-rate * dt)
+        d_new = (target + (np.array(d_old) - target) * np.exp(-rate * dt)).tolist()
     else:
-        d_new = np.zeros(3)
-    v_new = v_ref_new + d_new
-    accel = (v_new - v_old) / dt
+        d_new = [0.0, 0.0, 0.0]
+    v_new = [v_ref_new[i] + d_new[i] for i in range(3)]
+    accel = [(v_new[i] - v_old[i]) / dt for i in range(3)]
 
-    f_thrust = accel - g_vec + params.drag_per_s * (v_new - wind_ned_mps(params.wind, t_new))
+    wind_new = _wind3(params.wind, t_new)
+    gz = (0.0, 0.0, g)
+    f_thrust = [(accel[i] - gz[i]) + drag_k * (v_new[i] - wind_new[i]) for i in range(3)]
     roll_target, pitch_target = _tilt_from_thrust(f_thrust, state.yaw_rad, params.max_tilt_rad)
     k_att = 1.0 - math.exp(-dt / params.tau_attitude_s)
     roll = state.roll_rad + (roll_target - state.roll_rad) * k_att
@@ -588,22 +619,25 @@ def step(state: MulticopterState, command: MulticopterCommand, params: Multicopt
     return new
 
 
-def _integrate(state: MulticopterState, t_new: float, dt: float, accel: np.ndarray,
-               v_new: np.ndarray, d_new: np.ndarray, roll: float, pitch: float,
+def _integrate(state: MulticopterState, t_new: float, dt: float, accel: list[float],
+               v_new: list[float], d_new: list[float], roll: float, pitch: float,
                yaw_rate: float, params: MulticopterParams, *, motors_on: bool) -> MulticopterState:
-    pos = state.position_ned_m + 0.5 * (state.velocity_ned_mps + v_new) * dt
+    p_old = state.position_ned_m.tolist()
+    v_old = state.velocity_ned_mps.tolist()
+    pos = [p_old[i] + 0.5 * (v_old[i] + v_new[i]) * dt for i in range(3)]
     if pos[2] >= 0.0:
         # The ground stops the vehicle: no penetration, no bounce.
         pos[2] = 0.0
-        v_new = v_new.copy()
-        v_new[2] = min(v_new[2], 0.0)
+        v_new = [v_new[0], v_new[1], min(v_new[2], 0.0)]
     yaw = _wrap_pi(state.yaw_rad + 0.5 * (state.yaw_rate_rads + yaw_rate) * dt)
     airborne = pos[2] < 0.0 or v_new[2] < 0.0
     new = MulticopterState(
-        t_s=t_new, position_ned_m=pos, velocity_ned_mps=v_new, accel_ned_mps2=accel,
+        t_s=t_new, position_ned_m=np.array(pos), velocity_ned_mps=np.array(v_new),
+        accel_ned_mps2=np.array(accel),
         roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
         roll_rate_rads=(roll - state.roll_rad) / dt, pitch_rate_rads=(pitch - state.pitch_rad) / dt,
-        yaw_rate_rads=yaw_rate, landed=False, motors_on=motors_on, gust_offset_ned_mps=d_new,
+        yaw_rate_rads=yaw_rate, landed=False, motors_on=motors_on,
+        gust_offset_ned_mps=np.array(d_new),
     )
     if not airborne:
         return _landed(new, state, t_new, dt, motors_on=motors_on)
