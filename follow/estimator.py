@@ -182,9 +182,24 @@ def _cov2(r, name: str) -> np.ndarray:
     arr = np.asarray(r, dtype=np.float64)
     if arr.shape != (2, 2) or not np.all(np.isfinite(arr)):
         raise EstimatorError(f"{name} must be a finite 2×2 matrix, got shape {arr.shape}")
-    if np.linalg.eigvalsh(0.5 * (arr + arr.T)).min() <= 0:
+    if not _clearly_positive_definite(arr) and np.linalg.eigvalsh(0.5 * (arr + arr.T)).min() <= 0:
         raise EstimatorError(f"{name} must be positive definite")
     return arr
+
+
+def _clearly_positive_definite(arr: np.ndarray) -> bool:
+    """A sufficient test that the symmetric part [[a, b], [b, d]] of a finite 2×2 matrix is
+    positive definite, far from the boundary: a > 0 and ad − b² > 10⁻⁶ (a + d)².
+
+    Then the smaller eigenvalue is at least (ad − b²)/(a + d) > 10⁻⁶ (a + d), some 10¹⁰ times the
+    rounding error of ``eigvalsh``, so ``eigvalsh`` finds it positive too: :func:`_cov2` accepts
+    exactly the same matrices, and only the rare near-singular one (or an overflow, which makes
+    the test False) costs the eigenvalue solve (≈ 8 µs, three times a frame in the follow loop).
+    """
+    (a, b), (c, d) = arr.tolist()
+    b = 0.5 * (b + c)
+    s = a + d
+    return a > 0.0 and a * d - b * b > 1e-6 * (s * s)  # s * s: inf, not an OverflowError
 
 
 class TargetEstimator:

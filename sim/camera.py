@@ -226,6 +226,7 @@ class PinholeCamera:
     height_px: int
     hfov_rad: float
     K: np.ndarray = field(init=False, repr=False, compare=False)
+    _K_inv: np.ndarray = field(init=False, repr=False, compare=False)  # inv(K), for horizon_line
 
     def __post_init__(self) -> None:
         for name in ("width_px", "height_px"):
@@ -246,6 +247,8 @@ class PinholeCamera:
             [[f, 0.0, (self.width_px - 1) / 2.0], [0.0, f, (self.height_px - 1) / 2.0], [0, 0, 1.0]]
         )
         object.__setattr__(self, "K", K)
+        # once, not per frame (the same np.linalg.inv of the same matrix: the same numbers)
+        object.__setattr__(self, "_K_inv", np.linalg.inv(K))
 
     @classmethod
     def from_fov_deg(cls, width_px: int, height_px: int, hfov_deg: float) -> PinholeCamera:
@@ -310,5 +313,4 @@ class PinholeCamera:
 
         The ray of pixel (u, v) in NED is ``R K⁻¹ [u v 1]ᵀ``; its z component is linear in (u, v).
         """
-        Kinv = np.linalg.inv(self.K)
-        return pose.R_world_cam[2, :] @ Kinv
+        return pose.R_world_cam[2, :] @ self._K_inv

@@ -376,6 +376,7 @@ class Renderer:
         away = lights.sun_azimuth_rad + math.pi
         self._shadow_dir = np.array([math.cos(away), math.sin(away)]) / math.tan(el)
         self._id_buf = np.zeros((H, W), np.uint8)
+        self._hinv_memo: tuple[np.ndarray, np.ndarray] | None = None  # see _ground_inverse
         # backpack box corners relative to the shoulders (height, right, forward) for a 1.75 m
         # person (scaled by height), in the order (dz, a, b) of a nested loop dz → a → b
         g = np.array([(dz, a, b) for dz in (-0.18, 0.18) for a in (-0.15, 0.15)
@@ -566,13 +567,24 @@ class Renderer:
         if np.all(side <= _GROUND_EPS):
             return line, corners, side, None
         try:
-            Hinv = np.linalg.inv(Hg)
+            Hinv = self._ground_inverse(Hg)
         except np.linalg.LinAlgError:
             return line, corners, side, None
         warps = [(level, self._tex_affines[level] @ Hinv
                   @ np.array([[1.0, 0, 0], [0, 1.0, r0], [0, 0, 1.0]]), r0, r1)
                  for r0, r1, level in self._bands(Hinv, line, _GROUND_EPS)]
         return line, corners, side, warps
+
+    def _ground_inverse(self, Hg: np.ndarray) -> np.ndarray:
+        """``np.linalg.inv(Hg)``, computed once for the frame's homography (the ground plan and
+        the cloud shadows both need it; the same function of the same matrix, so the same
+        numbers). Raises ``LinAlgError`` for a singular one, as ``inv`` does."""
+        memo = self._hinv_memo
+        if memo is not None and memo[0] is Hg:  # the memo holds Hg: its id cannot be reused
+            return memo[1]
+        Hinv = np.linalg.inv(Hg)
+        self._hinv_memo = (Hg, Hinv)
+        return Hinv
 
     def _warp_ground(self, img: np.ndarray, plan) -> None:
         """The ground texture into the image (OpenCV only: it may run on another thread)."""
@@ -951,8 +963,13 @@ class Renderer:
                 continue  # wholly outside the image (anti-aliased edge included): no pixel
             kind, oid = p.kind, p.oid
             if oid == _OCCLUDER_ID:
-                ids = live and any(e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1]
-                                   for c in live)
+                # into the id buffer only where it may hide a person (a plain loop: no
+                # generator per primitive)
+                ids = False
+                for c in live:
+                    if e[0] < c[2] and e[2] > c[0] and e[1] < c[3] and e[3] > c[1]:
+                        ids = True
+                        break
             else:
                 ids = oid != _COSMETIC_ID
             # (the primitive drawn inline: this loop runs for every part of every frame)
@@ -1022,13 +1039,14 @@ class Renderer:
                           [-1.0 / cl.map_m_per_px, 0.0, off_n / cl.map_m_per_px],
                           [0.0, 0.0, 1.0]])
             S = np.array([[s, 0, (s - 1) / 2.0], [0, s, (s - 1) / 2.0], [0, 0, 1.0]])
-            M = A @ np.linalg.inv(Hg) @ S
+            Hinv = self._ground_inverse(Hg)
+            M = A @ Hinv @ S
             small = cv2.warpPerspective(self._cloud_map, M, (w_s, h_s),
                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                         borderMode=cv2.BORDER_WRAP)
             # fade the shadows out with distance: far away the map is minified into streaks
             # (and a hazy distance washes contrast out anyway)
-            g = self._cloud_grid @ (np.linalg.inv(Hg) @ S).T
+            g = self._cloud_grid @ (Hinv @ S).T
             with np.errstate(divide="ignore", invalid="ignore"):
                 gn, ge = g[:, 0] / g[:, 2], g[:, 1] / g[:, 2]
                 d = np.hypot(gn - cam_ne[0], ge - cam_ne[1])
