@@ -525,8 +525,11 @@ class LockstepSim:
 
     def _truth(self, frame, vs, t: float, world_t: float) -> TickTruth:
         tgt = frame.truth.target
-        person = self.scenario.world.target.state_at(world_t)
-        tne = (float(person.position_ned_m[0]), float(person.position_ned_m[1]))
+        # the renderer's truth holds the target's state at world_t already (the same pure
+        # function of time: the same numbers); ask the path again only without it
+        feet = (tgt.position_ned_m if tgt is not None
+                else self.scenario.world.target.state_at(world_t).position_ned_m)
+        tne = (float(feet[0]), float(feet[1]))
         vpos = tuple(float(x) for x in vs.position_ned_m)
         dist = math.hypot(tne[0] - vpos[0], tne[1] - vpos[1])
         box, vis, inside, centre = None, 0.0, False, None
