@@ -581,6 +581,16 @@ class VerifyParams(_Validated):
         source="measured in the simulator: the person after an occlusion 0.88-0.98, the "
         "blue-shirted passer-by 0.18-0.19",
     )
+    match_similarity_size_slope: float = _param(
+        1.0, "a box smaller than the one the models were learned at matches with a colour mix "
+        "this many times (1/sqrt(n) - 1/sqrt(n0)) below match_similarity (n, n0: effective "
+        "pixels of the kernel-weighted box and of the learned box; never below "
+        "mismatch_similarity): the right person's colour mix falls as their box shrinks; 0: "
+        "the same threshold at every size", unit="1", lo=0.0, hi=10.0,
+        source="benchmarks/bench_similarity_size.py: the walk target from 8 to 40 m, box 50 "
+        "-> 17 px high, boxes 1 px off; the 5 % quantile's drop below its 8 m value divided by "
+        "(1/sqrt(n) - 1/sqrt(n0)) is 0.6-1.2",
+    )
     mismatch_similarity: float = _param(
         0.5, "while following, a colour mix less alike than this is a mismatch too",
         unit="1", lo=0.0, hi=1.0,
@@ -610,13 +620,27 @@ class VerifyParams(_Validated):
         unit="frames", lo=0, hi=10000,
     )
     search_scale_steps: int = _param(
-        2, "while coasting, holding or re-acquiring, re-detection also tries boxes "
+        4, "while coasting, holding or re-acquiring, re-detection also tries boxes "
         "search_scale_ratio^±k times the expected size, k = 1 … this (the person lost for "
         "seconds is nearer or farther than predicted); 0: the expected size only",
         unit="1", lo=0, hi=6,
     )
     search_scale_ratio: float = _param(
-        1.5, "ratio between the box sizes re-detection tries", unit="1", lo=1.05, hi=4.0,
+        1.2, "ratio between the box sizes re-detection tries (a box that does not fit the "
+        "person has a lower colour mix: some size must be within about 10 % of the person's)",
+        unit="1", lo=1.05, hi=4.0,
+        source="measured in the simulator ('occlusion', PX4, after the wall): the right person "
+        "found in a box 1.2x their size scored a colour mix of 0.76-0.79, below "
+        "match_similarity, and the 1.5 ladder's next size (0.67x) 0.72-0.74; never accepted "
+        "for 10 s. With 1.2 (0.48 ... 2.07x, 9 sizes) a box within 10 % is among them",
+    )
+    search_size_prior: float = _param(
+        0.1, "among re-detected candidates, the merit (score inside minus score of the ring "
+        "that touches the box) of a box k times the expected size is lowered by this times "
+        "|ln k|: the kernel-weighted inside of a box a little smaller than the person is "
+        "hardly different from the right box's, so near-ties go to the expected size",
+        unit="1", lo=0.0, hi=10.0,
+        source="generated frames (tests): the right box 1.008, the box 1/1.2 of it 1.010",
     )
     search_size_tolerance: float = _param(
         1.35, "a re-detected box is taken only if its height is within this factor of the "

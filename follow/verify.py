@@ -60,6 +60,13 @@ Decision (:class:`AppearanceVerifier`)
   (tracker confidence at the state machine's threshold) *and* matching (≥ ``match_score``)
   for ``match_frames`` frames in a row; nothing is learned.
 
+The similarity a box must reach falls with its size (:meth:`AppearanceVerifier.similarity_threshold`):
+a box smaller than the one the models were learned at has fewer pixels, more of them on the
+silhouette's edge, and a pixel of misalignment matters more, so the right person's coefficient
+drops (measured: ``benchmarks/bench_similarity_size.py``) by about
+``match_similarity_size_slope · (1/√n − 1/√n₀)`` with ``n``, ``n₀`` the effective pixels of
+the box and the learned box (:func:`effective_pixels`).
+
 Re-detection (:meth:`AppearanceVerifier.search`)
 -------------------------------------------------
 While searching, a tracker that sits on the wrong thing (the tree the person walked behind)
@@ -81,6 +88,7 @@ still decide whether it is taken as the target.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable, Sequence
@@ -99,6 +107,7 @@ __all__ = [
     "appearance_score",
     "colour_bins",
     "colour_similarity",
+    "effective_pixels",
     "is_following_mode",
     "region_histograms",
 ]
@@ -228,6 +237,32 @@ def region_histograms(frame: np.ndarray, box, params: VerifyParams,
             hist = np.bincount(bins[in_ring], minlength=n).astype(np.float64)
             ring = hist / hist.sum()
     return interior, ring
+
+
+def effective_pixels(box, params: VerifyParams | None = None) -> float:
+    """The effective number of pixels of a box's kernel-weighted histogram.
+
+    A histogram of ``N`` pixels with weights ``k_i`` scatters like one of
+    ``(Σ k_i)² / Σ k_i²`` equally weighted pixels (Kish's effective sample size). For the
+    Epanechnikov kernel over the ellipse inscribed in a ``w × h`` box that is
+    ``(3π/16) · w · h`` (the integrals ``π/2 · ab`` and ``π/3 · ab`` with half sizes ``a, b``),
+    ≈ 0.59 of the box's pixels.
+
+    Parameters
+    ----------
+    box : Box-like with ``w, h`` (px)
+    params : VerifyParams, optional
+        Unused (the kernel is fixed); kept so that a change of kernel can read it.
+
+    Returns
+    -------
+    float
+        0 for a degenerate box.
+    """
+    w, h = float(box.w), float(box.h)
+    if not (math.isfinite(w) and math.isfinite(h) and w > 0.0 and h > 0.0):
+        return 0.0
+    return 3.0 * math.pi / 16.0 * w * h
 
 
 def _person_probability(fg: np.ndarray, bg: np.ndarray) -> np.ndarray:
@@ -419,6 +454,30 @@ class AppearanceVerifier:
     def ready(self) -> bool:
         return self.model.frames >= self.params.ready_frames
 
+    def similarity_threshold(self, box) -> float:
+        """The colour mix a box of ``box``'s size must reach to match: ``match_similarity``
+        at the size the models were learned at, lower for a smaller box.
+
+        The right person's similarity falls as their box shrinks (fewer pixels, a larger share
+        of them on the silhouette's edge, a pixel of misalignment matters more): measured
+        (``benchmarks/bench_similarity_size.py``), the 5 % quantile falls below its value at
+        the learning size by about ``k · (1/√n − 1/√n₀)``, ``n`` and ``n₀`` the effective
+        pixels (:func:`effective_pixels`) of the box and of the learned box, ``k`` =
+        ``match_similarity_size_slope``. The threshold falls by the same amount, never below
+        ``mismatch_similarity``; a box as large as the learned one or larger keeps
+        ``match_similarity``.
+        """
+        p = self.params
+        size = self.model.size_wh
+        if not p.match_similarity_size_slope or size is None:
+            return p.match_similarity
+        n = effective_pixels(box)
+        n0 = effective_pixels(_Box(0.0, 0.0, size[0], size[1]))
+        if not (n > 0.0 and n0 > 0.0):
+            return p.match_similarity
+        drop = p.match_similarity_size_slope * max(0.0, 1.0 / math.sqrt(n) - 1.0 / math.sqrt(n0))
+        return max(p.match_similarity - drop, p.mismatch_similarity)
+
     def select(self, frame: np.ndarray, box) -> None:
         """A new person selected in ``box``: forget the old one, learn from the selection."""
         self.reset()
@@ -453,13 +512,14 @@ class AppearanceVerifier:
         scored = judged and math.isfinite(score)
         # no person-like colour at all is as unlike the person as it gets
         sim_v = sim if math.isfinite(sim) else 0.0
+        sim_min = self.similarity_threshold(box)
         if following:
             self._match_streak = 0
             if scored and (score < p.mismatch_score or sim_v < p.mismatch_similarity):
                 self._mismatch_streak += 1
             elif scored:
                 self._mismatch_streak = 0
-            if scored and not (score >= p.match_score and sim_v >= p.match_similarity):
+            if scored and not (score >= p.match_score and sim_v >= sim_min):
                 self._doubt_streak += 1
             elif scored:
                 self._doubt_streak = 0
@@ -487,7 +547,7 @@ class AppearanceVerifier:
             # No usable model: the check abstains, the tracker decides alone.
             self._match_streak = self._match_streak + 1 if tracked else 0
             return Verdict(True, score, contrast, sim, False, self._match_streak)
-        matching = tracked and scored and score >= p.match_score and sim_v >= p.match_similarity
+        matching = tracked and scored and score >= p.match_score and sim_v >= sim_min
         self._match_streak = self._match_streak + 1 if matching else 0
         accepted = self._match_streak >= p.match_frames
         note = ""
@@ -498,12 +558,12 @@ class AppearanceVerifier:
                 note = "appearance not measurable (box outside the picture)"
             elif score < p.match_score:
                 note = f"appearance {score:.2f} < {p.match_score:g}: not the person"
-            elif sim_v < p.match_similarity:
-                note = (f"colour mix {sim_v:.2f} < {p.match_similarity:g}: not the person "
+            elif sim_v < sim_min:
+                note = (f"colour mix {sim_v:.2f} < {sim_min:.2f}: not the person "
                         f"(appearance {score:.2f})")
             else:
                 note = f"appearance matches ({self._match_streak}/{p.match_frames} frames)"
-        unlike = not (scored and score >= p.match_score and sim_v >= p.match_similarity)
+        unlike = not (scored and score >= p.match_score and sim_v >= sim_min)
         return Verdict(accepted, score, contrast, sim, True, self._match_streak, False, note,
                        redetect=p.redetect and unlike)
 
@@ -566,6 +626,7 @@ class AppearanceVerifier:
                 return None  # the window is (mostly) outside the picture
         step = max(1, int(math.ceil(math.sqrt((y1 - y0) * (x1 - x0) / (4.0 * p.max_pixels)))))
         pmap = person_map(frame[y0:y1, x0:x1], m.fg, m.bg, p, step)
+        p_touch = dataclasses.replace(p, ring_gap_frac=0.0)
         best = None
         base_w, base_h = w, h
         for scale in scales:
@@ -588,13 +649,18 @@ class AppearanceVerifier:
                     continue
                 score, contrast = m.score(fg)
                 sim = m.similarity(fg)
-                if not (score >= p.match_score and sim >= p.match_similarity):
+                if not (score >= p.match_score and sim >= self.similarity_threshold(box)):
                     continue
                 # the person inside, not around: a box too small leaves the person in the
-                # ring, one too large takes grass inside
-                ring = region_histograms(frame, box, p)[1]
+                # ring, one too large takes grass inside. This ring touches the box (no
+                # ring_gap_frac): with the gap, a box up to 1 + 2·ring_gap_frac times smaller
+                # than the person has none of them in its ring and wins on its purer inside
+                ring = region_histograms(frame, box, p_touch)[1]
                 ring_score = m.score(ring)[0] if ring is not None else math.nan
                 merit = score - (ring_score if math.isfinite(ring_score) else 0.0)
+                # a prior on the size: the kernel-weighted inside barely changes for a box a
+                # little smaller than the person, so near-ties go to the expected size
+                merit -= p.search_size_prior * abs(math.log(float(scale)))
                 if best is not None and merit <= best[4]:
                     continue
                 if accept is not None and not accept((box.x, box.y, box.w, box.h)):

@@ -17,6 +17,7 @@ from follow.verify import (
     AppearanceVerifier,
     appearance_score,
     colour_bins,
+    effective_pixels,
     is_following_mode,
     region_histograms,
 )
@@ -469,3 +470,41 @@ def test_search_over_several_sizes_takes_the_one_that_holds_the_person_and_not_t
     # at the predicted size alone, a box on part of the person is all it can offer
     (_, _, w1, h1), _ = v.search(img, size_wh=(10.0, 28.0))
     assert (w1, h1) == (10.0, 28.0)
+
+
+def test_effective_pixels_of_the_epanechnikov_box_match_the_kish_formula():
+    # (Σk)² / Σk² over a fine grid of pixel centres equals 3π/16 · w · h
+    w, h = 40.0, 100.0
+    u = (np.arange(w) + 0.5 - w / 2) / (w / 2)
+    v = (np.arange(h) + 0.5 - h / 2) / (h / 2)
+    k = np.clip(1.0 - u[None, :] ** 2 - v[:, None] ** 2, 0.0, None)
+    kish = k.sum() ** 2 / (k ** 2).sum()
+    assert effective_pixels(Box(0.0, 0.0, w, h)) == pytest.approx(kish, rel=0.01)
+    assert effective_pixels(Box(0.0, 0.0, 0.0, 5.0)) == 0.0
+
+
+def test_the_similarity_threshold_falls_for_boxes_smaller_than_the_learned_one():
+    v = learned_verifier()
+    p = v.params
+    lw, lh = v.model.size_wh
+    assert v.similarity_threshold(Box(0.0, 0.0, lw, lh)) == p.match_similarity
+    assert v.similarity_threshold(Box(0.0, 0.0, 2 * lw, 2 * lh)) == p.match_similarity
+    half = v.similarity_threshold(Box(0.0, 0.0, lw / 2, lh / 2))
+    n, n0 = effective_pixels(Box(0, 0, lw / 2, lh / 2)), effective_pixels(Box(0, 0, lw, lh))
+    assert half == pytest.approx(p.match_similarity - p.match_similarity_size_slope
+                                 * (1 / math.sqrt(n) - 1 / math.sqrt(n0)))
+    assert half < p.match_similarity
+    # never below the mismatch level, and off with a zero slope
+    assert v.similarity_threshold(Box(0.0, 0.0, 1.0, 1.0)) == p.mismatch_similarity
+    flat = learned_verifier(VerifyParams(match_similarity_size_slope=0.0))
+    assert flat.similarity_threshold(Box(0.0, 0.0, lw / 2, lh / 2)) == p.match_similarity
+
+
+def test_near_equal_sizes_go_to_the_expected_one():
+    # a box 1/1.2 the person's size has an interior as pure as the right box's; the ring
+    # that touches the box and the size prior keep the expected size
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1800)
+    draw_person(img, 150, 80, w=20, h=58)
+    (_, _, w, h), _ = v.search(img, size_wh=(20.0, 58.0), scales=(1.0, 1 / 1.2, 1.2, 1 / 1.44, 1.44))
+    assert (w, h) == (20.0, 58.0)
