@@ -289,6 +289,9 @@ class FollowApp:
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
         self._doubt_since_s = math.nan  # frame time since which the verifier doubts the box
+        self._anchor = None  # identity: the estimate (t, x, P) from before a look-alike came near
+        self._rival_last_s = math.nan  # identity: when a look-alike was last found
+        self._identity_streak = 0  # identity: checks in a row that favoured the look-alike
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
 
@@ -413,6 +416,8 @@ class FollowApp:
             t0 = self._perf()
             if command is UserCommand.SELECT:
                 self.verifier.select(frame, box_sel)
+                self._anchor, self._rival_last_s = None, math.nan  # a new person
+                self._identity_streak = 0
             elif result is not None and math.isfinite(conf):
                 following = is_following_mode(self.machine.mode.value)
                 verdict = self.verifier.check(frame, result.box, conf,
@@ -424,8 +429,11 @@ class FollowApp:
                 doubt_age_s = frame_time_s - self._doubt_since_s  # NaN: no doubt
                 if not verdict.accepted:
                     conf = 0.0  # not the person: the frame counts as "tracker unsure"
-                found = self._redetect(frame, frame_time_s, result.box, following=following
-                                       ) if verdict.redetect else None
+                found = None
+                if verdict.redetect:
+                    found = self._redetect(frame, frame_time_s, result.box, following=following)
+                elif following and verdict.accepted and cfg.verify.identity_check:
+                    found = self._identity_check(frame, frame_time_s, result.box)
                 if found is not None:  # the person elsewhere: restart the tracker there
                     from tracker.base import Box
 
@@ -670,7 +678,89 @@ class FollowApp:
         return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
                              snap.height_agl_m, params)
 
-    def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool):
+    def _identity_check(self, frame: np.ndarray, frame_time_s: float, box):
+        """Following: is a look-alike near the tracked person, and has the tracker gone to them?
+
+        A second candidate of the person's colours near the prediction (:meth:`_redetect`
+        with the tracker's own box excluded) means the identity may rest on motion alone.
+        While the two are more than ``identity_apart_m`` apart (and the tracked one is no
+        farther from the kept estimate's prediction than the other), an *anchor* is kept
+        up to date: the estimate ``identity_anchor_lag_s`` before the latest measurement.
+        Once they are nearer, it is frozen: carried forward at constant velocity, it says
+        where the person who walked that way before they met should be. When the tracked
+        box's fix is farther from that than the other's by ``identity_margin_m``, in
+        ``identity_frames`` checks in a row, the tracker has slid to the look-alike: the
+        estimate goes back to the anchor and the other box is handed back (the caller
+        restarts the tracker there and treats the frame as "tracker unsure"; the state
+        machine then confirms the person as after any loss). The anchor is forgotten when no
+        second person has been found for ``identity_hold_s``.
+
+        Colour cannot tell look-alikes apart; positions in one frame can (they share the
+        drone's pose error, so they are compared in metres). The rule is only as good as the
+        constant-velocity extrapolation: a person who turned just before the meeting is
+        predicted between the two.
+
+        Returns
+        -------
+        ((x, y, w, h), Verdict) or None
+        """
+        vp = self.config.verify
+        rival = self._redetect(frame, frame_time_s, box, following=True, exclude=box)
+        if rival is None:
+            if not frame_time_s - self._rival_last_s <= vp.identity_hold_s:
+                self._anchor = None
+            return None
+        self._rival_last_s = frame_time_s
+        from tracker.base import Box
+
+        fix_t, fix_r = self._fix_of(box, frame_time_s), self._fix_of(Box(*rival[0]), frame_time_s)
+        if fix_t is None or fix_r is None:
+            return None
+        # Two people in one frame share the drone's pose errors: their fixes are compared in
+        # metres, not by the fixes' covariances (which are mostly that common error).
+        sep = float(np.hypot(*(np.asarray(fix_r.pos_ne_m, dtype=np.float64)
+                               - np.asarray(fix_t.pos_ne_m, dtype=np.float64))))
+        d_track = d_rival = math.nan
+        if self._anchor is not None:
+            pred = self.estimator.predicted_from(self._anchor, frame_time_s).pos_ne_m
+            d_track = float(np.hypot(*(np.asarray(fix_t.pos_ne_m, dtype=np.float64) - pred)))
+            d_rival = float(np.hypot(*(np.asarray(fix_r.pos_ne_m, dtype=np.float64) - pred)))
+            log.debug("identity t=%.2f: from the kept estimate (%.2f s) the tracked %.2f m, the "
+                      "other %.2f m", frame_time_s, self._anchor[0], d_track, d_rival)
+            if d_track - d_rival > vp.identity_margin_m:
+                self._identity_streak += 1
+            else:
+                self._identity_streak = 0
+            if self._identity_streak >= vp.identity_frames:
+                self._identity_streak = 0
+                if self.estimator.initialised and self.estimator.t_s > self._anchor[0]:
+                    self.estimator.rollback(self.estimator.t_s - self._anchor[0] - 1e-9)
+                self._anchor = None
+                return rival[0], replace(rival[1], note=(
+                    f"the tracked box left the motion from before a look-alike came near "
+                    f"({d_track:.1f} m vs {d_rival:.1f} m): restarted on the other"))
+        if sep > vp.identity_apart_m and not d_rival < d_track:
+            # far enough apart that the estimate is still the tracked person's alone
+            self._anchor = self.estimator.past(vp.identity_anchor_lag_s)
+        return None
+
+    def _fix_of(self, box, frame_time_s: float) -> TargetFix | None:
+        """The fix of ``box`` at ``frame_time_s`` (None: no pose, or no valid whole-person fix)."""
+        cfg = self.config
+        snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
+        if not snap.complete:
+            return None
+        try:
+            mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
+                                      snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
+            fix = self._locate(box, camera_to_ned(snap.attitude, mount), snap)
+        except GeometryError:
+            return None
+        if not fix.valid or ground_size_disagreement(fix) > cfg.estimator.gate_chi2:
+            return None
+        return fix
+
+    def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool, exclude=None):
         """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the
         geometry.
 
@@ -733,6 +823,8 @@ class FollowApp:
                     tol = cfg.verify.search_size_tolerance
                     if feet is None or not feet[3] / tol <= cand[3] <= feet[3] * tol:
                         return False
+                if exclude is not None and _iou(cand, exclude) >= 0.5:
+                    return False  # the tracker's own box: not a second person
                 if not predicted:
                     return True
                 r = measurement_covariance(fix.cov_ne_m2, fix.range_m, 1.0, cfg.estimator)
@@ -746,14 +838,8 @@ class FollowApp:
             scales = (1.0, *(vp.search_scale_ratio ** (sign * k) for k in range(1, vp.search_scale_steps + 1)
                              for sign in (-1, 1)))
         found = self.verifier.search(frame, size_wh=size, window=window, accept=accept, scales=scales)
-        if found is not None and following:
-            fx, fy, fw, fh = found[0]
-            ix = max(0.0, min(fx + fw, box.x + box.w) - max(fx, box.x))
-            iy = max(0.0, min(fy + fh, box.y + box.h) - max(fy, box.y))
-            inter = ix * iy
-            union = fw * fh + box.w * box.h - inter
-            if union > 0.0 and inter / union >= 0.5:
-                return None  # the tracker's own box: nothing better found
+        if found is not None and following and _iou(found[0], box) >= 0.5:
+            return None  # the tracker's own box: nothing better found
         return found
 
     def _calibrate_person_height(self, fix: TargetFix) -> None:
@@ -850,3 +936,14 @@ class FollowApp:
             rec_top_x=min(max((b.x + 0.5) / w, 0.0), 1.0), rec_top_y=min(max((b.y + 0.5) / h, 0.0), 1.0),
             rec_bottom_x=min(max((b.x + b.w + 0.5) / w, 0.0), 1.0),
             rec_bottom_y=min(max((b.y + b.h + 0.5) / h, 0.0), 1.0)))
+
+
+def _iou(a, b) -> float:
+    """Intersection over union of two boxes, ``(x, y, w, h)`` tuples or Box-likes."""
+    ax, ay, aw, ah = (a.x, a.y, a.w, a.h) if hasattr(a, "w") else a
+    bx, by, bw, bh = (b.x, b.y, b.w, b.h) if hasattr(b, "w") else b
+    ix = max(0.0, min(ax + aw, bx + bw) - max(ax, bx))
+    iy = max(0.0, min(ay + ah, by + bh) - max(ay, by))
+    inter = ix * iy
+    union = aw * ah + bw * bh - inter
+    return inter / union if union > 0.0 else 0.0

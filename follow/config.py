@@ -619,6 +619,36 @@ class VerifyParams(_Validated):
         "unsure' (coast; the estimate goes back to before the doubt began); 0: never",
         unit="frames", lo=0, hi=10000,
     )
+    identity_check: bool = _param(
+        True, "while following, look for a second person of the target's colours near the "
+        "tracked one (a look-alike); while there is one, keep the estimate from a moment the "
+        "two were apart and, when the tracked box leaves that estimate's prediction (gate_chi2 "
+        "of [estimator]) while the other is inside it, restart the tracker on the other "
+        "(colour cannot tell look-alikes apart; the motion before they met can)",
+    )
+    identity_anchor_lag_s: float = _param(
+        0.5, "the kept estimate is the one this long before the latest frame in which the "
+        "two were apart (the frames just before they meet already pull the estimate)",
+        unit="s", lo=0.0, hi=5.0,
+    )
+    identity_apart_m: float = _param(
+        1.2, "while the second person's fix is farther than this from the tracked one's (and "
+        "the tracked one is no farther from the kept estimate's prediction than the other), "
+        "the kept estimate follows along, lagged by identity_anchor_lag_s; nearer, it is frozen "
+        "(the tracker may be pulled to the other from then on)", unit="m", lo=0.2, hi=20.0,
+    )
+    identity_margin_m: float = _param(
+        0.5, "the tracked box has gone to the look-alike when its fix is this much farther "
+        "from the kept estimate's prediction than the other's ...", unit="m", lo=0.0, hi=20.0,
+    )
+    identity_frames: int = _param(
+        3, "... in this many checks in a row (one every search_interval_frames frames)",
+        unit="1", lo=1, hi=1000,
+    )
+    identity_hold_s: float = _param(
+        4.0, "the kept estimate is forgotten when no second person has been found for this "
+        "long (two people overlapping in the image are one candidate)", unit="s", lo=0.1, hi=30.0,
+    )
     search_scale_steps: int = _param(
         4, "while coasting, holding or re-acquiring, re-detection also tries boxes "
         "search_scale_ratio^±k times the expected size, k = 1 … this (the person lost for "

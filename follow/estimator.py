@@ -268,6 +268,29 @@ class TargetEstimator:
         self.t_s, self.last_update_s = t, last
         return True
 
+    def past(self, age_s: float) -> tuple[float, np.ndarray, np.ndarray] | None:
+        """The estimate ``(t, x (4, 1), P (4, 4))`` as it was after the last measurement at
+        least ``age_s`` before the latest one (copies; None when not initialised or no
+        measurement that old since the last (re)start). :meth:`predicted_from` carries it to
+        another time; :meth:`rollback` with ``age`` = latest − t goes back to it."""
+        if not self.initialised or not self._history:
+            return None
+        newest = self._history[-1][0]
+        for t, x, p, _ in reversed(self._history):
+            if t <= newest - age_s:
+                return t, x.copy(), p.copy()
+        return None
+
+    def predicted_from(self, state: tuple[float, np.ndarray, np.ndarray], t_s: float) -> TargetEstimate:
+        """A state from :meth:`past` predicted to ``t_s`` (constant velocity, the filter's
+        process noise); ``age_s`` is the time since that state, ``valid`` always True."""
+        t0, x0, p0 = state
+        dt = max(t_s - t0, 0.0)
+        f = cv_transition(dt)
+        x = f @ x0
+        p = f @ p0 @ f.T + self.process_noise(dt)
+        return TargetEstimate(float(t_s), x[:2, 0].copy(), x[2:, 0].copy(), p, float(dt), True)
+
     def clear(self) -> None:
         """Forget the target (a new target is being selected)."""
         self.initialised = False

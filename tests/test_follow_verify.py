@@ -508,3 +508,59 @@ def test_near_equal_sizes_go_to_the_expected_one():
     draw_person(img, 150, 80, w=20, h=58)
     (_, _, w, h), _ = v.search(img, size_wh=(20.0, 58.0), scales=(1.0, 1 / 1.2, 1.2, 1 / 1.44, 1.44))
     assert (w, h) == (20.0, 58.0)
+
+
+def _app_with_identity(monkeypatch):
+    """:func:`_app_looking_at` with the default re-acquisition radius (a look-alike 2 m away
+    is still "near"), a still person at (5, 0) measured for 2 s."""
+    app, snap = _app_looking_at(monkeypatch)
+    app.config = replace(app.config, state=replace(app.config.state, reacquire_radius_m=5.0))
+    for k in range(1, 21):
+        app.estimator.update(np.array([5.0, 0.0]), np.eye(2) * 0.05, 0.1 * k)
+    return app, snap
+
+
+def _two_people(app, snap, seed, tracked_ne, other_ne):
+    img = grass(seed)
+    boxes = []
+    for ne in (tracked_ne, other_ne):
+        b = _expected_box(app, snap, ne)
+        boxes.append(draw_person(img, int(b[0]), int(b[1]), w=int(round(b[2])), h=int(round(b[3]))))
+    return img, boxes[0], boxes[1]
+
+
+def test_identity_check_restarts_on_the_person_the_earlier_motion_predicts(monkeypatch):
+    app, snap = _app_with_identity(monkeypatch)
+    # apart (2 m): the estimate is kept, nothing happens
+    img, tracked, _ = _two_people(app, snap, 1900, (5.0, 0.0), (5.0, 2.0))
+    assert app._identity_check(img, 2.0, tracked) is None
+    assert app._anchor is not None
+    # the tracker has slid onto the look-alike (0.9 m off the kept estimate's prediction)
+    # while the person is where the motion before the meeting says: after identity_frames
+    # checks the person's box is handed back and the estimate goes back to the kept one
+    found = None
+    for k in range(app.config.verify.identity_frames):
+        img, slid, person = _two_people(app, snap, 1901 + k, (5.0, 0.9), (5.0, 0.0))
+        found = app._identity_check(img, 2.1 + 0.1 * k, slid)
+        if k < app.config.verify.identity_frames - 1:
+            assert found is None
+    assert found is not None
+    x, y, w, h = found[0]
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
+    assert "look-alike" in found[1].note
+    assert app._anchor is None and app.estimator.t_s <= 1.5 + 1e-9  # rolled back to the kept estimate
+
+
+def test_identity_check_keeps_the_tracked_person_beside_a_look_alike(monkeypatch):
+    app, snap = _app_with_identity(monkeypatch)
+    img, tracked, _ = _two_people(app, snap, 2000, (5.0, 0.0), (5.0, 2.0))
+    assert app._identity_check(img, 2.0, tracked) is None
+    for k in range(10):  # a look-alike walking 0.9 m beside the person: no swap
+        img, tracked, _ = _two_people(app, snap, 2001 + k, (5.0, 0.0), (5.0, 0.9))
+        assert app._identity_check(img, 2.1 + 0.1 * k, tracked) is None
+    # no anchor without having seen them apart first
+    app2, snap2 = _app_with_identity(monkeypatch)
+    for k in range(5):
+        img, slid, _ = _two_people(app2, snap2, 2100 + k, (5.0, 0.9), (5.0, 0.0))
+        assert app2._identity_check(img, 2.0 + 0.1 * k, slid) is None
+    assert app2._anchor is None
