@@ -775,6 +775,8 @@ class FollowApp:
         is off (the height test keeps a box on part of a person out). Following (the verifier
         doubts the tracker's box), only a window around the predicted box is searched, at the
         predicted size, and a candidate that overlaps ``box`` by half is no news (None).
+        ``exclude`` (a box): candidates overlapping it by half are skipped, so that the best
+        *other* candidate is found (:meth:`_identity_check`: a second person).
 
         Returns
         -------

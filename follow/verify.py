@@ -81,9 +81,14 @@ size is wrong once the range has changed), for each of the ``scales`` asked for;
 that pass the match rule (score and similarity) and the caller's ``accept`` test (the
 application's: a whole upright person of the learned height, near the prediction), the one
 with the best score inside minus score of its ring (a box too small leaves the person in the
-ring, one too large takes grass inside) is handed back so that the application can restart
+ring, one too large takes grass inside; this ring touches the box, and near-ties go to the
+expected size, ``search_size_prior``) is handed back so that the application can restart
 the tracker on it. The state machine's checks (near the prediction, several good frames)
 still decide whether it is taken as the target.
+
+While following, the application also uses the search to notice a second person of the
+target's colours near it (a look-alike, which colour cannot tell apart) and decides between
+the two by their motion (:meth:`follow.app.FollowApp._identity_check`).
 """
 
 from __future__ import annotations
@@ -573,7 +578,7 @@ class AppearanceVerifier:
                scales: Sequence[float] = (1.0,),
                ) -> tuple[tuple[float, float, float, float], Verdict] | None:
         """The most person-like window of the person's size in ``frame``, if it passes the
-        match rule (score ≥ ``match_score``, similarity ≥ ``match_similarity``).
+        match rule (score ≥ ``match_score``, similarity ≥ :meth:`similarity_threshold`).
 
         Parameters
         ----------
@@ -589,7 +594,7 @@ class AppearanceVerifier:
             ``accept((x, y, w, h)) -> bool``: a candidate that passes the match rule is handed
             back only if this accepts it too (the application's "near the prediction" test);
             among the accepted candidates the one with the best score inside minus score of
-            its ring wins.
+            its ring (touching the box), less ``search_size_prior · |ln scale|``, wins.
         scales : sequence of float
             Also try boxes of these multiples of the size (the range may be off: a person
             lost for seconds is nearer or farther than predicted); the person-probability map
