@@ -17,6 +17,7 @@ from follow.verify import (
     AppearanceVerifier,
     appearance_score,
     colour_bins,
+    effective_pixels,
     is_following_mode,
     region_histograms,
 )
@@ -469,3 +470,97 @@ def test_search_over_several_sizes_takes_the_one_that_holds_the_person_and_not_t
     # at the predicted size alone, a box on part of the person is all it can offer
     (_, _, w1, h1), _ = v.search(img, size_wh=(10.0, 28.0))
     assert (w1, h1) == (10.0, 28.0)
+
+
+def test_effective_pixels_of_the_epanechnikov_box_match_the_kish_formula():
+    # (Σk)² / Σk² over a fine grid of pixel centres equals 3π/16 · w · h
+    w, h = 40.0, 100.0
+    u = (np.arange(w) + 0.5 - w / 2) / (w / 2)
+    v = (np.arange(h) + 0.5 - h / 2) / (h / 2)
+    k = np.clip(1.0 - u[None, :] ** 2 - v[:, None] ** 2, 0.0, None)
+    kish = k.sum() ** 2 / (k ** 2).sum()
+    assert effective_pixels(Box(0.0, 0.0, w, h)) == pytest.approx(kish, rel=0.01)
+    assert effective_pixels(Box(0.0, 0.0, 0.0, 5.0)) == 0.0
+
+
+def test_the_similarity_threshold_falls_for_boxes_smaller_than_the_learned_one():
+    v = learned_verifier()
+    p = v.params
+    lw, lh = v.model.size_wh
+    assert v.similarity_threshold(Box(0.0, 0.0, lw, lh)) == p.match_similarity
+    assert v.similarity_threshold(Box(0.0, 0.0, 2 * lw, 2 * lh)) == p.match_similarity
+    half = v.similarity_threshold(Box(0.0, 0.0, lw / 2, lh / 2))
+    n, n0 = effective_pixels(Box(0, 0, lw / 2, lh / 2)), effective_pixels(Box(0, 0, lw, lh))
+    assert half == pytest.approx(p.match_similarity - p.match_similarity_size_slope
+                                 * (1 / math.sqrt(n) - 1 / math.sqrt(n0)))
+    assert half < p.match_similarity
+    # never below the mismatch level, and off with a zero slope
+    assert v.similarity_threshold(Box(0.0, 0.0, 1.0, 1.0)) == p.mismatch_similarity
+    flat = learned_verifier(VerifyParams(match_similarity_size_slope=0.0))
+    assert flat.similarity_threshold(Box(0.0, 0.0, lw / 2, lh / 2)) == p.match_similarity
+
+
+def test_near_equal_sizes_go_to_the_expected_one():
+    # a box 1/1.2 the person's size has an interior as pure as the right box's; the ring
+    # that touches the box and the size prior keep the expected size
+    v = learned_verifier(VerifyParams(search_interval_frames=1))
+    img = grass(1800)
+    draw_person(img, 150, 80, w=20, h=58)
+    (_, _, w, h), _ = v.search(img, size_wh=(20.0, 58.0), scales=(1.0, 1 / 1.2, 1.2, 1 / 1.44, 1.44))
+    assert (w, h) == (20.0, 58.0)
+
+
+def _app_with_identity(monkeypatch):
+    """:func:`_app_looking_at` with the default re-acquisition radius (a look-alike 2 m away
+    is still "near"), a still person at (5, 0) measured for 2 s."""
+    app, snap = _app_looking_at(monkeypatch)
+    app.config = replace(app.config, state=replace(app.config.state, reacquire_radius_m=5.0))
+    for k in range(1, 21):
+        app.estimator.update(np.array([5.0, 0.0]), np.eye(2) * 0.05, 0.1 * k)
+    return app, snap
+
+
+def _two_people(app, snap, seed, tracked_ne, other_ne):
+    img = grass(seed)
+    boxes = []
+    for ne in (tracked_ne, other_ne):
+        b = _expected_box(app, snap, ne)
+        boxes.append(draw_person(img, int(b[0]), int(b[1]), w=int(round(b[2])), h=int(round(b[3]))))
+    return img, boxes[0], boxes[1]
+
+
+def test_identity_check_restarts_on_the_person_the_earlier_motion_predicts(monkeypatch):
+    app, snap = _app_with_identity(monkeypatch)
+    # apart (2 m): the estimate is kept, nothing happens
+    img, tracked, _ = _two_people(app, snap, 1900, (5.0, 0.0), (5.0, 2.0))
+    assert app._identity_check(img, 2.0, tracked) is None
+    assert app._anchor is not None
+    # the tracker has slid onto the look-alike (0.9 m off the kept estimate's prediction)
+    # while the person is where the motion before the meeting says: after identity_frames
+    # checks the person's box is handed back and the estimate goes back to the kept one
+    found = None
+    for k in range(app.config.verify.identity_frames):
+        img, slid, person = _two_people(app, snap, 1901 + k, (5.0, 0.9), (5.0, 0.0))
+        found = app._identity_check(img, 2.1 + 0.1 * k, slid)
+        if k < app.config.verify.identity_frames - 1:
+            assert found is None
+    assert found is not None
+    x, y, w, h = found[0]
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
+    assert "look-alike" in found[1].note
+    assert app._anchor is None and app.estimator.t_s <= 1.5 + 1e-9  # rolled back to the kept estimate
+
+
+def test_identity_check_keeps_the_tracked_person_beside_a_look_alike(monkeypatch):
+    app, snap = _app_with_identity(monkeypatch)
+    img, tracked, _ = _two_people(app, snap, 2000, (5.0, 0.0), (5.0, 2.0))
+    assert app._identity_check(img, 2.0, tracked) is None
+    for k in range(10):  # a look-alike walking 0.9 m beside the person: no swap
+        img, tracked, _ = _two_people(app, snap, 2001 + k, (5.0, 0.0), (5.0, 0.9))
+        assert app._identity_check(img, 2.1 + 0.1 * k, tracked) is None
+    # no anchor without having seen them apart first
+    app2, snap2 = _app_with_identity(monkeypatch)
+    for k in range(5):
+        img, slid, _ = _two_people(app2, snap2, 2100 + k, (5.0, 0.9), (5.0, 0.0))
+        assert app2._identity_check(img, 2.0 + 0.1 * k, slid) is None
+    assert app2._anchor is None
