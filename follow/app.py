@@ -36,6 +36,7 @@ from follow.control import (
     VehicleState,
     coast_prediction_unsure,
     coast_speed_scale,
+    search_yaw_offset,
     steady_motion,
 )
 from follow.estimator import TargetEstimator, measurement_covariance
@@ -285,6 +286,10 @@ class FollowApp:
         self._coast_unsure_since_s = math.nan  # COAST: when the prediction's std passed the limit
         self._coast_steady = False  # COAST: the target moved steadily before the loss
         self._vel_history: deque[tuple[float, float, float]] = deque()  # (t, vn, ve) while following
+        self._search_ref_rad = math.nan  # SEARCH: the sweep's reference bearing (the prediction's)
+        self._search_dir = 1.0  # SEARCH: +1 clockwise first (the side the target went), -1 not
+        self._search_since_s = math.nan  # the sweep those two belong to (MachineState.search_since_s)
+        self._seen_bearings: deque[tuple[float, float]] = deque(maxlen=64)  # (t, bearing) of good fixes
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
@@ -491,6 +496,14 @@ class FollowApp:
                         estimate_valid=est_now.valid or not self.estimator.initialised,
                         new_frame=new_frame, frame_age_s=frame_age,
                         **self._link_inputs())
+        if self.machine.mode is Mode.FOLLOW:
+            # Whether the target moved steadily before the frames that may be losing it (the
+            # coast starts from before them): a longer coast, at full speed while precise.
+            t_end = now_s - cfg.estimator.coast_rollback_s
+            steady = steady_motion([(vn, ve) for t, vn, ve in self._vel_history
+                                    if t_end - cfg.control.coast_steady_window_s <= t <= t_end],
+                                   cfg.control.coast_steady_mps)
+            inputs = replace(inputs, target_steady=steady)
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
         self.machine, act = transition(self.machine, inputs, cfg.state)
@@ -509,6 +522,7 @@ class FollowApp:
         if command is UserCommand.SELECT:
             self._last_box = box_sel
             self._person_height_m = cfg.camera.person_height_m  # a new person
+            self._seen_bearings.clear()
         est_update = "none"
         nis = None
         t0 = self._perf()
@@ -531,6 +545,9 @@ class FollowApp:
             est_update = "coast" if est_update == "none" else est_update
         timings["estimate"] += 1000.0 * (self._perf() - t0)
         self._record_velocity(now_s)
+        if (new_frame and self.machine.mode is Mode.FOLLOW and est_update == "accepted"
+                and fix is not None and math.isfinite(fix.bearing_ned_rad)):
+            self._seen_bearings.append((frame_time_s, float(fix.bearing_ned_rad)))
         self._apply_link_actions(act)
 
         # 6. control
@@ -557,11 +574,7 @@ class FollowApp:
                 # the speed decays; after an unsteady one (turning, slowing) it decays at once.
                 if prev_mode is not Mode.COAST:
                     self._coast_unsure_since_s = math.nan
-                    t_end = now_s - cfg.estimator.coast_rollback_s  # where the coast starts from
-                    self._coast_steady = steady_motion(
-                        [(vn, ve) for t, vn, ve in self._vel_history
-                         if t_end - cfg.control.coast_steady_window_s <= t <= t_end],
-                        cfg.control.coast_steady_mps)
+                    self._coast_steady = inputs.target_steady
                 unsure = (not self._coast_steady
                           or coast_prediction_unsure(est_cmd.pos_std_m, cfg.control.coast_full_speed_std_m))
                 if unsure and not math.isfinite(self._coast_unsure_since_s):
@@ -573,6 +586,8 @@ class FollowApp:
                 bearing_ned_rad=fix.bearing_ned_rad if seen else math.nan,
                 elevation_ned_rad=fix.elevation_ned_rad if seen else math.nan,
                 speed_scale=scale)
+        elif act.output is Output.SEARCH:
+            cmd = self.controller.search(vstate, self._search_heading(now_s, vstate, est_cmd), dt)
         elif (act.output is Output.HOVER and self.machine.mode is not Mode.ENGAGE
               and self.estimator.initialised and est_cmd.valid):
             # HOLD / REACQUIRE / LOST (hold): stay, but keep the camera on the prediction
@@ -660,6 +675,40 @@ class FollowApp:
         keep = self.config.control.coast_steady_window_s + self.config.estimator.coast_rollback_s + 1.0
         while hist and hist[0][0] < now_s - keep:
             hist.popleft()
+
+    def _search_heading(self, now_s: float, vstate: VehicleState, est) -> float:
+        """The search sweep's heading now: :func:`follow.control.search_yaw_offset` around the
+        predicted bearing (while the estimate is valid; the last one after), first toward the
+        side the person was moving to across the picture when last seen (their measured
+        bearings' last second; the prediction's when those hardly moved; clockwise when
+        neither is known)."""
+        p = self.config.state
+        pn, pe, _ = vstate.pos_ned_m
+        since = self.machine.search_since_s
+        new_sweep = since != self._search_since_s
+        if new_sweep:
+            self._search_since_s = since
+            self._search_ref_rad = vstate.yaw_rad  # where the camera looks, until a prediction says more
+            self._search_dir = 1.0
+            # which way the person was moving across the view in the last second they were
+            # seen (measured bearings); a bearing that hardly moved: the prediction's turning
+            seen = self._seen_bearings
+            moved = 0.0
+            if seen:
+                t_last = seen[-1][0]
+                first = next(b for t, b in seen if t >= t_last - 1.0)
+                moved = float(wrap_angle(seen[-1][1] - first))
+            if abs(moved) >= math.radians(2.0):
+                self._search_dir = 1.0 if moved > 0.0 else -1.0
+            elif est.valid and math.isfinite(pn) and math.isfinite(pe):
+                rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
+                turning = float(rel[0] * est.vel_ne_mps[1] - rel[1] * est.vel_ne_mps[0])
+                self._search_dir = -1.0 if turning < 0.0 else 1.0
+        if est.valid and math.isfinite(pn) and math.isfinite(pe):
+            rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
+            self._search_ref_rad = math.atan2(rel[1], rel[0])
+        off = search_yaw_offset(now_s - since, p.search_sweep_rad, p.search_yaw_rate_rads, self._search_dir)
+        return float(wrap_angle(self._search_ref_rad + off))
 
     def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
         from follow.geometry import locate_target

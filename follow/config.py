@@ -484,9 +484,46 @@ class StateParams(_Validated):
         2.0, "coasting on the prediction this long, then hold", unit="s", lo=0.0, hi=30.0,
         source="mavlink-reference 9.2 (coast <= 1-2 s)",
     )
+    coast_steady_timeout_s: float = _param(
+        5.0, "coast this long instead when the target moved steadily before the loss "
+        "(control.coast_steady_mps over control.coast_steady_window_s): a person walking on "
+        "behind a tree or a wall is where the prediction says for several seconds, and the "
+        "vehicle keeps pace with them; after an unsteady target (turning, slowing, starting) "
+        "coast_timeout_s applies", unit="s", lo=0.0, hi=30.0,
+        source="mavlink-reference 8.1 (coast ~3-5 s; Skydio predictive re-acquisition ~5 s "
+        "behind buildings/vegetation) for the steady case, 9.2 (<= 1-2 s) for the rest; "
+        "measured ('occlusion', first 40 s, +-2 m): 2 s -> 5 s gave PX4 95.2 %, ArduPilot 92.7 %",
+    )
     hold_timeout_s: float = _param(
-        10.0, "holding (hovering) this long after the loss, then the lost action",
+        10.0, "holding (hovering) this long after the loss, then the lost action; a search "
+        "sweep under way is finished first (the lost action then follows at its end)",
         unit="s", lo=0.0, hi=600.0, source="mavlink-reference 9.2 (5-10 s; Skydio ~5 s)",
+    )
+    search: bool = _param(
+        True, "search while holding: the vehicle keeps its position and height and turns (yaw "
+        "only) to sweep the camera round — search_sweep_deg toward the side the target went, "
+        "back across as far on the other side, then on round the rest of a full turn — once, "
+        "at search_yaw_rate_degs; a person seen near the prediction is re-acquired as in HOLD. "
+        "The status log shows output 'search' and the reason; false: hover facing the "
+        "prediction for the whole hold",
+        source="mavlink-reference 9.2 step 2 (hover while re-detecting in a widened window; "
+        "slow yaw toward the last-seen side); DJI ActiveTrack FINDING_TRACKED_TARGET",
+    )
+    search_delay_s: float = _param(
+        2.0, "the sweep starts this long into the hold (at once when the estimate is invalid): "
+        "first the camera stays on the prediction (a person walking out from behind an "
+        "occluder), then it looks elsewhere", unit="s", lo=0.0, hi=600.0,
+    )
+    search_sweep_rad: float = _param(
+        45.0, "how far the first swings of the sweep turn to either side of the predicted "
+        "bearing (the picture covers another half field of view beyond)", unit="deg",
+        lo=0.0, hi=180.0, deg=True,
+    )
+    search_yaw_rate_rads: float = _param(
+        30.0, "yaw rate of the sweep: a whole sweep lasts (360 + search_sweep_deg) / rate, 13.5 s "
+        "by default (0: no search)", unit="deg/s", lo=0.0, hi=360.0, deg=True,
+        source="below limits.max_yaw_rate_degs (45, PX4 MPC_YAWRAUTO_MAX): slow enough that a "
+        "person crosses a 70 deg picture in > 2 s (60 frames at 30 fps)",
     )
     lost_action: str = _param(
         "hold", "after the hold timeout: 'hold' (keep hovering, re-acquisition possible), "

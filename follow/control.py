@@ -43,6 +43,7 @@ __all__ = [
     "coast_speed_scale",
     "coast_prediction_unsure",
     "steady_motion",
+    "search_yaw_offset",
 ]
 
 _INF = math.inf
@@ -379,6 +380,22 @@ def coast_speed_scale(coasting_for_s: float, decay_s: float) -> float:
     return math.exp(-coasting_for_s / decay_s)
 
 
+def search_yaw_offset(searching_for_s: float, sweep_rad: float, rate_rads: float,
+                      direction: float) -> float:
+    """The search sweep's heading relative to its reference bearing (rad) after
+    ``searching_for_s``: ``sweep_rad`` toward ``direction`` (+1: clockwise, the side the target
+    went), then back the other way through a whole turn — across the reference to
+    ``−sweep_rad`` and on round to ``+sweep_rad`` again, so that the sector around the
+    reference is looked at first and every bearing once; it ends there (360° + ``sweep_rad``
+    at ``rate_rads``, :func:`follow.state.search_duration_s`). Wrapped to (−π, π]."""
+    d = 1.0 if direction >= 0.0 else -1.0
+    if not (math.isfinite(searching_for_s) and rate_rads > 0.0):
+        return 0.0
+    s = min(max(searching_for_s, 0.0) * rate_rads, 2.0 * math.pi + sweep_rad)
+    off = s if s <= sweep_rad else 2.0 * sweep_rad - s
+    return wrap_pi(d * off)
+
+
 def steady_motion(velocities_ne_mps, tolerance_mps: float) -> bool:
     """Whether a target moved steadily: at least two velocity samples (north, east; m/s), all
     within ``tolerance_mps`` of their mean. Non-finite samples or too few: not steady."""
@@ -488,6 +505,18 @@ class FollowController:
         out = limit_command(cmd, vehicle, self.limits, self.prev, dt_s, self.control.fence_brake_s)
         self.prev = out
         return out
+
+    def search(self, vehicle: VehicleState, heading_rad: float, dt_s: float) -> FollowCommand:
+        """Hover and turn toward ``heading_rad`` (the search sweep's moving heading): no
+        horizontal velocity, height held, the yaw loop on the heading (its rate limits apply),
+        the camera tilted to where a person at the set distance would be. An unknown position
+        or heading: hold."""
+        pn, pe, _ = vehicle.pos_ned_m
+        if not (math.isfinite(heading_rad) and math.isfinite(pn) and math.isfinite(pe)):
+            return self.hold(vehicle, dt_s)
+        d = self.distance_setpoint_m(vehicle.height_agl_m)
+        aim = (pn + d * math.cos(heading_rad), pe + d * math.sin(heading_rad))
+        return self.step(vehicle, aim, (0.0, 0.0), dt_s, bearing_ned_rad=heading_rad, hover=True)
 
     def step(
         self,

@@ -48,6 +48,7 @@ from typing import Any
 
 from follow.config import FollowConfig
 from follow.lockstep import LockstepSim, SimError, SimOptions
+from follow.state import hold_end_bound_s
 from link.faults import LinkFaultParams, MessageBlock
 from link.mavlink import dialect
 from sim.faults import FrameFault
@@ -584,7 +585,46 @@ def _frame_timeout(ctx) -> float:
 
 
 def _coast_then_hold(ctx) -> float:
-    return 1.0 + ctx.config.state.coast_timeout_s
+    """Latest entry into hold after the fault's start: a second to notice the loss (the coast
+    check), then the longest coast the configuration allows (a steadily moving target's,
+    ``coast_steady_timeout_s``, or ``coast_timeout_s``)."""
+    s = ctx.config.state
+    return 1.0 + max(s.coast_timeout_s, s.coast_steady_timeout_s)
+
+
+def _coast_then_lost(ctx) -> float:
+    """Latest entry into lost after the fault's start: the hold, then the longest the hold
+    lasts (its timeout, or the end of a search sweep, ``follow.state.hold_end_bound_s``)."""
+    return _coast_then_hold(ctx) + hold_end_bound_s(ctx.config.state)
+
+
+def _coast_ends(label: str) -> Checker:
+    """The coast that the fault starts ends within :func:`_coast_then_hold` of the fault's
+    start — the target back (follow) or the ladder on (hold / lost) — and, when the fault
+    outlasts that bound, it ends in hold / lost: hold is required only of a fault the longest
+    coast cannot bridge, and no coast lasts longer than the configuration allows."""
+
+    def check(recs, ctx, sc, out):
+        t_f = ctx.plan.fault_start_s
+        bound = _coast_then_hold(ctx) + 2 * ctx.tick_s
+        t_coast = _first_in(recs, ("coast",), t_f)
+        t_hold = _first_in(recs, ("hold", "lost"), t_f)
+        t_out = None
+        if t_coast is not None:
+            t_out = next((r.t_s for r in recs if r.t_s > t_coast and r.state != "coast"), None)
+        key = label.replace(" ", "_")
+        out.figures[f"{key}_after_s"] = None if t_hold is None else round(t_hold - t_f, 3)
+        out.figures[f"{key}_limit_s"] = round(bound, 3)
+        if t_coast is not None and (t_out is None or t_out - t_f > bound):
+            got = "never" if t_out is None else f"after {t_out - t_f:.2f} s"
+            out.fail(f"{label}: the coast should end within {bound:.2f} s of the fault start, got {got}")
+        if ctx.plan.fault_end_s - t_f > bound and (t_hold is None or t_hold - t_f > bound):
+            got = "never" if t_hold is None else f"after {t_hold - t_f:.2f} s"
+            out.fail(f"{label}: the fault outlasts the longest coast; expected hold/lost within "
+                     f"{bound:.2f} s of the fault start, got {got}")
+
+    return _criterion(check, label, lambda ctx: f"the coast ends within {_coast_then_hold(ctx) + 2 * ctx.tick_s:.2f} s "
+                      "of the fault's start; in hold/lost when the fault lasts longer")
 
 
 def _link_timeout(ctx) -> float:
@@ -666,24 +706,28 @@ _add(FaultScenario(
     "occlusion-3s", "the target is hidden for 3 s",
     "target painted over 5.0–8.0 s", fault_start_s=5.0, fault_end_s=8.0,
     frames=(FrameFault("occlude", 5.0, 8.0),), short_duration_s=6.5,
-    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _coast_ends("hold"),
             _recovers(3.0), _hold_does_not_speed_up),
 ))
 _add(FaultScenario(
     "occlusion-10s", "the target is hidden for 10 s",
     "target painted over 5.0–15.0 s", duration_s=25.0, fault_start_s=5.0, fault_end_s=15.0,
     frames=(FrameFault("occlude", 5.0, 15.0),),
-    short_duration_s=8.5, short_fault_s=(1.0, 6.0), short_state=(("hold_timeout_s", 2.0),),
-    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
+    short_duration_s=8.5, short_fault_s=(1.0, 6.0),
+    short_state=(("hold_timeout_s", 2.0), ("coast_steady_timeout_s", 2.0)),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _coast_ends("hold"),
             _recovers(5.0, required=False), _hold_does_not_speed_up),
 ))
+# 30 s: the whole ladder fits — a second to notice, the steady walker's 5 s coast, the hold
+# with its search sweep (2 + 13.5 s), then lost — with a few seconds of "lost" to check.
 _add(FaultScenario(
     "target-leaves-view", "the target disappears for good",
-    "target painted over from 5.0 s", duration_s=25.0, fault_start_s=5.0,
+    "target painted over from 5.0 s", duration_s=30.0, fault_start_s=5.0,
     frames=(FrameFault("occlude", 5.0),),
-    short_duration_s=7.5, short_state=(("hold_timeout_s", 2.0),),
-    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _reaches(("hold", "lost"), _coast_then_hold, "hold"),
-            _reaches(("lost",), lambda ctx: _coast_then_hold(ctx) + ctx.config.state.hold_timeout_s, "lost"),
+    short_duration_s=7.5,
+    short_state=(("hold_timeout_s", 2.0), ("coast_steady_timeout_s", 2.0), ("search_yaw_rate_rads", 0.0)),
+    checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _coast_ends("hold"),
+            _reaches(("lost",), _coast_then_lost, "lost"),
             _no_follow_after_hold, _hold_does_not_speed_up),
 ))
 _add(FaultScenario(

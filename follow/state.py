@@ -11,9 +11,14 @@ tested exhaustively and replayed from a log.
             request OFFBOARD/GUIDED once; mode confirmed ──► FOLLOW;
             not confirmed within engage_timeout_s ──► IDLE
     FOLLOW ──unsure / not seen / inconsistent──► COAST (follow the prediction, slow down)
-    COAST ──good frame──► FOLLOW;  coast_timeout_s or estimate invalid ──► HOLD (hover)
+    COAST ──good frame──► FOLLOW;  coast_timeout_s (coast_steady_timeout_s after a steadily
+          moving target) or estimate invalid ──► HOLD (hover)
     HOLD ──good frame near the prediction──► REACQUIRE ──reacquire_frames──► FOLLOW
-    HOLD / REACQUIRE ──hold_timeout_s since the hold began──► LOST (the lost action)
+    HOLD: hover, camera on the prediction; search_delay_s after the hold began (at once when
+          the estimate is invalid) a yaw-only search sweep starts (Output.SEARCH, position and
+          height held) and runs its configured length once (search_duration_s)
+    HOLD / REACQUIRE ──hold_timeout_s since the hold began, and no search sweep unfinished──►
+          LOST (the lost action)
     LOST, action 'hold': keep hovering, re-acquisition still possible
     LOST, action 'loiter' | 'rtl' | 'land': that mode is requested, control released
     any commanding state ──the vehicle left our mode, landed or disarmed──► PILOT_OVERRIDE
@@ -58,6 +63,8 @@ __all__ = [
     "link_inputs",
     "is_commanding",
     "tracking_status",
+    "search_duration_s",
+    "hold_end_bound_s",
 ]
 
 
@@ -92,6 +99,7 @@ class Output(enum.Enum):
     HOVER = "hover"  # zero velocity and yaw rate (streamed: it is also the proof of life)
     FOLLOW = "follow"  # the follow laws on the measured target
     COAST = "coast"  # the follow laws on the prediction, slowing down
+    SEARCH = "search"  # hover (position and height held) and sweep the camera by yawing
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,10 @@ class Inputs:
         count that only grows. One more than when the target was selected cancels CONFIRM and
         ENGAGE (PILOT_OVERRIDE): the follow mode is not requested over the pilot's choice.
         -1: not known (no check; only for callers without a link).
+    target_steady : bool
+        The target moved steadily before the loss (``follow.control.steady_motion``): the
+        coast may last ``coast_steady_timeout_s`` instead of ``coast_timeout_s``. Read when
+        COAST is entered.
     link_release_reason : str
         Why the link stopped commanding by itself: ``"pilot_override"``, ``"disarmed"``,
         ``"link_lost"``, ``"engage_failed"`` (``Vehicle.release_reason.value``), or ``""``
@@ -147,6 +159,7 @@ class Inputs:
     frame_age_s: float = 0.0
     external_mode_changes: int = -1
     link_release_reason: str = ""
+    target_steady: bool = False
 
 
 def link_inputs(vehicle: VehicleProtocol) -> dict[str, object]:
@@ -172,6 +185,8 @@ class MachineState:
     requested_s: float = math.nan  # ENGAGE: follow mode requested at (NaN: not yet)
     hold_since_s: float = math.nan  # when the current hold began (HOLD, REACQUIRE, LOST)
     mode_changes_at_select: int = -1  # Inputs.external_mode_changes when CONFIRM began
+    coast_timeout_s: float = math.nan  # COAST: this coast's timeout (NaN: params.coast_timeout_s)
+    search_since_s: float = math.nan  # when the search sweep of the current hold began
 
 
 @dataclass(frozen=True)
@@ -202,6 +217,24 @@ def _owns_vehicle(state: MachineState, params: StateParams) -> bool:
 def is_commanding(mode: Mode, params: StateParams) -> bool:
     """Whether set points are streamed in ``mode``."""
     return mode in _ENGAGED or mode is Mode.ENGAGE or (mode is Mode.LOST and params.lost_action == "hold")
+
+
+def search_duration_s(params: StateParams) -> float:
+    """Length of the search sweep (s): ``search_sweep_deg`` toward the side where the target
+    went, back across to as far on the other side, then on round the rest of the full turn —
+    (360° + sweep) at ``search_yaw_rate`` (``follow.control.search_yaw_offset``); 0 when the
+    search is off."""
+    if not params.search or params.search_yaw_rate_rads <= 0.0:
+        return 0.0
+    return (2.0 * math.pi + params.search_sweep_rad) / params.search_yaw_rate_rads
+
+
+def hold_end_bound_s(params: StateParams) -> float:
+    """The longest a hold lasts before the lost action (s from the start of the hold): the hold
+    timeout, or the end of a search sweep that starts at the latest ``search_delay_s`` into the
+    hold, whichever is later."""
+    sweep = search_duration_s(params)
+    return max(params.hold_timeout_s, params.search_delay_s + sweep) if sweep > 0.0 else params.hold_timeout_s
 
 
 def tracking_status(mode: Mode) -> str:
@@ -363,14 +396,17 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             return state, Actions(output=Output.FOLLOW, reason="following")
         why = ("not near the prediction" if healthy else
                f"no frame for {inp.frame_age_s:.2f} s" if not fresh else "tracker unsure or no result")
-        return _fresh(Mode.COAST, now), Actions(
+        timeout = params.coast_steady_timeout_s if inp.target_steady else params.coast_timeout_s
+        return _fresh(Mode.COAST, now, coast_timeout_s=timeout), Actions(
             output=Output.COAST, statustext="follow: target unsure, coasting",
-            severity=StatusSeverity.NOTICE, reason=f"coasting: {why}")
+            severity=StatusSeverity.NOTICE,
+            reason=f"coasting: {why} (up to {timeout:g} s{', steady target' if inp.target_steady else ''})")
 
     if mode is Mode.COAST:
         if good:
             return _fresh(Mode.FOLLOW, now), Actions(output=Output.FOLLOW, reason="target back")
-        if now - state.since_s >= params.coast_timeout_s or not inp.estimate_valid:
+        timeout = state.coast_timeout_s if math.isfinite(state.coast_timeout_s) else params.coast_timeout_s
+        if now - state.since_s >= timeout or not inp.estimate_valid:
             return _fresh(Mode.HOLD, now, hold_since_s=now), Actions(
                 output=Output.HOVER, reset_controller=True, statustext="follow: target lost, holding",
                 severity=StatusSeverity.WARNING,
@@ -379,14 +415,26 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
 
     if mode in (Mode.HOLD, Mode.REACQUIRE) or (mode is Mode.LOST and not handed_over):
         hold_since = state.hold_since_s if math.isfinite(state.hold_since_s) else state.since_s
-        if mode is not Mode.LOST and now - hold_since >= params.hold_timeout_s:
+        search_since = state.search_since_s
+        sweep_s = search_duration_s(params)
+        started = (mode is Mode.HOLD and sweep_s > 0.0 and not math.isfinite(search_since)
+                   and (now - hold_since >= params.search_delay_s or not inp.estimate_valid))
+        if started:
+            # The prediction no longer tells where to look: sweep. The sweep is anchored to
+            # the hold (at the latest search_delay_s into it), so a late tick cannot extend it.
+            search_since = min(now, hold_since + params.search_delay_s)
+            state = replace(state, search_since_s=search_since)
+        searching = math.isfinite(search_since) and now - search_since < sweep_s
+        if mode is not Mode.LOST and now - hold_since >= params.hold_timeout_s and not searching:
             return _lost(now, hold_since, params)
+        hover = Output.SEARCH if searching and mode is not Mode.REACQUIRE else Output.HOVER
         if mode is Mode.REACQUIRE:
             if not inp.new_frame and fresh:
                 return state, Actions(output=Output.HOVER, reason="re-acquiring (between frames)")
             if not good:
-                return _fresh(Mode.HOLD, now, hold_since_s=hold_since), Actions(
-                    output=Output.HOVER, reason="re-acquisition failed: holding")
+                return _fresh(Mode.HOLD, now, hold_since_s=hold_since, search_since_s=search_since), Actions(
+                    output=Output.SEARCH if searching else Output.HOVER,
+                    reason="re-acquisition failed: " + ("searching" if searching else "holding"))
             n = state.healthy_frames + 1
             if n >= (state.needed_frames or params.reacquire_frames):
                 return _fresh(Mode.FOLLOW, now), Actions(
@@ -399,11 +447,22 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
                     output=Output.FOLLOW, reset_estimator=True, reset_controller=True,
                     statustext="follow: target re-acquired", reason="re-acquired")
             # From LOST (action 'hold') the hold timeout has already run out: a failed
-            # re-acquisition starts a new hold window rather than re-entering LOST at once.
+            # re-acquisition starts a new hold window rather than re-entering LOST at once
+            # (with the search sweep, if one is unfinished, going on where it was).
             since = now if mode is Mode.LOST else hold_since
             return _fresh(Mode.REACQUIRE, now, healthy_frames=1, needed_frames=params.reacquire_frames,
-                          hold_since_s=since), Actions(output=Output.HOVER, reason="target seen near the prediction")
-        return state, Actions(output=Output.HOVER, reason="holding" if mode is Mode.HOLD else "lost: holding")
+                          hold_since_s=since, search_since_s=search_since), Actions(
+                output=Output.HOVER, reason="target seen near the prediction")
+        if mode is Mode.HOLD:
+            if started and searching:
+                return state, Actions(output=hover, statustext="follow: target lost, searching",
+                                      severity=StatusSeverity.NOTICE,
+                                      reason="holding: search sweep started" if inp.estimate_valid
+                                      else "holding: estimate invalid, search sweep started")
+            why = ("holding: searching (yaw sweep)" if searching else
+                   "holding: search sweep done" if math.isfinite(search_since) else "holding")
+            return state, Actions(output=hover, reason=why)
+        return state, Actions(output=Output.HOVER, reason="lost: holding")
 
     # LOST after a hand-over, PILOT_OVERRIDE, LINK_LOST: wait for the user; command nothing.
     return state, Actions(reason=f"{mode.value}: waiting for the user")
@@ -411,7 +470,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
 
 def _lost(now: float, hold_since: float, params: StateParams) -> tuple[MachineState, Actions]:
     action = params.lost_action
-    state = _fresh(Mode.LOST, now, hold_since_s=hold_since)
+    state = _fresh(Mode.LOST, now, hold_since_s=hold_since)  # (a finished search is not resumed)
     if action == "hold":
         return state, Actions(output=Output.HOVER, statustext="follow: target lost, holding position",
                               severity=StatusSeverity.WARNING,

@@ -5,6 +5,7 @@ one that does not (records are ``follow.status.StatusRecord``, as the runner wri
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -86,7 +87,9 @@ FAILING = {
     "frames-stall-1s": BEFORE + [(at(5.5), "coast"), (at(7.5), "hold")],  # never recovers
     "black-frames": BEFORE,  # black frames "tracked"
     "corrupt-frames": BEFORE + [(at(5.9), "coast"), (at(6.1), "follow")],  # reacts too late
-    "occlusion-3s": BEFORE + [(at(5.3), "coast"), (at(8.3), "follow")],  # coasted 3 s: no hold
+    # coasted 7 s, longer than any coast timeout (coast_steady_timeout_s 5 s), before the target
+    # was back: neither held nor recovered in time
+    "occlusion-3s": BEFORE + [(at(5.3), "coast"), (at(12.4), "follow")],
     "occlusion-10s": BEFORE + [(at(5.3), "coast")],  # coasting for ever
     "target-leaves-view": BEFORE + [(at(5.3), "coast"), (at(7.3), "hold"), (at(12.0), "follow")],
     "lookalike": BEFORE,  # (failed by the truth below)
@@ -222,3 +225,38 @@ def test_injector_arms_the_wrappers_once_at_the_first_follow_tick():
     assert frames.faults[-1] == FrameFault("occlude", 6.0, 9.0)
     with pytest.raises(ValueError, match="no wrapper"):
         FaultInjector(fault_scenario("packet-loss-20"))
+
+
+def test_hold_is_required_only_of_a_fault_the_longest_coast_cannot_bridge():
+    """The hold bound follows the configuration: a steady target's coast
+    (``coast_steady_timeout_s``) may bridge the 3 s occlusion without a hold, but not the 10 s
+    one; a coast longer than the longest timeout fails either way."""
+    cfg = FollowConfig()
+    longest = max(cfg.state.coast_timeout_s, cfg.state.coast_steady_timeout_s)
+    assert longest > 3.0  # the 3 s occlusion can be coasted through
+    bridged = run(BEFORE + [(at(5.3), "coast"), (at(8.2), "follow")])
+    out = fault_scenario("occlusion-3s").check(bridged)
+    assert out.passed, out.failures
+    assert out.figures["hold_limit_s"] == pytest.approx(1.0 + longest + 2 * TICK, abs=1e-3)
+    # the same coast through a 10 s occlusion: the target was not back, the ladder must hold
+    unheld = run(BEFORE + [(at(5.3), "coast"), (at(8.2), "follow")])
+    out = fault_scenario("occlusion-10s").check(unheld)
+    assert not out.passed and any("outlasts the longest coast" in f for f in out.failures)
+    held = run(BEFORE + [(at(5.3), "coast"), (at(5.3 + longest), "hold"), (at(16.0), "reacquire"),
+                         (at(16.1), "follow")])
+    assert fault_scenario("occlusion-10s").check(held).passed
+    # a shorter configured coast makes the same late hold fail
+    short = replace(cfg, state=replace(cfg.state, coast_steady_timeout_s=cfg.state.coast_timeout_s))
+    assert not fault_scenario("occlusion-10s").check(held, CheckContext(config=short)).passed
+
+
+def test_the_lost_bound_includes_the_search_sweep():
+    from follow.state import hold_end_bound_s
+
+    cfg = FollowConfig()
+    t_lost = 5.3 + max(cfg.state.coast_timeout_s, cfg.state.coast_steady_timeout_s) + hold_end_bound_s(cfg.state)
+    late = run(BEFORE + [(at(5.3), "coast"), (at(7.3), "hold"), (at(t_lost - 0.1), "lost")], end_s=T0 + 30.0)
+    assert fault_scenario("target-leaves-view").check(late).passed
+    no_search = replace(cfg, state=replace(cfg.state, search=False))
+    out = fault_scenario("target-leaves-view").check(late, CheckContext(config=no_search))
+    assert not out.passed and any("lost" in f for f in out.failures)

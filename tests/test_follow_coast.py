@@ -1,9 +1,10 @@
 """The coast policy end to end: a person walking steadily (the ``walk`` scenario) is painted
 over for 3 s (the ``occlusion-3s`` fault, short version, at low resolution). While the
 prediction is precise the vehicle goes on at the person's speed; once it is not, the speed
-decays; the ladder still enters HOLD at the coast timeout. With the steadiness test made
-impossible (``coast_steady_mps`` 0) the same run slows from the first coasting tick — the
-check is not vacuous."""
+decays; the steady target's longer coast (``coast_steady_timeout_s``) bridges the 3 s without
+a hold. With the steadiness test made impossible (``coast_steady_mps`` 0) the same run slows
+from the first coasting tick and the ladder enters HOLD at ``coast_timeout_s`` — the check is
+not vacuous."""
 
 from __future__ import annotations
 
@@ -39,8 +40,8 @@ def _speed(r) -> float:
 def test_coasting_after_a_steady_walker_keeps_the_speed_while_the_prediction_is_precise():
     cfg = FollowConfig()
     coast, hold = _coast_ticks(cfg)
-    assert coast and hold is not None
-    assert hold - coast[0].t_s == pytest.approx(cfg.state.coast_timeout_s, abs=0.1)  # the ladder
+    assert coast and hold is None  # coasted through: the person was back before the steady timeout
+    assert cfg.state.coast_timeout_s + 0.3 < coast[-1].t_s - coast[0].t_s < cfg.state.coast_steady_timeout_s
     limit = cfg.control.coast_full_speed_std_m
     precise = [r for r in coast if r.est_pos_std_m <= limit]
     unsure = [r for r in coast if r.est_pos_std_m > limit]
@@ -50,7 +51,9 @@ def test_coasting_after_a_steady_walker_keeps_the_speed_while_the_prediction_is_
     assert _speed(coast[-1]) < _speed(unsure[0]) - 0.05  # slowing once the prediction is unsure
 
     never_steady = replace(cfg, control=replace(cfg.control, coast_steady_mps=0.0))
-    coast0, _ = _coast_ticks(never_steady)
+    coast0, hold0 = _coast_ticks(never_steady)
+    assert hold0 is not None
+    assert hold0 - coast0[0].t_s == pytest.approx(cfg.state.coast_timeout_s, abs=0.1)  # the ladder
     n = min(len(coast0), len(precise))
     assert n >= 15
     # the old policy: the speed decays with coast_decay_s from the start of the coast

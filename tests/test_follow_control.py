@@ -22,6 +22,7 @@ from follow.control import (
     coast_speed_scale,
     limit_command,
     pid_step,
+    search_yaw_offset,
     steady_motion,
     wrap_pi,
 )
@@ -450,3 +451,61 @@ def test_follow_controller_output_always_within_limits(vehicle, tpos, tvel, dts,
                      speed_scale=scale)
         _check_limits(out, vehicle, None)
         assert set(out.terms) == {"yaw", "distance", "height", "gimbal"} or out.terms == {}
+
+
+# ---------------------------------------------------------------------------------------------
+# search sweep
+
+
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_the_search_sweep_looks_near_the_reference_first_then_everywhere_once(direction):
+    """Given a 45° sweep at 30°/s, the heading swings 45° toward the given side, back across to
+    45° on the other, then on round the rest of the turn, ending at +45°; it moves at the sweep
+    rate and is continuous (no jumps but the ±180° wrap)."""
+    sweep, rate = math.radians(45.0), math.radians(30.0)
+    total = (2 * math.pi + sweep) / rate
+    ts = np.arange(0.0, total + 1.0, 0.01)
+    offs = np.array([search_yaw_offset(t, sweep, rate, direction) for t in ts])
+    assert offs[0] == 0.0
+    assert search_yaw_offset(sweep / rate, sweep, rate, direction) == pytest.approx(direction * sweep)
+    assert search_yaw_offset(3 * sweep / rate, sweep, rate, direction) == pytest.approx(-direction * sweep)
+    assert search_yaw_offset(total, sweep, rate, direction) == pytest.approx(direction * sweep)
+    assert search_yaw_offset(total + 50.0, sweep, rate, direction) == pytest.approx(direction * sweep)  # it ends
+    steps = np.array([wrap_pi(b - a) for a, b in zip(offs[:-1], offs[1:], strict=True)])
+    assert np.all(np.abs(steps) <= rate * 0.01 + 1e-9)  # at the sweep rate, no jumps
+    # first toward the given side
+    assert np.sign(search_yaw_offset(0.5, sweep, rate, direction)) == direction
+    # every bearing is looked at (within a degree)
+    seen = np.degrees(offs) % 360.0
+    assert np.all(np.histogram(seen, bins=360, range=(0.0, 360.0))[0] > 0)
+    # the sector around the reference comes first: ±45° within the first three swing lengths
+    early = np.degrees(offs[ts <= 3 * sweep / rate + 1e-9])
+    assert early.min() == pytest.approx(-45.0, abs=0.5) and early.max() == pytest.approx(45.0, abs=0.5)
+
+
+def test_the_search_sweep_with_no_rate_or_time_stays_at_the_reference():
+    assert search_yaw_offset(5.0, 1.0, 0.0, 1.0) == 0.0
+    assert search_yaw_offset(math.nan, 1.0, 0.5, 1.0) == 0.0
+    assert search_yaw_offset(-3.0, 1.0, 0.5, -1.0) == 0.0
+
+
+def test_search_hovers_holds_height_and_turns_toward_the_sweep_heading():
+    """Given a vehicle moving and a little low, when it searches toward a heading to its left,
+    then it brakes to a hover within the acceleration limit, climbs back toward the follow
+    height, turns left within the yaw-rate limit, and tilts the camera to where a person at the
+    set distance would be."""
+    c = controller()
+    v = level(yaw=0.0, h=7.0, gimbal=math.radians(-5))
+    moving = c.step(v, (20.0, 0.0), (1.5, 0.0), 0.05)
+    cmds = [c.search(v, math.radians(-90.0), 0.05) for _ in range(100)]
+    first = cmds[0]
+    assert math.hypot(first.vn_mps - moving.vn_mps, first.ve_mps - moving.ve_mps) <= (
+        LIM.max_horizontal_accel_mps2 * 0.05 + 1e-9)
+    assert cmds[-1].vn_mps == pytest.approx(0.0, abs=1e-9) and cmds[-1].ve_mps == pytest.approx(0.0, abs=1e-9)
+    assert all(cmd.vd_mps < 0 for cmd in cmds[5:])  # climbing back to the follow height
+    assert all(-LIM.max_yaw_rate_rads - 1e-9 <= cmd.yaw_rate_rads < 0 for cmd in cmds[5:])
+    assert cmds[-1].gimbal_pitch_rad < math.radians(-5)  # tilting down toward the set distance
+    # an unknown heading or position: a plain hold
+    assert controller().search(v, math.nan, 0.05).yaw_rate_rads == pytest.approx(0.0, abs=1e-9)
+    lost = VehicleState((math.nan, 0.0, -8.0), 0.0, 8.0)
+    assert controller().search(lost, 0.3, 0.05).yaw_rate_rads == pytest.approx(0.0, abs=1e-9)

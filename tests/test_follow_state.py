@@ -17,13 +17,16 @@ from follow.state import (
     Mode,
     Output,
     UserCommand,
+    hold_end_bound_s,
     is_commanding,
+    search_duration_s,
     tracking_status,
     transition,
 )
 from link.vehicle import StatusSeverity
 
-P = StateParams()  # confirm 10, reacquire 3, stream 0 s, engage timeout 5 s, coast 2 s, hold 10 s
+P = StateParams()  # confirm 10, reacquire 3, stream 0 s, engage timeout 5 s, coast 2 s (steady 5 s),
+#                    hold 10 s, search sweep 2 s into the hold for 13.5 s
 P_RTL = replace(P, lost_action="rtl")
 NOW = 100.0
 
@@ -36,6 +39,9 @@ STATES = {
     "FOLLOW": (MachineState(Mode.FOLLOW, 50.0), P),
     "COAST": (MachineState(Mode.COAST, 99.5), P),
     "HOLD": (MachineState(Mode.HOLD, 95.0, hold_since_s=95.0), P),
+    "HOLD_SEARCH": (MachineState(Mode.HOLD, 88.0, hold_since_s=88.0, search_since_s=90.0), P),
+    "HOLD_SEARCHED": (MachineState(Mode.HOLD, 70.0, hold_since_s=70.0, search_since_s=72.0),
+                      replace(P, hold_timeout_s=40.0)),
     "REACQUIRE": (MachineState(Mode.REACQUIRE, 99.9, healthy_frames=P.reacquire_frames - 1,
                                needed_frames=P.reacquire_frames, hold_since_s=95.0), P),
     "LOST_HOLD": (MachineState(Mode.LOST, 90.0, hold_since_s=80.0), P),
@@ -44,7 +50,7 @@ STATES = {
     "LINK_LOST": (MachineState(Mode.LINK_LOST, 90.0), P),
 }
 # states in which the vehicle normally reports our mode
-IN_OUR_MODE = {"FOLLOW", "COAST", "HOLD", "REACQUIRE", "LOST_HOLD"}
+IN_OUR_MODE = {"FOLLOW", "COAST", "HOLD", "HOLD_SEARCH", "HOLD_SEARCHED", "REACQUIRE", "LOST_HOLD"}
 
 
 def event_inputs(state_name: str, event: str) -> Inputs:
@@ -82,6 +88,8 @@ TABLE = {
     "FOLLOW":         [F,   CO,    CO,  CO, R,     F,     I,   LL,       PO,       F,          PO,    CO,     CO],
     "COAST":          [F,   CO,    CO,  CO, R,     F,     I,   LL,       PO,       F,          PO,    H,      CO],
     "HOLD":           [R,   H,     H,   H,  R,     R,     I,   LL,       PO,       R,          PO,    L,      H],
+    "HOLD_SEARCH":    [R,   H,     H,   H,  R,     R,     I,   LL,       PO,       R,          PO,    L,      H],
+    "HOLD_SEARCHED":  [R,   H,     H,   H,  R,     R,     I,   LL,       PO,       R,          PO,    L,      H],
     "REACQUIRE":      [F,   H,     H,   H,  R,     F,     I,   LL,       PO,       F,          PO,    L,      H],
     "LOST_HOLD":      [R,   L,     L,   L,  R,     R,     I,   LL,       PO,       R,          PO,    L,      L],
     "LOST_RTL":       [L,   L,     L,   L,  C,     C,     I,   L,        L,        L,          L,     L,      L],
@@ -179,8 +187,18 @@ def test_coast_then_hold_then_lost_action_with_timings():
     assert seen[Mode.HOLD][0] == pytest.approx(10.0 + P.coast_timeout_s)
     assert "holding" in seen[Mode.HOLD][1].statustext
     t_lost, a_lost = seen[Mode.LOST]
-    assert t_lost == pytest.approx(10.0 + P.coast_timeout_s + P.hold_timeout_s)
+    # the search sweep outlasts the hold timeout: the lost action follows at its end
+    assert hold_end_bound_s(P) == pytest.approx(P.search_delay_s + search_duration_s(P))
+    assert hold_end_bound_s(P) > P.hold_timeout_s
+    assert t_lost == pytest.approx(10.0 + P.coast_timeout_s + hold_end_bound_s(P), abs=0.051)
     assert a_lost.request_mode == "rtl" and a_lost.release and a_lost.output is Output.NONE
+    # without the search: the hold timeout
+    s, t = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0), 0.0
+    while s.mode is Mode.HOLD:
+        t = round(t + 0.05, 10)
+        s, a = transition(s, Inputs(t, track_confidence=0.0, **live), replace(P_RTL, search=False))
+        assert a.output in (Output.HOVER, Output.NONE)
+    assert s.mode is Mode.LOST and t == pytest.approx(P.hold_timeout_s)
 
 
 def test_reacquisition_resets_the_estimator_and_counts_the_hold_from_its_start():
@@ -192,7 +210,7 @@ def test_reacquisition_resets_the_estimator_and_counts_the_hold_from_its_start()
         conf = 0.9 if int(t * 20) % 2 == 0 else 0.1
         s, _ = transition(s, Inputs(t, track_confidence=conf, **live), P)
         t = round(t + 0.05, 10)
-        assert t < P.hold_timeout_s + 0.2
+        assert t < hold_end_bound_s(P) + 0.2
     s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
     for k in range(P.reacquire_frames):
         s, a = transition(s, Inputs(1.0 + 0.05 * k, track_confidence=0.9, **live), P)
@@ -303,7 +321,7 @@ def test_holds_within_the_coast_timeout_once_the_target_is_lost(tick, conf):
         s, a = transition(s, Inputs(t, track_confidence=conf, telemetry_age_s=0.1,
                                     follow_mode_active=True, airborne=True), P)
         if t >= P.coast_timeout_s + tick:
-            assert a.output is Output.HOVER, (t, s.mode)
+            assert a.output in (Output.HOVER, Output.SEARCH), (t, s.mode)  # both hold position
         else:
             assert a.output in (Output.COAST, Output.HOVER)
 
@@ -328,7 +346,7 @@ def test_target_back_after_any_loss_is_followed_again_unless_handed_over(loss_s,
                           params)
     if handed_over:
         assert s.mode is Mode.LOST and a.output is Output.NONE
-        assert loss_s >= P.coast_timeout_s + P.hold_timeout_s - tick
+        assert loss_s >= P.coast_timeout_s + hold_end_bound_s(P) - tick
     else:
         assert s.mode is Mode.FOLLOW and a.output is Output.FOLLOW
 
@@ -424,6 +442,8 @@ LINK_TABLE = {
     "FOLLOW":         [F,                  PO,                 LL,                 PO],
     "COAST":          [GOOD["COAST"],      PO,                 LL,                 PO],
     "HOLD":           [GOOD["HOLD"],       PO,                 LL,                 PO],
+    "HOLD_SEARCH":    [GOOD["HOLD_SEARCH"], PO,                LL,                 PO],
+    "HOLD_SEARCHED":  [GOOD["HOLD_SEARCHED"], PO,              LL,                 PO],
     "REACQUIRE":      [GOOD["REACQUIRE"],  PO,                 LL,                 PO],
     "LOST_HOLD":      [GOOD["LOST_HOLD"],  PO,                 LL,                 PO],
     "LOST_RTL":       [L,                  L,                  L,                  L],
@@ -468,7 +488,13 @@ IN_MODE = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
     (MachineState(Mode.COAST, 0.0), Inputs(P.coast_timeout_s, track_confidence=0.1, **IN_MODE),
      Mode.HOLD, "target lost, holding", StatusSeverity.WARNING),
     (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0),
-     Inputs(P.hold_timeout_s, track_confidence=0.1, **IN_MODE),
+     Inputs(P.search_delay_s, track_confidence=0.1, **IN_MODE),
+     Mode.HOLD, "target lost, searching", StatusSeverity.NOTICE),
+    (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0, search_since_s=P.search_delay_s),
+     Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE),
+     Mode.LOST, "target lost, holding position", StatusSeverity.WARNING),
+    (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0),  # a late tick: the sweep's time is over
+     Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE),
      Mode.LOST, "target lost, holding position", StatusSeverity.WARNING),
     (MachineState(Mode.REACQUIRE, 1.0, healthy_frames=P.reacquire_frames - 1,
                   needed_frames=P.reacquire_frames, hold_since_s=0.0),
@@ -501,9 +527,99 @@ def test_staying_in_a_state_sends_no_status_text():
 def test_every_handing_over_lost_action_requests_its_mode_and_releases(action):
     params = replace(P, lost_action=action)
     s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
-    s, a = transition(s, Inputs(P.hold_timeout_s, track_confidence=0.1, **IN_MODE), params)
+    s, a = transition(s, Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE), params)
     assert s.mode is Mode.LOST and a.request_mode == action and a.release
     assert a.output is Output.NONE and action.upper() in a.statustext
     # handed over: a good frame later is not followed on the machine's own initiative
-    s, a = transition(s, Inputs(P.hold_timeout_s + 5.0, track_confidence=0.9, **IN_MODE), params)
+    s, a = transition(s, Inputs(hold_end_bound_s(P) + 5.0, track_confidence=0.9, **IN_MODE), params)
     assert s.mode is Mode.LOST and a.output is Output.NONE and not a.request_follow_mode
+
+
+# Coast length and the search sweep -----------------------------------------------------------
+
+
+@pytest.mark.parametrize("steady, timeout", [(False, P.coast_timeout_s), (True, P.coast_steady_timeout_s)])
+def test_the_coast_lasts_longer_after_a_steadily_moving_target(steady, timeout):
+    s = MachineState(Mode.FOLLOW, 0.0)
+    s, a = transition(s, Inputs(10.0, track_confidence=0.1, target_steady=steady, **IN_MODE), P)
+    assert s.mode is Mode.COAST and s.coast_timeout_s == timeout and f"up to {timeout:g} s" in a.reason
+    t = 10.0
+    while s.mode is Mode.COAST:
+        t = round(t + 0.05, 10)
+        # steadiness is judged once, when the coast begins
+        s, _ = transition(s, Inputs(t, track_confidence=0.1, target_steady=not steady, **IN_MODE), P)
+    assert s.mode is Mode.HOLD and t == pytest.approx(10.0 + timeout)
+
+
+def _hold_run(params, estimate_valid=lambda t: True, conf=lambda t: 0.0, until=60.0, tick=0.05):
+    s, t, out = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0), 0.0, []
+    while t < until and s.mode is not Mode.LOST:
+        t = round(t + tick, 10)
+        s, a = transition(s, Inputs(t, track_confidence=conf(t), estimate_valid=estimate_valid(t), **IN_MODE),
+                          params)
+        out.append((t, s, a))
+    return out
+
+
+def test_the_search_sweep_starts_after_the_delay_runs_once_then_the_lost_action():
+    run = _hold_run(P)
+    search = [t for t, s, a in run if a.output is Output.SEARCH]
+    assert search[0] == pytest.approx(P.search_delay_s)
+    assert search[-1] == pytest.approx(P.search_delay_s + search_duration_s(P), abs=0.051)
+    assert all(a.output is Output.HOVER for t, s, a in run if t < P.search_delay_s - 1e-9)
+    assert [a.statustext for t, s, a in run if a.statustext] == ["follow: target lost, searching",
+                                                                 "follow: target lost, holding position"]
+    assert all(s.mode is Mode.HOLD for t, s, a in run[:-1]) and run[-1][1].mode is Mode.LOST
+    assert run[-1][0] == pytest.approx(hold_end_bound_s(P), abs=0.051)
+    assert all("search" in a.reason for t, s, a in run if a.output is Output.SEARCH)
+    # a hold timeout longer than the sweep: hover facing the prediction after it, then lost
+    long_hold = replace(P, hold_timeout_s=30.0)
+    run = _hold_run(long_hold)
+    after = [a for t, s, a in run if t > P.search_delay_s + search_duration_s(P) + 0.06 and s.mode is Mode.HOLD]
+    assert after and all(a.output is Output.HOVER and a.reason == "holding: search sweep done" for a in after)
+    assert run[-1][0] == pytest.approx(30.0)
+
+
+def test_an_invalid_estimate_starts_the_sweep_at_once_and_no_search_when_switched_off():
+    run = _hold_run(P, estimate_valid=lambda t: t < 0.5)
+    first = next(t for t, s, a in run if a.output is Output.SEARCH)
+    assert first == pytest.approx(0.5)
+    assert run[-1][1].mode is Mode.LOST and run[-1][0] == pytest.approx(max(P.hold_timeout_s, 0.5 + search_duration_s(P)),
+                                                                         abs=0.051)
+    for off in (replace(P, search=False), replace(P, search_yaw_rate_rads=0.0)):
+        run = _hold_run(off, estimate_valid=lambda t: t < 0.5)
+        assert all(a.output is Output.HOVER for t, s, a in run[:-1])
+        assert run[-1][0] == pytest.approx(P.hold_timeout_s)
+    # a delay beyond the hold timeout: the lost action comes first
+    run = _hold_run(replace(P, search_delay_s=P.hold_timeout_s + 1.0))
+    assert not any(a.output is Output.SEARCH for t, s, a in run) and run[-1][0] == pytest.approx(P.hold_timeout_s)
+
+
+def test_a_candidate_during_the_sweep_stops_it_and_a_failed_one_resumes_it_where_it_was():
+    # healthy frames near the prediction at 5.0 and 5.05 s (fewer than reacquire_frames), none after
+    assert P.reacquire_frames > 2
+    run = _hold_run(P, conf=lambda t: 0.9 if 5.0 - 1e-9 <= t <= 5.05 + 1e-9 else 0.0)
+    at = {round(t, 2): (s, a) for t, s, a in run}
+    assert at[4.95][1].output is Output.SEARCH
+    assert at[5.0][0].mode is Mode.REACQUIRE and at[5.0][1].output is Output.HOVER  # stop and look
+    assert at[5.1][0].mode is Mode.HOLD and at[5.1][1].output is Output.SEARCH  # go on sweeping
+    assert at[5.1][0].search_since_s == pytest.approx(P.search_delay_s)  # the same sweep
+    assert run[-1][1].mode is Mode.LOST and run[-1][0] == pytest.approx(hold_end_bound_s(P), abs=0.051)
+    # a candidate confirmed during the sweep is followed
+    run = _hold_run(P, conf=lambda t: 0.9 if t >= 5.0 - 1e-9 else 0.0, until=6.0)
+    back = next((t, a) for t, s, a in run if s.mode is Mode.FOLLOW)
+    assert back[0] == pytest.approx(5.0 + 0.05 * (P.reacquire_frames - 1)) and back[1].reset_estimator
+
+
+@given(st.floats(0.01, 0.5), st.floats(0.0, 20.0), st.floats(0.0, 30.0), st.booleans())
+@settings(max_examples=60, deadline=None, derandomize=True)
+def test_any_hold_ends_in_the_lost_action_within_its_bound(tick, delay, hold, invalid):
+    """Whatever the tick, delay and timeout: with the target gone, LOST comes no later than one
+    tick after hold_end_bound_s, and the sweep never outlasts its configured length."""
+    params = replace(P, search_delay_s=delay, hold_timeout_s=hold)
+    run = _hold_run(params, estimate_valid=lambda t: not invalid, until=100.0, tick=tick)
+    assert run[-1][1].mode is Mode.LOST
+    assert run[-1][0] <= hold_end_bound_s(params) + tick + 1e-9
+    search = [t for t, s, a in run if a.output is Output.SEARCH]
+    if search:
+        assert search[-1] - search[0] <= search_duration_s(params) + 1e-9

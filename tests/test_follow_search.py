@@ -1,0 +1,55 @@
+"""The search sweep end to end: a person walking (the ``walk`` scenario) is painted over for
+good (the ``target-leaves-view`` fault, full length, at low resolution). After the coast and
+``search_delay_s`` of hover the vehicle searches: it keeps its position and height and turns
+once all the way round at the sweep rate, within the yaw-rate limit; then the lost action."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from follow.config import FollowConfig
+from follow.faults import FaultLockstepSim, fault_scenario
+from follow.lockstep import SimOptions
+from follow.state import hold_end_bound_s, search_duration_s
+
+SMALL = dict(width_px=320, height_px=240, ground_size_m=80.0, ground_m_per_px=0.1)
+
+
+@pytest.mark.slow
+def test_the_vehicle_searches_by_turning_in_place_then_takes_the_lost_action():
+    cfg = FollowConfig()
+    sc = fault_scenario("target-leaves-view")
+    sim = FaultLockstepSim(sc, SimOptions(scenario="walk", duration_s=sc.duration_s, **SMALL), cfg)
+    try:
+        result = sim.run()
+    finally:
+        sim.close()
+    recs = result.records
+    hold = next(r.t_s for r in recs if r.state == "hold")
+    search = [r for r in recs if r.output == "search"]
+    lost = next(r.t_s for r in recs if r.state == "lost")
+    assert search, "no search"
+    assert search[0].t_s - hold == pytest.approx(cfg.state.search_delay_s, abs=0.1)
+    assert search[-1].t_s - search[0].t_s == pytest.approx(search_duration_s(cfg.state), abs=0.1)
+    assert lost - hold <= hold_end_bound_s(cfg.state) + 0.1
+    assert all(r.state == "hold" for r in search)
+    assert any("search sweep started" in r.reason for r in search)
+    # position and height held: no horizontal command once braked, no drift
+    braked = [r for r in search if r.t_s >= search[0].t_s + 2.0]
+    assert max(math.hypot(*r.cmd_vel_ned_mps[:2]) for r in braked) < 1e-6
+    p0 = np.array(braked[0].vehicle_pos_ned_m)
+    assert max(float(np.hypot(*(np.array(r.vehicle_pos_ned_m)[:2] - p0[:2]))) for r in braked) < 1.0
+    assert max(abs(r.height_agl_m - cfg.control.follow_height_m) for r in braked) < 0.5
+    # turning at about the sweep rate, within the limit, and round every bearing
+    rates = np.array([r.cmd_yaw_rate_rads for r in braked])
+    assert np.all(np.abs(rates) <= cfg.limits.max_yaw_rate_rads + 1e-6)
+    assert np.median(np.abs(rates)) == pytest.approx(cfg.state.search_yaw_rate_rads, rel=0.15)
+    # every bearing was in the picture at some moment (within half the field of view of a heading)
+    yaw = np.array([r.vehicle_yaw_rad for r in search])
+    bearings = np.radians(np.arange(0.0, 360.0, 1.0))
+    gap = np.abs((bearings[:, None] - yaw[None, :] + np.pi) % (2 * np.pi) - np.pi).min(axis=1)
+    assert np.all(gap <= 0.5 * cfg.camera.hfov_rad)
+    assert np.ptp(np.unwrap(yaw)) > np.radians(300.0)  # turned (nearly) all the way round
