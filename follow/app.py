@@ -678,7 +678,7 @@ class FollowApp:
 
     def _search_heading(self, now_s: float, vstate: VehicleState, est) -> float:
         """The search sweep's heading now: :func:`follow.control.search_yaw_offset` around the
-        predicted bearing (while the estimate is valid; the last one after), first toward the
+        predicted bearing (extrapolated past the estimate's horizon), first toward the
         side the person was moving to across the picture when last seen (their measured
         bearings' last second; the prediction's when those hardly moved; clockwise when
         neither is known)."""
@@ -704,9 +704,13 @@ class FollowApp:
                 rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
                 turning = float(rel[0] * est.vel_ne_mps[1] - rel[1] * est.vel_ne_mps[0])
                 self._search_dir = -1.0 if turning < 0.0 else 1.0
-        if est.valid and math.isfinite(pn) and math.isfinite(pe):
+        if self.estimator.initialised and math.isfinite(pn) and math.isfinite(pe):
+            # centred on the predicted bearing, extrapolated past the estimate's horizon too:
+            # it only says where to look first (nothing is flown toward it), and a person
+            # walking steadily behind a long wall is still there
             rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
-            self._search_ref_rad = math.atan2(rel[1], rel[0])
+            if np.all(np.isfinite(rel)):
+                self._search_ref_rad = math.atan2(rel[1], rel[0])
         off = search_yaw_offset(now_s - since, p.search_sweep_rad, p.search_yaw_rate_rads, self._search_dir)
         return float(wrap_angle(self._search_ref_rad + off))
 

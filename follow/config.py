@@ -501,18 +501,22 @@ class StateParams(_Validated):
     )
     search: bool = _param(
         True, "search while holding: the vehicle keeps its position and height and turns (yaw "
-        "only) to sweep the camera round — search_sweep_deg toward the side the target went, "
-        "back across as far on the other side, then on round the rest of a full turn — once, "
-        "at search_yaw_rate_degs; a person seen near the prediction is re-acquired as in HOLD. "
-        "The status log shows output 'search' and the reason; false: hover facing the "
-        "prediction for the whole hold",
+        "only) to sweep the camera round — search_sweep_deg toward the side the person was "
+        "moving to when last seen, back across as far on the other side, on round the rest of a "
+        "full turn and back — once, at search_yaw_rate_degs, centred on the prediction's bearing; "
+        "a person seen near the prediction is re-acquired as in HOLD. The status log shows "
+        "output 'search' and the reason; false: hover facing the prediction for the whole hold",
         source="mavlink-reference 9.2 step 2 (hover while re-detecting in a widened window; "
         "slow yaw toward the last-seen side); DJI ActiveTrack FINDING_TRACKED_TARGET",
     )
     search_delay_s: float = _param(
-        2.0, "the sweep starts this long into the hold (at once when the estimate is invalid): "
-        "first the camera stays on the prediction (a person walking out from behind an "
-        "occluder), then it looks elsewhere", unit="s", lo=0.0, hi=600.0,
+        8.0, "the sweep starts when the estimate runs out (estimator.max_predict_s without a "
+        "measurement), at the latest this long into the hold: until then the camera stays on "
+        "the prediction, where a person walking on behind an occluder reappears", unit="s",
+        lo=0.0, hi=600.0,
+        source="measured in the simulator ('occlusion', ArduPilot): a sweep 2 s into the hold "
+        "turned the camera away from a person predicted within 1 m behind the wall and lost "
+        "them (+-2 m 89.6 -> 51.4 %); the estimate runs out about 8 s into a hold after a 2 s coast",
     )
     search_sweep_rad: float = _param(
         45.0, "how far the first swings of the sweep turn to either side of the predicted "
@@ -520,8 +524,8 @@ class StateParams(_Validated):
         lo=0.0, hi=180.0, deg=True,
     )
     search_yaw_rate_rads: float = _param(
-        30.0, "yaw rate of the sweep: a whole sweep lasts (360 + search_sweep_deg) / rate, 13.5 s "
-        "by default (0: no search)", unit="deg/s", lo=0.0, hi=360.0, deg=True,
+        30.0, "yaw rate of the sweep: a whole sweep lasts (360 + 2 * search_sweep_deg) / rate, "
+        "15 s by default (0: no search)", unit="deg/s", lo=0.0, hi=360.0, deg=True,
         source="below limits.max_yaw_rate_degs (45, PX4 MPC_YAWRAUTO_MAX): slow enough that a "
         "person crosses a 70 deg picture in > 2 s (60 frames at 30 fps)",
     )

@@ -384,14 +384,15 @@ def search_yaw_offset(searching_for_s: float, sweep_rad: float, rate_rads: float
                       direction: float) -> float:
     """The search sweep's heading relative to its reference bearing (rad) after
     ``searching_for_s``: ``sweep_rad`` toward ``direction`` (+1: clockwise, the side the target
-    went), then back the other way through a whole turn — across the reference to
-    ``−sweep_rad`` and on round to ``+sweep_rad`` again, so that the sector around the
-    reference is looked at first and every bearing once; it ends there (360° + ``sweep_rad``
-    at ``rate_rads``, :func:`follow.state.search_duration_s`). Wrapped to (−π, π]."""
+    went), then back the other way through a whole turn and on to the reference — across it to
+    ``−sweep_rad`` and on round to ``+sweep_rad`` and 0 — so that the sector around the
+    reference is looked at first, every bearing once, and the camera ends on the reference
+    (360° + 2·``sweep_rad`` at ``rate_rads``, :func:`follow.state.search_duration_s`).
+    Wrapped to (−π, π]."""
     d = 1.0 if direction >= 0.0 else -1.0
     if not (math.isfinite(searching_for_s) and rate_rads > 0.0):
         return 0.0
-    s = min(max(searching_for_s, 0.0) * rate_rads, 2.0 * math.pi + sweep_rad)
+    s = min(max(searching_for_s, 0.0) * rate_rads, 2.0 * math.pi + 2.0 * sweep_rad)
     off = s if s <= sweep_rad else 2.0 * sweep_rad - s
     return wrap_pi(d * off)
 

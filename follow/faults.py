@@ -718,11 +718,12 @@ _add(FaultScenario(
     checks=(_reaches(LADDER, lambda ctx: 1.0, "coast"), _coast_ends("hold"),
             _recovers(5.0, required=False), _hold_does_not_speed_up),
 ))
-# 30 s: the whole ladder fits — a second to notice, the steady walker's 5 s coast, the hold
-# with its search sweep (2 + 13.5 s), then lost — with a few seconds of "lost" to check.
+# 40 s: the whole ladder fits — a second to notice, the steady walker's 5 s coast, the hold
+# with its search sweep (starting when the estimate runs out, at the latest 8 s into the hold,
+# 15 s long), then lost — with a few seconds of "lost" to check.
 _add(FaultScenario(
     "target-leaves-view", "the target disappears for good",
-    "target painted over from 5.0 s", duration_s=30.0, fault_start_s=5.0,
+    "target painted over from 5.0 s", duration_s=40.0, fault_start_s=5.0,
     frames=(FrameFault("occlude", 5.0),),
     short_duration_s=7.5,
     short_state=(("hold_timeout_s", 2.0), ("coast_steady_timeout_s", 2.0), ("search_yaw_rate_rads", 0.0)),

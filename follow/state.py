@@ -14,9 +14,9 @@ tested exhaustively and replayed from a log.
     COAST ──good frame──► FOLLOW;  coast_timeout_s (coast_steady_timeout_s after a steadily
           moving target) or estimate invalid ──► HOLD (hover)
     HOLD ──good frame near the prediction──► REACQUIRE ──reacquire_frames──► FOLLOW
-    HOLD: hover, camera on the prediction; search_delay_s after the hold began (at once when
-          the estimate is invalid) a yaw-only search sweep starts (Output.SEARCH, position and
-          height held) and runs its configured length once (search_duration_s)
+    HOLD: hover, camera on the prediction; when the estimate runs out (at the latest
+          search_delay_s after the hold began) a yaw-only search sweep starts (Output.SEARCH,
+          position and height held) and runs its configured length once (search_duration_s)
     HOLD / REACQUIRE ──hold_timeout_s since the hold began, and no search sweep unfinished──►
           LOST (the lost action)
     LOST, action 'hold': keep hovering, re-acquisition still possible
@@ -221,12 +221,12 @@ def is_commanding(mode: Mode, params: StateParams) -> bool:
 
 def search_duration_s(params: StateParams) -> float:
     """Length of the search sweep (s): ``search_sweep_deg`` toward the side where the target
-    went, back across to as far on the other side, then on round the rest of the full turn —
-    (360° + sweep) at ``search_yaw_rate`` (``follow.control.search_yaw_offset``); 0 when the
-    search is off."""
+    went, back across to as far on the other side, then on round the rest of the full turn and
+    back to the reference — (360° + 2·sweep) at ``search_yaw_rate``
+    (``follow.control.search_yaw_offset``); 0 when the search is off."""
     if not params.search or params.search_yaw_rate_rads <= 0.0:
         return 0.0
-    return (2.0 * math.pi + params.search_sweep_rad) / params.search_yaw_rate_rads
+    return (2.0 * math.pi + 2.0 * params.search_sweep_rad) / params.search_yaw_rate_rads
 
 
 def hold_end_bound_s(params: StateParams) -> float:
@@ -420,8 +420,10 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         started = (mode is Mode.HOLD and sweep_s > 0.0 and not math.isfinite(search_since)
                    and (now - hold_since >= params.search_delay_s or not inp.estimate_valid))
         if started:
-            # The prediction no longer tells where to look: sweep. The sweep is anchored to
-            # the hold (at the latest search_delay_s into it), so a late tick cannot extend it.
+            # The prediction no longer tells where to look (or the hold has waited long
+            # enough): sweep. While the prediction is valid the camera stays on it — a person
+            # walking on behind a wall reappears there. The sweep is anchored to the hold (at
+            # the latest search_delay_s into it), so a late tick cannot extend it.
             search_since = min(now, hold_since + params.search_delay_s)
             state = replace(state, search_since_s=search_since)
         searching = math.isfinite(search_since) and now - search_since < sweep_s

@@ -255,7 +255,7 @@ def test_the_lost_bound_includes_the_search_sweep():
 
     cfg = FollowConfig()
     t_lost = 5.3 + max(cfg.state.coast_timeout_s, cfg.state.coast_steady_timeout_s) + hold_end_bound_s(cfg.state)
-    late = run(BEFORE + [(at(5.3), "coast"), (at(7.3), "hold"), (at(t_lost - 0.1), "lost")], end_s=T0 + 30.0)
+    late = run(BEFORE + [(at(5.3), "coast"), (at(7.3), "hold"), (at(t_lost - 0.1), "lost")], end_s=T0 + 40.0)
     assert fault_scenario("target-leaves-view").check(late).passed
     no_search = replace(cfg, state=replace(cfg.state, search=False))
     out = fault_scenario("target-leaves-view").check(late, CheckContext(config=no_search))

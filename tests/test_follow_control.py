@@ -460,17 +460,18 @@ def test_follow_controller_output_always_within_limits(vehicle, tpos, tvel, dts,
 @pytest.mark.parametrize("direction", [1.0, -1.0])
 def test_the_search_sweep_looks_near_the_reference_first_then_everywhere_once(direction):
     """Given a 45° sweep at 30°/s, the heading swings 45° toward the given side, back across to
-    45° on the other, then on round the rest of the turn, ending at +45°; it moves at the sweep
-    rate and is continuous (no jumps but the ±180° wrap)."""
+    45° on the other, then on round the rest of the turn and back to the reference, where it
+    ends; it moves at the sweep rate and is continuous (no jumps but the ±180° wrap)."""
     sweep, rate = math.radians(45.0), math.radians(30.0)
-    total = (2 * math.pi + sweep) / rate
+    total = (2 * math.pi + 2 * sweep) / rate
     ts = np.arange(0.0, total + 1.0, 0.01)
     offs = np.array([search_yaw_offset(t, sweep, rate, direction) for t in ts])
     assert offs[0] == 0.0
     assert search_yaw_offset(sweep / rate, sweep, rate, direction) == pytest.approx(direction * sweep)
     assert search_yaw_offset(3 * sweep / rate, sweep, rate, direction) == pytest.approx(-direction * sweep)
-    assert search_yaw_offset(total, sweep, rate, direction) == pytest.approx(direction * sweep)
-    assert search_yaw_offset(total + 50.0, sweep, rate, direction) == pytest.approx(direction * sweep)  # it ends
+    assert search_yaw_offset(total - sweep / rate, sweep, rate, direction) == pytest.approx(direction * sweep)
+    assert search_yaw_offset(total, sweep, rate, direction) == pytest.approx(0.0, abs=1e-12)
+    assert search_yaw_offset(total + 50.0, sweep, rate, direction) == pytest.approx(0.0, abs=1e-12)  # it ends
     steps = np.array([wrap_pi(b - a) for a, b in zip(offs[:-1], offs[1:], strict=True)])
     assert np.all(np.abs(steps) <= rate * 0.01 + 1e-9)  # at the sweep rate, no jumps
     # first toward the given side

@@ -1,6 +1,6 @@
 """The search sweep end to end: a person walking (the ``walk`` scenario) is painted over for
 good (the ``target-leaves-view`` fault, full length, at low resolution). After the coast and
-``search_delay_s`` of hover the vehicle searches: it keeps its position and height and turns
+a hover facing the prediction until the estimate runs out, the vehicle searches: it keeps its position and height and turns
 once all the way round at the sweep rate, within the yaw-rate limit; then the lost action."""
 
 from __future__ import annotations
@@ -32,7 +32,12 @@ def test_the_vehicle_searches_by_turning_in_place_then_takes_the_lost_action():
     search = [r for r in recs if r.output == "search"]
     lost = next(r.t_s for r in recs if r.state == "lost")
     assert search, "no search"
-    assert search[0].t_s - hold == pytest.approx(cfg.state.search_delay_s, abs=0.1)
+    # when the estimate runs out, at the latest search_delay_s into the hold
+    assert search[0].t_s - hold <= cfg.state.search_delay_s + 0.1
+    assert not search[0].est_valid or search[0].t_s - hold == pytest.approx(cfg.state.search_delay_s, abs=0.1)
+    # (the record's estimate is the one at the command time, command_latency_s ahead)
+    ahead = cfg.estimator.command_latency_s + 0.1
+    assert all(r.est_valid for r in recs if hold <= r.t_s < search[0].t_s - ahead)  # on the prediction till then
     assert search[-1].t_s - search[0].t_s == pytest.approx(search_duration_s(cfg.state), abs=0.1)
     assert lost - hold <= hold_end_bound_s(cfg.state) + 0.1
     assert all(r.state == "hold" for r in search)

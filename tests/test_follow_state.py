@@ -26,7 +26,8 @@ from follow.state import (
 from link.vehicle import StatusSeverity
 
 P = StateParams()  # confirm 10, reacquire 3, stream 0 s, engage timeout 5 s, coast 2 s (steady 5 s),
-#                    hold 10 s, search sweep 2 s into the hold for 13.5 s
+#                    hold 10 s, search sweep when the estimate runs out, at the latest 8 s
+#                    into the hold, for 15 s
 P_RTL = replace(P, lost_action="rtl")
 NOW = 100.0
 
@@ -491,10 +492,10 @@ IN_MODE = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
      Inputs(P.search_delay_s, track_confidence=0.1, **IN_MODE),
      Mode.HOLD, "target lost, searching", StatusSeverity.NOTICE),
     (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0, search_since_s=P.search_delay_s),
-     Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE),
+     Inputs(hold_end_bound_s(P) + 0.01, track_confidence=0.1, **IN_MODE),
      Mode.LOST, "target lost, holding position", StatusSeverity.WARNING),
     (MachineState(Mode.HOLD, 0.0, hold_since_s=0.0),  # a late tick: the sweep's time is over
-     Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE),
+     Inputs(hold_end_bound_s(P) + 0.01, track_confidence=0.1, **IN_MODE),
      Mode.LOST, "target lost, holding position", StatusSeverity.WARNING),
     (MachineState(Mode.REACQUIRE, 1.0, healthy_frames=P.reacquire_frames - 1,
                   needed_frames=P.reacquire_frames, hold_since_s=0.0),
@@ -527,7 +528,7 @@ def test_staying_in_a_state_sends_no_status_text():
 def test_every_handing_over_lost_action_requests_its_mode_and_releases(action):
     params = replace(P, lost_action=action)
     s = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0)
-    s, a = transition(s, Inputs(hold_end_bound_s(P), track_confidence=0.1, **IN_MODE), params)
+    s, a = transition(s, Inputs(hold_end_bound_s(P) + 0.01, track_confidence=0.1, **IN_MODE), params)
     assert s.mode is Mode.LOST and a.request_mode == action and a.release
     assert a.output is Output.NONE and action.upper() in a.statustext
     # handed over: a good frame later is not followed on the machine's own initiative
@@ -596,19 +597,22 @@ def test_an_invalid_estimate_starts_the_sweep_at_once_and_no_search_when_switche
 
 
 def test_a_candidate_during_the_sweep_stops_it_and_a_failed_one_resumes_it_where_it_was():
-    # healthy frames near the prediction at 5.0 and 5.05 s (fewer than reacquire_frames), none after
+    # healthy frames near the prediction 3.0 and 3.05 s into the sweep (fewer than
+    # reacquire_frames), none after
     assert P.reacquire_frames > 2
-    run = _hold_run(P, conf=lambda t: 0.9 if 5.0 - 1e-9 <= t <= 5.05 + 1e-9 else 0.0)
+    t1 = round(P.search_delay_s + 3.0, 2)
+    run = _hold_run(P, conf=lambda t: 0.9 if t1 - 1e-9 <= t <= t1 + 0.05 + 1e-9 else 0.0)
     at = {round(t, 2): (s, a) for t, s, a in run}
-    assert at[4.95][1].output is Output.SEARCH
-    assert at[5.0][0].mode is Mode.REACQUIRE and at[5.0][1].output is Output.HOVER  # stop and look
-    assert at[5.1][0].mode is Mode.HOLD and at[5.1][1].output is Output.SEARCH  # go on sweeping
-    assert at[5.1][0].search_since_s == pytest.approx(P.search_delay_s)  # the same sweep
+    assert at[round(t1 - 0.05, 2)][1].output is Output.SEARCH
+    assert at[t1][0].mode is Mode.REACQUIRE and at[t1][1].output is Output.HOVER  # stop and look
+    after = round(t1 + 0.1, 2)
+    assert at[after][0].mode is Mode.HOLD and at[after][1].output is Output.SEARCH  # go on sweeping
+    assert at[after][0].search_since_s == pytest.approx(P.search_delay_s)  # the same sweep
     assert run[-1][1].mode is Mode.LOST and run[-1][0] == pytest.approx(hold_end_bound_s(P), abs=0.051)
     # a candidate confirmed during the sweep is followed
-    run = _hold_run(P, conf=lambda t: 0.9 if t >= 5.0 - 1e-9 else 0.0, until=6.0)
+    run = _hold_run(P, conf=lambda t: 0.9 if t >= t1 - 1e-9 else 0.0, until=t1 + 1.0)
     back = next((t, a) for t, s, a in run if s.mode is Mode.FOLLOW)
-    assert back[0] == pytest.approx(5.0 + 0.05 * (P.reacquire_frames - 1)) and back[1].reset_estimator
+    assert back[0] == pytest.approx(t1 + 0.05 * (P.reacquire_frames - 1)) and back[1].reset_estimator
 
 
 @given(st.floats(0.01, 0.5), st.floats(0.0, 20.0), st.floats(0.0, 30.0), st.booleans())
