@@ -676,8 +676,8 @@ class VerifyParams(_Validated):
     identity_check: bool = _param(
         True, "while following, look for a second person of the target's colours near the "
         "tracked one (a look-alike); while there is one, keep the estimate from a moment the "
-        "two were apart and, when the tracked box leaves that estimate's prediction (gate_chi2 "
-        "of [estimator]) while the other is inside it, restart the tracker on the other "
+        "two were apart and, when the tracked fix is farther from that estimate's prediction than "
+        "the other's (identity_margin_m, identity_frames), restart the tracker on the other "
         "(colour cannot tell look-alikes apart; the motion before they met can)",
     )
     identity_anchor_lag_s: float = _param(
