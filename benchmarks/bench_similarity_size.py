@@ -75,7 +75,7 @@ def main() -> None:
                         if fg is None:
                             continue
                         rows.append(dict(spot=spot, back_m=back, h_px=float(b.h), w_px=float(b.w),
-                                         n_eff=effective_pixels(box, p),
+                                         n_eff=effective_pixels(box),
                                          similarity=model.similarity(fg), score=model.score(fg)[0]))
     print(f"{'range':>6} {'h px':>6} {'n_eff':>7} {'sim min':>8} {'p05':>6} {'median':>7} {'n':>4}")
     for back in sorted({r["back_m"] for r in rows}):

@@ -456,10 +456,7 @@ class FollowApp:
         fix_note = ""
         if result is not None and math.isfinite(conf) and snap.complete:
             try:
-                mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
-                                          snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
-                r_ned_cam = camera_to_ned(snap.attitude, mount)
-                fix = self._locate(result.box, r_ned_cam, snap)
+                fix = self._locate(result.box, self._camera_rotation(snap), snap)
             except GeometryError as exc:
                 fix_error = str(exc)
         timings["geometry"] = 1000.0 * (self._perf() - t0)
@@ -799,19 +796,26 @@ class FollowApp:
 
     def _fix_of(self, box, frame_time_s: float) -> TargetFix | None:
         """The fix of ``box`` at ``frame_time_s`` (None: no pose, or no valid whole-person fix)."""
-        cfg = self.config
         snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
         if not snap.complete:
             return None
         try:
-            mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
-                                      snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
-            fix = self._locate(box, camera_to_ned(snap.attitude, mount), snap)
+            fix = self._locate(box, self._camera_rotation(snap), snap)
         except GeometryError:
             return None
-        if not fix.valid or ground_size_disagreement(fix) > cfg.estimator.gate_chi2:
-            return None
-        return fix
+        return fix if self._whole_person(fix) else None
+
+    def _camera_rotation(self, snap: VehicleSnapshot) -> np.ndarray:
+        """The camera-to-NED rotation at ``snap`` (its gimbal angles; an unknown gimbal yaw
+        counts as 0). Raises :class:`GeometryError` for an impossible attitude or mount."""
+        mount = mount_from_params(self.config.camera, snap.gimbal_pitch_rad,
+                                  snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
+        return camera_to_ned(snap.attitude, mount)
+
+    def _whole_person(self, fix: TargetFix) -> bool:
+        """Whether ``fix`` places a whole upright person: valid, and its ground and size ranges
+        agree (:func:`ground_size_disagreement` within the estimator's gate)."""
+        return fix.valid and not ground_size_disagreement(fix) > self.config.estimator.gate_chi2
 
     def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool, exclude=None):
         """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the
@@ -847,9 +851,7 @@ class FollowApp:
         size = window = accept = r_ned_cam = None
         if snap.complete:
             try:
-                mount = mount_from_params(cfg.camera, snap.gimbal_pitch_rad,
-                                          snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
-                r_ned_cam = camera_to_ned(snap.attitude, mount)
+                r_ned_cam = self._camera_rotation(snap)
             except GeometryError:
                 r_ned_cam = None
         if r_ned_cam is not None:
@@ -868,7 +870,7 @@ class FollowApp:
                     fix = self._locate(Box(*cand), r_ned_cam, snap)
                 except GeometryError:
                     return False
-                if not fix.valid or ground_size_disagreement(fix) > cfg.estimator.gate_chi2:
+                if not self._whole_person(fix):
                     return False
                 if fix.ground.valid:
                     # as tall as a person of the learned height standing where its feet are

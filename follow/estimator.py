@@ -283,6 +283,12 @@ class TargetEstimator:
         self.t_s, self.last_update_s = t, last
         return True
 
+    def _propagate(self, x: np.ndarray, p: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """State ``x`` (4, 1) and covariance ``p`` carried ``dt`` ahead at constant velocity
+        with the filter's process noise (new arrays; the filter unchanged)."""
+        f = cv_transition(dt)
+        return f @ x, f @ p @ f.T + self.process_noise(dt)
+
     def past(self, age_s: float) -> tuple[float, np.ndarray, np.ndarray] | None:
         """The estimate ``(t, x (4, 1), P (4, 4))`` as it was after the last measurement at
         least ``age_s`` before the latest one (copies; None when not initialised or no
@@ -301,9 +307,7 @@ class TargetEstimator:
         process noise); ``age_s`` is the time since that state, ``valid`` always True."""
         t0, x0, p0 = state
         dt = max(t_s - t0, 0.0)
-        f = cv_transition(dt)
-        x = f @ x0
-        p = f @ p0 @ f.T + self.process_noise(dt)
+        x, p = self._propagate(x0, p0, dt)
         return TargetEstimate(float(t_s), x[:2, 0].copy(), x[2:, 0].copy(), p, float(dt), True)
 
     def clear(self) -> None:
@@ -381,10 +385,7 @@ class TargetEstimator:
         if not self.initialised:
             nan2 = np.full(2, np.nan)
             return TargetEstimate(t_s, nan2, nan2, np.full((4, 4), np.nan), math.inf, False)
-        dt = max(t_s - self.t_s, 0.0)
-        f = cv_transition(dt)
-        x = f @ self.kf.x
-        p = f @ self.kf.P @ f.T + self.process_noise(dt)
+        x, p = self._propagate(self.kf.x, self.kf.P, max(t_s - self.t_s, 0.0))
         age = t_s - self.last_update_s
         return TargetEstimate(
             float(t_s), x[:2, 0].copy(), x[2:, 0].copy(), p, float(age),

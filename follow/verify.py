@@ -244,7 +244,7 @@ def region_histograms(frame: np.ndarray, box, params: VerifyParams,
     return interior, ring
 
 
-def effective_pixels(box, params: VerifyParams | None = None) -> float:
+def effective_pixels(box) -> float:
     """The effective number of pixels of a box's kernel-weighted histogram.
 
     A histogram of ``N`` pixels with weights ``k_i`` scatters like one of
@@ -256,8 +256,6 @@ def effective_pixels(box, params: VerifyParams | None = None) -> float:
     Parameters
     ----------
     box : Box-like with ``w, h`` (px)
-    params : VerifyParams, optional
-        Unused (the kernel is fixed); kept so that a change of kernel can read it.
 
     Returns
     -------
@@ -641,6 +639,7 @@ class AppearanceVerifier:
             # the middle of the box (where the person is; the kernel weights it the same way)
             kw = max(1, int(round(0.6 * w / step)))
             kh = max(1, int(round(0.8 * h / step)))
+            sim_min = self.similarity_threshold(_Box(0.0, 0.0, w, h))  # the size's, for every peak
             mean = cv2.boxFilter(pmap, -1, (kw, kh), normalize=True, borderType=cv2.BORDER_CONSTANT)
             for _ in range(p.search_peaks):
                 iy, ix = np.unravel_index(int(np.argmax(mean)), mean.shape)
@@ -654,7 +653,7 @@ class AppearanceVerifier:
                     continue
                 score, contrast = m.score(fg)
                 sim = m.similarity(fg)
-                if not (score >= p.match_score and sim >= self.similarity_threshold(box)):
+                if not (score >= p.match_score and sim >= sim_min):
                     continue
                 # the person inside, not around: a box too small leaves the person in the
                 # ring, one too large takes grass inside. This ring touches the box (no
