@@ -63,7 +63,7 @@ from follow.state import (
     transition,
 )
 from follow.status import StatusRecord
-from follow.verify import AppearanceVerifier, is_following_mode
+from follow.verify import AppearanceVerifier, is_following_mode, region_histograms
 
 __all__ = ["APP_TRACKER_PARAMS", "STATUSTEXT_REPEAT_S", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
            "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
@@ -233,6 +233,19 @@ def ground_size_disagreement(fix: TargetFix) -> float:
         return math.nan
 
 
+def coast_rollback_age(rollback_s: float, doubt_age_s: float, last_update_s: float,
+                       follow_since_s: float) -> float:
+    """How far back (s before the latest measurement) a coast that ends a FOLLOW starts from:
+    ``rollback_s`` (the last frames before a loss are the least trustworthy), plus the time
+    the verifier has doubted the box (``doubt_age_s``; NaN: no doubt), but not back past the
+    start of that FOLLOW (``follow_since_s``): after a short re-acquisition — a person who
+    turned, found again away from the old prediction — its first measurement stays."""
+    age = rollback_s + (doubt_age_s if math.isfinite(doubt_age_s) else 0.0)
+    if math.isfinite(last_update_s) and math.isfinite(follow_since_s):
+        age = min(age, last_update_s - follow_since_s)
+    return age
+
+
 def _tuple(v) -> tuple[float, ...] | None:
     if v is None:
         return None
@@ -297,6 +310,7 @@ class FollowApp:
         self._anchor = None  # identity: the estimate (t, x, P) from before a look-alike came near
         self._rival_last_s = math.nan  # identity: when a look-alike was last found
         self._identity_streak = 0  # identity: checks in a row that favoured the look-alike
+        self._refit_until_s = -math.inf  # frame time until which a partial box is looked for
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
 
@@ -423,6 +437,7 @@ class FollowApp:
                 self.verifier.select(frame, box_sel)
                 self._anchor, self._rival_last_s = None, math.nan  # a new person
                 self._identity_streak = 0
+                self._refit_until_s = -math.inf
             elif result is not None and math.isfinite(conf):
                 following = is_following_mode(self.machine.mode.value)
                 verdict = self.verifier.check(frame, result.box, conf,
@@ -435,8 +450,15 @@ class FollowApp:
                 if not verdict.accepted:
                     conf = 0.0  # not the person: the frame counts as "tracker unsure"
                 found = None
+                refit = following and frame_time_s <= self._refit_until_s
                 if verdict.redetect:
                     found = self._redetect(frame, frame_time_s, result.box, following=following)
+                    if found is not None:
+                        self._refit_until_s = frame_time_s + cfg.verify.refit_window_s
+                elif refit and verdict.accepted:
+                    found = self._refit(frame, frame_time_s, result.box)
+                    if found is not None:
+                        self._refit_until_s = -math.inf  # once: the whole person is in the box
                 elif following and verdict.accepted and cfg.verify.identity_check:
                     found = self._identity_check(frame, frame_time_s, result.box)
                 if found is not None:  # the person elsewhere: restart the tracker there
@@ -538,12 +560,10 @@ class FollowApp:
             nis = _finite_or_none(upd.nis)
             if upd.outcome == "accepted" and self.machine.mode is Mode.FOLLOW:
                 self._calibrate_person_height(fix)
-        rollback_s = cfg.estimator.coast_rollback_s
-        if math.isfinite(doubt_age_s):
-            # the box has been in doubt since then: its measurements are not the person's either
-            rollback_s += doubt_age_s
         if (self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW
-                and self.estimator.rollback(rollback_s)):
+                and self.estimator.rollback(coast_rollback_age(
+                    cfg.estimator.coast_rollback_s, doubt_age_s,
+                    self.estimator.last_update_s, prev_since))):
             est_update = "rollback"  # coast from before the frames that lost the target
         if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
@@ -841,7 +861,6 @@ class FollowApp:
         """
         assert self.verifier is not None
         from follow.geometry import person_box
-        from tracker.base import Box
 
         cfg = self.config
         model = self.verifier.model
@@ -866,20 +885,9 @@ class FollowApp:
                         window = (ex - 3.0 * ew, ey - 0.75 * eh, ex + 4.0 * ew, ey + 1.75 * eh)
 
             def accept(cand, r_ned_cam=r_ned_cam, snap=snap) -> bool:
-                try:
-                    fix = self._locate(Box(*cand), r_ned_cam, snap)
-                except GeometryError:
+                fix = self._person_fix(cand, r_ned_cam, snap)
+                if fix is None:
                     return False
-                if not self._whole_person(fix):
-                    return False
-                if fix.ground.valid:
-                    # as tall as a person of the learned height standing where its feet are
-                    feet = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
-                                      np.asarray(snap.pos_ned_m[:2]) + fix.ground.offset_ne_m,
-                                      self._person_height_m, 0.4, cfg.camera.feet_offset_m)
-                    tol = cfg.verify.search_size_tolerance
-                    if feet is None or not feet[3] / tol <= cand[3] <= feet[3] * tol:
-                        return False
                 if exclude is not None and _iou(cand, exclude) >= 0.5:
                     return False  # the tracker's own box: not a second person
                 if not predicted:
@@ -898,6 +906,89 @@ class FollowApp:
         if found is not None and following and _iou(found[0], box) >= 0.5:
             return None  # the tracker's own box: nothing better found
         return found
+
+    def _person_fix(self, cand, r_ned_cam, snap: VehicleSnapshot) -> TargetFix | None:
+        """The fix of the candidate box ``cand`` (x, y, w, h) if it is a whole upright person:
+        ground and size ranges agree (:meth:`_whole_person`) and, where its feet are on the
+        ground, it is as tall as a person of the learned height standing there (within
+        ``search_size_tolerance``); None otherwise."""
+        from follow.geometry import person_box
+        from tracker.base import Box
+
+        try:
+            fix = self._locate(Box(*cand), r_ned_cam, snap)
+        except GeometryError:
+            return None
+        if not self._whole_person(fix):
+            return None
+        if fix.ground.valid:
+            cfg = self.config
+            feet = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
+                              np.asarray(snap.pos_ned_m[:2]) + fix.ground.offset_ne_m,
+                              self._person_height_m, 0.4, cfg.camera.feet_offset_m)
+            tol = cfg.verify.search_size_tolerance
+            if feet is None or not feet[3] / tol <= cand[3] <= feet[3] * tol:
+                return None
+        return fix
+
+    def _refit(self, frame: np.ndarray, frame_time_s: float, box):
+        """Following, soon after a restart on a re-detected box: the whole person, if the
+        tracker holds only part of them.
+
+        A box found half behind an occluder is the visible part (placed as a smaller person
+        farther away, its ground and size ranges agree); the tracker keeps that size once
+        the whole person shows, and the fix stays long. So a window around the tracker's box
+        is searched at its size and ``search_scale_ratio^k`` times it (k ≤
+        ``refit_scale_steps``). A candidate must keep the tracker box's top edge and middle
+        (within 15 % of its height, 25 % of its width: it grows down over the legs, it does
+        not jump to someone passing in front), what it adds below must score as the person
+        (``match_score``: not the wall still hiding the legs), and it must be a whole upright
+        person (:meth:`_person_fix`). The search's merit (inside minus the touching ring: the
+        rest of the person in the ring of a partial box lowers it) with its size prior picks
+        the size; only a box taller than the tracker's by ``√search_scale_ratio`` is news.
+
+        Returns
+        -------
+        ((x, y, w, h), Verdict) or None
+        """
+        assert self.verifier is not None
+        from tracker.base import Box
+
+        vp = self.config.verify
+        snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
+        if not snap.complete:
+            return None
+        try:
+            r_ned_cam = self._camera_rotation(snap)
+        except GeometryError:
+            return None
+        bx, by, bw, bh = (float(v) for v in (box.x, box.y, box.w, box.h))
+        grow = vp.search_scale_ratio ** vp.refit_scale_steps
+
+        def accept(cand) -> bool:
+            cx, cy, cw, ch = cand
+            # the same head (top edge) and the same middle: the box grows down over the
+            # legs, not onto someone else passing in front (a nearer person: another top)
+            if not (abs(cy - by) <= 0.15 * bh and abs(cx + 0.5 * cw - (bx + 0.5 * bw)) <= 0.25 * bw):
+                return False
+            # what the larger box adds below the tracker's must be the person too (not the
+            # wall that still hides their legs)
+            below = cy + ch - (by + bh)
+            if below >= 3.0:
+                fg, _ = region_histograms(frame, Box(cx, by + bh, cw, below), vp, with_ring=False)
+                if fg is None or not self.verifier.model.score(fg)[0] >= vp.match_score:
+                    return False
+            return self._person_fix(cand, r_ned_cam, snap) is not None
+
+        margin_w = 0.5 * (grow - 1.0) * bw + 0.5 * bw
+        window = (bx - margin_w, by - 0.5 * bh, bx + bw + margin_w, by + grow * bh + 0.5 * bh)
+        scales = tuple(vp.search_scale_ratio ** k for k in range(vp.refit_scale_steps + 1))
+        found = self.verifier.search(frame, size_wh=(bw, bh), window=window, accept=accept, scales=scales)
+        if found is None or not found[0][3] > bh * math.sqrt(vp.search_scale_ratio):
+            return None
+        return found[0], replace(found[1], note=(
+            f"the tracker's box {bw:.0f}x{bh:.0f} held part of the person: restarted on "
+            f"{found[0][2]:.0f}x{found[0][3]:.0f}"))
 
     def _calibrate_person_height(self, fix: TargetFix) -> None:
         """Learn the person's apparent height from a fix the estimator accepted, where the

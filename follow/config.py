@@ -680,6 +680,20 @@ class VerifyParams(_Validated):
         "the other's (identity_margin_m, identity_frames), restart the tracker on the other "
         "(colour cannot tell look-alikes apart; the motion before they met can)",
     )
+    refit_window_s: float = _param(
+        8.0, "after the tracker was restarted on a re-detected box (which may hold only the part "
+        "of the person an occluder left visible), this long: while following, look for a box "
+        "of the person's colours that contains the tracker's and is larger (refit_scale_steps), "
+        "and restart the tracker on it once the whole person shows; 0: never",
+        unit="s", lo=0.0, hi=60.0,
+        source="measured in the simulator ('occlusion', PX4): re-detected 40 % visible beside "
+        "the wall, the tracker kept the 15x40 box of their upper part while the whole person "
+        "was 24x64, and the fused range ran 1.5-5 m long",
+    )
+    refit_scale_steps: int = _param(
+        3, "the refit tries boxes search_scale_ratio^k times the tracker's, k = 0 … this",
+        unit="1", lo=1, hi=6,
+    )
     identity_anchor_lag_s: float = _param(
         0.5, "the kept estimate is the one this long before the latest frame in which the "
         "two were apart (the frames just before they meet already pull the estimate)",

@@ -58,3 +58,44 @@ def test_coasting_after_a_steady_walker_keeps_the_speed_while_the_prediction_is_
     assert n >= 15
     # the old policy: the speed decays with coast_decay_s from the start of the coast
     assert _speed(coast0[n - 1]) < _speed(precise[n - 1]) - 0.1
+
+
+def test_a_coast_after_a_short_follow_keeps_that_follows_first_measurement():
+    import numpy as np
+
+    from follow.app import coast_rollback_age
+    from follow.estimator import TargetEstimator
+
+    # the usual case: a long FOLLOW, the rollback and the verifier's doubt add up
+    assert coast_rollback_age(0.4, math.nan, 30.0, 10.0) == pytest.approx(0.4)
+    assert coast_rollback_age(0.4, 0.5, 30.0, 10.0) == pytest.approx(0.9)
+    # a FOLLOW of 0.1 s (re-acquired after a coast): not back past its start
+    assert coast_rollback_age(0.4, 0.5, 30.1, 30.0) == pytest.approx(0.1)
+    assert coast_rollback_age(0.4, math.nan, 30.0, 30.0) == 0.0  # nothing to undo
+    assert coast_rollback_age(0.4, math.nan, math.nan, 30.0) == pytest.approx(0.4)
+
+    # on the filter: a person walking north, lost at 1.0 s and found again at 1.5 s 3 m to
+    # the east (they turned); the FOLLOW lasts 4 frames, then the tracker is unsure again
+    cfg = FollowConfig().estimator
+    est = TargetEstimator(cfg)
+    r = np.eye(2) * 0.04
+    for k in range(31):
+        est.update(np.array([1.4 * k / 30.0, 0.0]), r, k / 30.0)
+    before = est.predicted(1.5).pos_ne_m
+    found = [1.5 + k / 30.0 for k in range(4)]
+    after_first = None
+    for t in found:
+        assert est.update(np.array([1.7, 3.0 + 1.4 * (t - 1.5)]), np.eye(2) * 4.0, t).outcome == "accepted"
+        if after_first is None:
+            after_first = est.predicted(t).pos_ne_m.copy()
+    assert after_first[1] > before[1] + 0.1  # the first measurement moved the estimate east
+    assert est.rollback(coast_rollback_age(cfg.coast_rollback_s, math.nan, est.last_update_s, found[0]))
+    assert est.t_s == pytest.approx(found[0])  # the re-acquisition's first measurement stays
+    assert est.predicted(found[0]).pos_ne_m == pytest.approx(after_first)
+    # the plain rollback would have gone back to before the loss
+    est2 = TargetEstimator(cfg)
+    for k in range(31):
+        est2.update(np.array([1.4 * k / 30.0, 0.0]), r, k / 30.0)
+    for t in found:
+        est2.update(np.array([1.7, 3.0 + 1.4 * (t - 1.5)]), np.eye(2) * 4.0, t)
+    assert est2.rollback(cfg.coast_rollback_s) and est2.t_s <= 1.0 + 1e-9

@@ -564,3 +564,34 @@ def test_identity_check_keeps_the_tracked_person_beside_a_look_alike(monkeypatch
         img, slid, _ = _two_people(app2, snap2, 2100 + k, (5.0, 0.9), (5.0, 0.0))
         assert app2._identity_check(img, 2.0 + 0.1 * k, slid) is None
     assert app2._anchor is None
+
+
+def test_refit_grows_a_box_on_part_of_the_person_to_the_whole_person_and_only_then(monkeypatch):
+    # The tracker restarted on the upper part of a person who was half behind an occluder:
+    # once the whole person shows, the refit hands back their whole box; a box that already
+    # holds them, or a person still half hidden, is no news.
+    app, snap = _app_looking_at(monkeypatch)
+    whole = _expected_box(app, snap, (5.0, 0.0))
+    assert whole is not None
+    img = grass(2200)
+    person = draw_person(img, int(whole[0]), int(whole[1]), w=int(round(whole[2])), h=int(round(whole[3])))
+    part = Box(person.x + 0.15 * person.w, person.y, 0.7 * person.w, 0.6 * person.h)  # head and top
+    found = app._refit(img, 0.1, part)
+    assert found is not None
+    x, y, w, h = found[0]
+    assert h >= 0.85 * person.h and abs(y + h - (person.y + person.h)) <= 0.12 * person.h  # feet in
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
+    assert "held part of the person" in found[1].note
+    assert app._refit(img, 0.1, person) is None  # the whole person already: no news
+    hidden = img.copy()
+    cut = int(person.y + 0.6 * person.h)
+    hidden[cut:int(person.y + person.h) + 3, int(person.x) - 6:int(person.x + person.w) + 6] = (150, 150, 150)
+    assert app._refit(hidden, 0.1, part) is None  # the lower half behind a grey wall: nothing larger
+    # someone nearer (taller in the picture, their head lower) walking in front of the person
+    # whose upper part the tracker holds: not taken for the rest of them
+    front = grass(2201)
+    draw_person(front, int(whole[0]), int(whole[1]), w=int(round(whole[2])), h=int(round(whole[3])))
+    fw, fh = int(round(1.3 * whole[2])), int(round(1.3 * whole[3]))
+    draw_person(front, int(whole[0] + 0.5 * whole[2] - 0.5 * fw), int(whole[1] + 0.45 * whole[3]), w=fw, h=fh)
+    got = app._refit(front, 0.1, part)
+    assert got is None, got
