@@ -455,12 +455,13 @@ class FollowApp:
                     found = self._redetect(frame, frame_time_s, result.box, following=following)
                     if found is not None:
                         self._refit_until_s = frame_time_s + cfg.verify.refit_window_s
-                elif refit and verdict.accepted:
-                    found = self._refit(frame, frame_time_s, result.box)
-                    if found is not None:
-                        self._refit_until_s = -math.inf  # once: the whole person is in the box
-                elif following and verdict.accepted and cfg.verify.identity_check:
-                    found = self._identity_check(frame, frame_time_s, result.box)
+                elif following and verdict.accepted:
+                    if refit:
+                        found = self._refit(frame, frame_time_s, result.box)
+                        if found is not None:
+                            self._refit_until_s = -math.inf  # once: the whole person is in the box
+                    if found is None and cfg.verify.identity_check:
+                        found = self._identity_check(frame, frame_time_s, result.box)
                 if found is not None:  # the person elsewhere: restart the tracker there
                     from tracker.base import Box
 

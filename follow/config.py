@@ -323,6 +323,32 @@ class ControlParams(_Validated):
         True, "feed forward the full target velocity (the vehicle translates sideways with the "
         "person); false: only the component along the line of sight (turning does the rest)",
     )
+    behind_gain: float = _param(
+        0.0, "sideways speed per metre toward the point follow_distance_m behind a moving "
+        "person (against their velocity), across the line of sight; 0 (off): the vehicle keeps "
+        "the distance from wherever it is", unit="1/s", lo=0.0, hi=5.0,
+        source="measured in the simulator (kaot, ArduPilot, full length, +-2 m): 0.3 took run "
+        "92.6 -> 98.7 % and zigzag 94.4 -> 100 % (a person turning toward a vehicle beside "
+        "them closes in at their speed; from behind they still move away) but stop-and-go "
+        "98.3 -> 92.2 % (dead behind, a person who starts or stops changes the distance at "
+        "their full speed; 35-50 deg off, at 0.6-0.8 of it); PX4 run 97.6 -> 99.0, zigzag "
+        "96.7 -> 100, stop-and-go 99.6 -> 97.0 %. Off until that trade is settled",
+    )
+    behind_max_mps: float = _param(
+        2.0, "the sideways speed toward the point behind the person is at most this",
+        unit="m/s", lo=0.0, hi=10.0,
+    )
+    behind_deadband_rad: float = _param(
+        0.0, "the sideways term acts only while the vehicle is more than this round from the "
+        "point behind the person (seen from the person), scaled by the part beyond it",
+        unit="deg", lo=0.0, hi=180.0, deg=True,
+        source="measured with behind_gain 0.3 (ArduPilot, +-2 m): 45 deg kept stop-and-go at "
+        "98.3 % but run fell to 89.0 %, zigzag 98.9 %; 25 deg: run 93.0, stop-and-go 97.0 %",
+    )
+    behind_min_speed_mps: float = _param(
+        0.7, "a person slower than this has no 'behind' (their direction is noise); the "
+        "sideways term fades in up to twice this speed", unit="m/s", lo=0.05, hi=10.0,
+    )
     coast_decay_s: float = _param(
         3.0, "time constant with which horizontal speed decays while coasting: the vehicle "
         "goes on along the predicted track, slowing down, rather than stopping hard (at the "

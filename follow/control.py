@@ -481,6 +481,39 @@ class FollowController:
             return kp * e
         return math.sqrt(2.0 * a * e - (a / kp) ** 2)
 
+    def behind_velocity(self, rel_ne_m, u_ne, target_vel_ne_mps, d_set_m: float) -> np.ndarray:
+        """Sideways velocity (NE, m/s, across the line of sight ``u_ne``) toward the point
+        ``d_set_m`` behind a moving person (against their velocity): ``behind_gain`` times
+        the across-sight part of the way there, at most ``behind_max_mps``, faded in between
+        ``behind_min_speed_mps`` and twice it, and only for a vehicle more than
+        ``behind_deadband_rad`` round from behind (scaled by the part beyond it: dead behind,
+        a person who stops short comes at the vehicle at their full speed). From behind, a person who turns by less than
+        90° still moves away; from the side, a turn toward the vehicle closes in at their
+        speed — faster than a 2.5 m/s² vehicle can back off. Zero with ``behind_gain`` 0."""
+        c = self.control
+        tv = np.asarray(target_vel_ne_mps, dtype=np.float64)
+        speed = float(np.hypot(tv[0], tv[1]))
+        lo = c.behind_min_speed_mps
+        if not (c.behind_gain > 0.0 and speed > lo):
+            return np.zeros(2)
+        fade = min((speed - lo) / max(lo, 1e-6), 1.0)
+        # how far round from behind the vehicle is: within behind_deadband_rad nothing moves it
+        rel = np.asarray(rel_ne_m, dtype=np.float64)
+        back = -tv / speed  # from the person toward the point behind them
+        off = math.atan2(abs(float(back[0] * -rel[1] - back[1] * -rel[0])), float(back @ -rel))
+        if not off > c.behind_deadband_rad:
+            return np.zeros(2)
+        if off > 0.0:
+            fade *= (off - c.behind_deadband_rad) / off
+        # the way from the vehicle (−rel from the person) to the point behind the person
+        way = rel + d_set_m * back
+        across = way - float(way @ u_ne) * np.asarray(u_ne)
+        v = c.behind_gain * fade * across
+        n = float(np.hypot(v[0], v[1]))
+        if n > c.behind_max_mps:
+            v *= c.behind_max_mps / n
+        return v
+
     def approach_speed_limit_mps(self, dist_m: float, d_set_m: float, target_away_mps: float) -> float:
         """Largest speed toward the person (m/s) from which the vehicle can still stop
         ``brake_margin_m`` inside the set distance at ``brake_decel_mps2``, if the person
@@ -584,7 +617,7 @@ class FollowController:
                 # come to rest at the set distance (square-root shaping beyond the linear zone)
                 v_los = -min(-v_los, self.backoff_speed_limit_mps(d_set - dist))
             ff = tv if c.lateral_feedforward else (tv @ u) * u
-            v_h = u * v_los + c.feedforward_gain * ff
+            v_h = u * v_los + c.feedforward_gain * ff + self.behind_velocity(rel, u, tv, d_set)
             # braking limit: never toward the person faster than it can stop before
             # d_set − margin should they stop (they need v_t²/2a themselves)
             v_max = self.approach_speed_limit_mps(dist, d_set, float(tv @ u))

@@ -510,3 +510,38 @@ def test_search_hovers_holds_height_and_turns_toward_the_sweep_heading():
     assert controller().search(v, math.nan, 0.05).yaw_rate_rads == pytest.approx(0.0, abs=1e-9)
     lost = VehicleState((math.nan, 0.0, -8.0), 0.0, 8.0)
     assert controller().search(lost, 0.3, 0.05).yaw_rate_rads == pytest.approx(0.0, abs=1e-9)
+
+
+def test_behind_term_moves_the_vehicle_across_the_line_of_sight_toward_the_point_behind_the_person():
+    # the person 8 m east of the vehicle walks north: the point behind them is 8 m south of
+    # them, so the vehicle is sent south (across its line of sight, which points east)
+    c = controller(behind_gain=0.2, behind_max_mps=2.0, behind_min_speed_mps=0.5, behind_deadband_rad=0.0)
+    v = c.behind_velocity(np.array([0.0, 8.0]), np.array([0.0, 1.0]), np.array([2.0, 0.0]), 8.0)
+    assert v == pytest.approx([-0.2 * 8.0, 0.0])
+    # capped at behind_max_mps, still across the line of sight
+    c = controller(behind_gain=1.0, behind_max_mps=2.0, behind_min_speed_mps=0.5, behind_deadband_rad=0.0)
+    v = c.behind_velocity(np.array([0.0, 8.0]), np.array([0.0, 1.0]), np.array([2.0, 0.0]), 8.0)
+    assert v == pytest.approx([-2.0, 0.0])
+    # already behind (the person walks straight away): nothing
+    assert c.behind_velocity(np.array([8.0, 0.0]), np.array([1.0, 0.0]), np.array([1.5, 0.0]), 8.0) \
+        == pytest.approx([0.0, 0.0], abs=1e-12)
+    # a standing or slow person has no "behind"; between the minimum and twice it, faded in
+    assert c.behind_velocity(np.array([0.0, 8.0]), np.array([0.0, 1.0]), np.array([0.4, 0.0]), 8.0) \
+        == pytest.approx([0.0, 0.0])
+    c = controller(behind_gain=0.1, behind_max_mps=5.0, behind_min_speed_mps=0.5, behind_deadband_rad=0.0)
+    half = c.behind_velocity(np.array([0.0, 8.0]), np.array([0.0, 1.0]), np.array([0.75, 0.0]), 8.0)
+    assert half == pytest.approx([-0.5 * 0.1 * 8.0, 0.0])
+    # the dead band: 90° round from behind with a 45° band, half the term; 30° round, none
+    c = controller(behind_gain=0.1, behind_max_mps=5.0, behind_min_speed_mps=0.5,
+                   behind_deadband_rad=math.radians(45.0))
+    v = c.behind_velocity(np.array([0.0, 8.0]), np.array([0.0, 1.0]), np.array([2.0, 0.0]), 8.0)
+    assert v == pytest.approx([-0.5 * 0.1 * 8.0, 0.0])
+    rel = 8.0 * np.array([math.cos(math.radians(30.0)), math.sin(math.radians(30.0))])
+    assert c.behind_velocity(rel, rel / 8.0, np.array([2.0, 0.0]), 8.0) == pytest.approx([0.0, 0.0])
+    # off (gain 0): the step's command is the plain distance-keeping one
+    off, on = controller(distance_ki=0.0), controller(distance_ki=0.0, behind_gain=0.3)
+    for _ in range(200):
+        a = off.step(level(), (0.0, 8.0), (1.5, 0.0), 0.05)
+        b = on.step(level(), (0.0, 8.0), (1.5, 0.0), 0.05)
+    assert a.vn_mps == pytest.approx(1.5, abs=1e-6)  # feed-forward only
+    assert b.vn_mps < a.vn_mps - 0.5  # slower north than the person: falling in behind
