@@ -708,9 +708,9 @@ class VerifyParams(_Validated):
     )
     refit_window_s: float = _param(
         8.0, "after the tracker was restarted on a re-detected box (which may hold only the part "
-        "of the person an occluder left visible), this long: while following, look for a box "
-        "of the person's colours that contains the tracker's and is larger (refit_scale_steps), "
-        "and restart the tracker on it once the whole person shows; 0: never",
+        "of the person an occluder left visible), this long: while following, look for a "
+        "larger box of the person's colours with the tracker box's top edge and middle "
+        "(refit_scale_steps), and restart the tracker on it once the whole person shows; 0: never",
         unit="s", lo=0.0, hi=60.0,
         source="measured in the simulator ('occlusion', PX4): re-detected 40 % visible beside "
         "the wall, the tracker kept the 15x40 box of their upper part while the whole person "

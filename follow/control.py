@@ -486,10 +486,11 @@ class FollowController:
         ``d_set_m`` behind a moving person (against their velocity): ``behind_gain`` times
         the across-sight part of the way there, at most ``behind_max_mps``, faded in between
         ``behind_min_speed_mps`` and twice it, and only for a vehicle more than
-        ``behind_deadband_rad`` round from behind (scaled by the part beyond it: dead behind,
-        a person who stops short comes at the vehicle at their full speed). From behind, a person who turns by less than
-        90° still moves away; from the side, a turn toward the vehicle closes in at their
-        speed — faster than a 2.5 m/s² vehicle can back off. Zero with ``behind_gain`` 0."""
+        ``behind_deadband_rad`` round from behind (scaled by the part beyond it). From behind,
+        a person who turns by less than 90° still moves away; from the side, a turn toward
+        the vehicle closes in at their speed — faster than a 2.5 m/s² vehicle can back off.
+        But dead behind, a person who starts or stops changes the distance at their full
+        speed. Zero with ``behind_gain`` 0 (the default)."""
         c = self.control
         tv = np.asarray(target_vel_ne_mps, dtype=np.float64)
         speed = float(np.hypot(tv[0], tv[1]))
