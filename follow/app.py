@@ -759,8 +759,9 @@ class FollowApp:
         up to date: the estimate ``identity_anchor_lag_s`` before the latest measurement.
         Once they are nearer, it is frozen: carried forward at constant velocity, it says
         where the person who walked that way before they met should be. When the tracked
-        box's fix is farther from that than the other's by ``identity_margin_m``, in
-        ``identity_frames`` checks in a row, the tracker has slid to the look-alike: the
+        box's fix is farther from that than the other's by ``identity_margin_m``, and the
+        other's is within ``identity_match_m`` of it, in ``identity_frames`` checks in a row,
+        the tracker has slid to the look-alike: the
         estimate goes back to the anchor and the other box is handed back (the caller
         restarts the tracker there and treats the frame as "tracker unsure"; the state
         machine then confirms the person as after any loss). The anchor is forgotten when no
@@ -798,7 +799,7 @@ class FollowApp:
             d_rival = float(np.hypot(*(np.asarray(fix_r.pos_ne_m, dtype=np.float64) - pred)))
             log.debug("identity t=%.2f: from the kept estimate (%.2f s) the tracked %.2f m, the "
                       "other %.2f m", frame_time_s, self._anchor[0], d_track, d_rival)
-            if d_track - d_rival > vp.identity_margin_m:
+            if d_track - d_rival > vp.identity_margin_m and d_rival <= vp.identity_match_m:
                 self._identity_streak += 1
             else:
                 self._identity_streak = 0

@@ -735,6 +735,14 @@ class VerifyParams(_Validated):
         0.5, "the tracked box has gone to the look-alike when its fix is this much farther "
         "from the kept estimate's prediction than the other's ...", unit="m", lo=0.0, hi=20.0,
     )
+    identity_match_m: float = _param(
+        1.5, "... and only when the other's fix is this close to where the kept estimate "
+        "predicts the person (both far from it: the prediction is what is wrong, not the tracker)",
+        unit="m", lo=0.0, hi=100.0,
+        source="measured in the simulator ('crossing', PX4, bacf): a restart at 4.3 m vs 2.4 m "
+        "went to the wrong person; the right restarts of kaot and bacf there had the other at "
+        "0.2-1.1 m",
+    )
     identity_frames: int = _param(
         3, "... in this many checks in a row (one every search_interval_frames frames)",
         unit="1", lo=1, hi=1000,

@@ -595,3 +595,20 @@ def test_refit_grows_a_box_on_part_of_the_person_to_the_whole_person_and_only_th
     draw_person(front, int(whole[0] + 0.5 * whole[2] - 0.5 * fw), int(whole[1] + 0.45 * whole[3]), w=fw, h=fh)
     got = app._refit(front, 0.1, part)
     assert got is None, got
+
+
+def test_identity_check_does_not_restart_when_both_are_far_from_the_kept_prediction(monkeypatch):
+    # the kept estimate says (5, 0); the tracked one stands 2.6 m from it, the other 1.9 m
+    # (their fixes: about 2.4 and 1.7 m): the margin alone would favour the other — and
+    # without identity_match_m it restarts there — but neither is where the earlier motion
+    # predicts the person: the prediction is what is off, not the tracker
+    app, snap = _app_with_identity(monkeypatch)
+    img, tracked, _ = _two_people(app, snap, 1950, (5.0, 0.0), (5.0, 2.0))
+    assert app._identity_check(img, 2.0, tracked) is None
+    assert app._anchor is not None
+    vp = app.config.verify
+    assert 1.9 > vp.identity_match_m and 2.6 - 1.9 > vp.identity_margin_m
+    for k in range(vp.identity_frames + 2):
+        img, slid, _ = _two_people(app, snap, 1951 + k, (5.0, 2.6), (5.0, -1.9))
+        assert app._identity_check(img, 2.1 + 0.1 * k, slid) is None
+    assert app._identity_streak == 0
