@@ -504,11 +504,11 @@ class FollowController:
         off = math.atan2(abs(float(back[0] * -rel[1] - back[1] * -rel[0])), float(back @ -rel))
         if not off > c.behind_deadband_rad:
             return np.zeros(2)
-        if off > 0.0:
-            fade *= (off - c.behind_deadband_rad) / off
+        fade *= (off - c.behind_deadband_rad) / off  # off > deadband ≥ 0 here
         # the way from the vehicle (−rel from the person) to the point behind the person
         way = rel + d_set_m * back
-        across = way - float(way @ u_ne) * np.asarray(u_ne)
+        u = np.asarray(u_ne, dtype=np.float64)
+        across = way - float(way @ u) * u
         v = c.behind_gain * fade * across
         n = float(np.hypot(v[0], v[1]))
         if n > c.behind_max_mps:
