@@ -20,12 +20,14 @@ time and the current time on the same clock as the link.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from statistics import NormalDist
 
 import numpy as np
 
@@ -66,7 +68,7 @@ from follow.status import StatusRecord
 from follow.verify import AppearanceVerifier, is_following_mode, region_histograms
 
 __all__ = ["APP_TRACKER_PARAMS", "STATUSTEXT_REPEAT_S", "AppError", "FollowApp", "TrackStage", "VehicleSnapshot",
-           "app_tracker_params", "ground_size_disagreement", "vehicle_snapshot"]
+           "app_tracker_params", "ground_size_disagreement", "ground_size_gate", "vehicle_snapshot"]
 
 log = logging.getLogger(__name__)
 
@@ -219,18 +221,39 @@ def vehicle_snapshot(telemetry, t_s: float, max_gap_s: float = 0.25) -> VehicleS
 
 
 def ground_size_disagreement(fix: TargetFix) -> float:
-    """Squared Mahalanobis distance between the ground-intersection and the box-size position
-    estimates of one fix (NaN unless both are valid): ``yᵀ (P_g + P_s)⁻¹ y``, y their difference.
-    Large values mean the box is not a whole upright person at its feet's position."""
+    """How far apart the ground-intersection and the box-size ranges of one fix are, as a
+    squared normalised difference along the line of sight (NaN unless both are valid):
+    ``(u·y)² / uᵀ(P_g + P_s)u``, ``y`` the difference of the two positions, ``u`` the unit
+    vector toward the size position. Large values mean the box is not a whole upright person
+    at its feet's position. Compare it with :func:`ground_size_gate`.
+
+    Only the ranges are compared: both positions lie on the box centre's azimuth
+    (:func:`follow.geometry.locate_target` takes the head and the feet on the vertical through
+    it), so across the line of sight they differ by rounding alone, and their across-sight
+    spreads of a few centimetres would turn any residue into a large value."""
     g, z = fix.ground, fix.size
     if not (g.valid and z.valid):
         return math.nan
-    y = np.asarray(g.offset_ne_m) - np.asarray(z.offset_ne_m)
-    s = np.asarray(g.cov_ne_m2) + np.asarray(z.cov_ne_m2)
-    try:
-        return float(y @ np.linalg.solve(s, y))
-    except np.linalg.LinAlgError:
+    zo = np.asarray(z.offset_ne_m, dtype=np.float64)
+    n = float(np.hypot(zo[0], zo[1]))
+    if not n > 0.0:
         return math.nan
+    u = zo / n
+    y = float(u @ (np.asarray(g.offset_ne_m, dtype=np.float64) - zo))
+    var = float(u @ (np.asarray(g.cov_ne_m2) + np.asarray(z.cov_ne_m2)) @ u)
+    if not var > 0.0:
+        return math.nan
+    return y * y / var
+
+
+@functools.lru_cache(maxsize=8)
+def ground_size_gate(gate_chi2: float) -> float:
+    """The bound on :func:`ground_size_disagreement` (one degree of freedom) with the same
+    tail probability as the estimator's two-dimensional gate ``gate_chi2``: a 2-dof χ² has
+    ``P(> g) = exp(−g/2)``; the 1-dof bound is the square of the normal quantile leaving that
+    probability in both tails (13.8, 99.9 % → 10.8)."""
+    p = math.exp(-0.5 * gate_chi2)
+    return NormalDist().inv_cdf(1.0 - 0.5 * p) ** 2
 
 
 def coast_rollback_age(rollback_s: float, doubt_age_s: float, last_update_s: float,
@@ -495,7 +518,7 @@ class FollowApp:
             near = self.estimator.is_consistent(fix.pos_ne_m, r_meas, frame_time_s,
                                                 radius_m=cfg.state.reacquire_radius_m)
             size_nis = ground_size_disagreement(fix)
-            if size_nis > cfg.estimator.gate_chi2:
+            if size_nis > ground_size_gate(cfg.estimator.gate_chi2):
                 # The feet say one range, the box height another: the box is not a whole
                 # upright person (a tracker that slid onto the ground or an occluder, or a
                 # person half hidden). Not a measurement to follow.
@@ -555,7 +578,7 @@ class FollowApp:
         nis = None
         t0 = self._perf()
         if (new_frame and fix is not None and fix.valid and healthy and r_meas is not None
-                and not size_nis > cfg.estimator.gate_chi2):
+                and not size_nis > ground_size_gate(cfg.estimator.gate_chi2)):
             upd = self.estimator.update(fix.pos_ne_m, r_meas, frame_time_s)
             est_update = upd.outcome
             nis = _finite_or_none(upd.nis)
@@ -836,8 +859,9 @@ class FollowApp:
 
     def _whole_person(self, fix: TargetFix) -> bool:
         """Whether ``fix`` places a whole upright person: valid, and its ground and size ranges
-        agree (:func:`ground_size_disagreement` within the estimator's gate)."""
-        return fix.valid and not ground_size_disagreement(fix) > self.config.estimator.gate_chi2
+        agree (:func:`ground_size_disagreement` within :func:`ground_size_gate`)."""
+        gate = ground_size_gate(self.config.estimator.gate_chi2)
+        return fix.valid and not ground_size_disagreement(fix) > gate
 
     def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool, exclude=None):
         """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the

@@ -556,6 +556,30 @@ def image_errors(intr: CameraIntrinsics, r_ned_cam: np.ndarray, u: float, v: flo
     return float(wrap_angle(az_t - az_a)), el_t - el_a
 
 
+def _on_vertical(r_ned_cam: np.ndarray, cam_ray: np.ndarray, azimuth_rad: float) -> np.ndarray:
+    """The NED ray on ``cam_ray``'s image row (in normalised, undistorted coordinates) whose
+    azimuth is ``azimuth_rad``; ``cam_ray`` itself (in NED) where the row runs along that
+    azimuth (no crossing) or the crossing is behind the camera.
+
+    Along a row ``y`` of the normalised image plane the NED direction is ``a + x·b``, with
+    ``a = R·(0, y, 1)`` and ``b = R·(1, 0, 0)``: linear in ``x``, so the azimuth condition
+    ``(a + x·b)_N·sin ψ − (a + x·b)_E·cos ψ = 0`` has one solution."""
+    r = np.asarray(r_ned_cam, dtype=np.float64)
+    fallback = r @ cam_ray
+    if not cam_ray[2] > 1e-9:
+        return fallback
+    y = cam_ray[1] / cam_ray[2]
+    a, b = r @ np.array([0.0, y, 1.0]), r[:, 0]
+    s, c = math.sin(azimuth_rad), math.cos(azimuth_rad)
+    den = b[0] * s - b[1] * c
+    if abs(den) < 1e-9:
+        return fallback
+    d = a - ((a[0] * s - a[1] * c) / den) * b
+    if not d[0] * c + d[1] * s > 0.0:  # pointing away from the azimuth
+        return fallback
+    return d / np.linalg.norm(d)
+
+
 def locate_target(
     box,
     intr: CameraIntrinsics,
@@ -600,9 +624,16 @@ def locate_target(
     u_c = x + (w - 1.0) / 2.0
     v_c = y + (h - 1.0) / 2.0
     top, bottom = y - 0.5, y + h - 0.5  # pixel edges (pixel centres on integers)
-    rays = r_ned_cam @ pixel_to_ray(intr, np.array([u_c, u_c, u_c]), np.array([v_c, top, bottom])).T
-    ray_c, ray_top, ray_bot = rays[:, 0], rays[:, 1], rays[:, 2]
+    cam_rays = pixel_to_ray(intr, np.array([u_c, u_c, u_c]), np.array([v_c, top, bottom]))
+    rays = r_ned_cam @ cam_rays.T
+    ray_c = rays[:, 0]
     az_c, el_c = bearing_elevation(ray_c)
+    # The head and the feet: on the rows of the box's top and bottom edges, where those rows
+    # cross the vertical through the box centre's ray (the person's axis). Off the image
+    # centre, a camera looking down sees a standing person tilted, so the box's centre column
+    # is beside the head at the top and beside the feet at the bottom (measured: 35° off the
+    # axis, 55° down, 4.5 m: the column's size range 22 % long).
+    ray_top, ray_bot = (_on_vertical(r_ned_cam, cam_rays[i], az_c) for i in (1, 2))
     axis = r_ned_cam[:, 2]
     az_a, el_a = bearing_elevation(axis)
     f_mean = 0.5 * (intr.fx + intr.fy)
@@ -688,7 +719,8 @@ def person_box(
     The feet (on the ground, ``feet_offset_m`` nearer the camera than ``target_ne_m``, as
     :class:`GeometryParams` ``feet_offset_m``) and the head (``person_height_m`` above them)
     are projected; the box spans them vertically and is ``aspect_w_over_h`` times its height
-    wide, centred on the feet's column.
+    wide, centred between the head's and the feet's columns (a person off the centre of a
+    camera looking down is seen tilted).
 
     Returns
     -------
@@ -714,7 +746,7 @@ def person_box(
     if np.any(opt[:, 2] <= 1e-6):
         return None
     try:
-        (u_f, v_f), (_, v_h) = ray_to_pixel(intr, opt)
+        (u_f, v_f), (u_h, v_h) = ray_to_pixel(intr, opt)
     except GeometryError:
         return None
     top, bottom = float(v_h), float(v_f)
@@ -722,8 +754,11 @@ def person_box(
     if not h > 0.0:
         return None
     w = h * float(aspect_w_over_h)
-    # locate_target's conventions: pixel edges at ±0.5, centre column u = x + (w - 1) / 2
-    return (float(u_f) - (w - 1.0) / 2.0, top + 0.5, w, h)
+    # locate_target's conventions: pixel edges at ±0.5, centre column u = x + (w - 1) / 2;
+    # a person seen tilted (off the centre of a camera looking down) has the upright box
+    # around them centred between the head's and the feet's columns
+    u_mid = 0.5 * (float(u_f) + float(u_h))
+    return (u_mid - (w - 1.0) / 2.0, top + 0.5, w, h)
 
 
 # ---------------------------------------------------------------------------------------------

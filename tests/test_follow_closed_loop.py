@@ -247,33 +247,68 @@ def test_sim_options_refuse_bad_values_by_name():
         SimOptions(fps=500)
 
 
+def _person_box(intr, r, cam, feet_ne, height_m=1.75):
+    """The upright box around a person of ``height_m`` standing at ``feet_ne`` (the head's and
+    the feet's pixels, the box as wide as 0.4 of its height, centred between them)."""
+    from follow.geometry import ray_to_pixel
+
+    feet = np.array([feet_ne[0], feet_ne[1], 0.0])
+    head = feet + np.array([0.0, 0.0, -height_m])
+    (uf, vf), (uh, vh) = (ray_to_pixel(intr, r.T @ (q - cam)) for q in (feet, head))
+    h = vf - vh
+    return 0.5 * (uf + uh) - 0.2 * h, vh, 0.4 * h, h
+
+
 def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
-    from follow.app import ground_size_disagreement
-    from follow.geometry import (
-        Attitude,
-        CameraIntrinsics,
-        GimbalMount,
-        camera_to_ned,
-        locate_target,
-        ray_to_pixel,
-    )
+    from follow.app import ground_size_disagreement, ground_size_gate
+    from follow.geometry import Attitude, CameraIntrinsics, GimbalMount, camera_to_ned, locate_target
 
     p = FollowConfig().camera
+    gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
+    assert gate == pytest.approx(10.81, abs=0.01)  # 1 dof, the 2-dof gate's tail (0.1 %)
     intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
     r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-30.0)))
     cam = np.array([0.0, 0.0, -8.0])
-    feet, head = np.array([12.0, 0.0, 0.0]), np.array([12.0, 0.0, -1.75])
-    (uf, vf), (uh, vh) = (ray_to_pixel(intr, r.T @ (q - cam)) for q in (feet, head))
-    h = vf - vh
-    whole = locate_target((uf - 0.2 * h, vh, 0.4 * h, h), intr, r, (0.0, 0.0), 8.0, p)
+    x, y, w, h = _person_box(intr, r, cam, (12.0, 0.0))
+    whole = locate_target((x, y, w, h), intr, r, (0.0, 0.0), 8.0, p)
     assert ground_size_disagreement(whole) < 1.0
     # the same feet, a box twice as tall (the tracker grew onto a trunk or a post): flagged
-    tall = locate_target((uf - 0.2 * h, vf - 2 * h, 0.4 * h, 2 * h), intr, r, (0.0, 0.0), 8.0, p)
-    assert ground_size_disagreement(tall) > FollowConfig().estimator.gate_chi2
+    tall = locate_target((x, y - h, w, 2 * h), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(tall) > gate
     # a box too short is NOT caught: a far size range is too uncertain to contradict the feet
     # (this is a weak check, documented as such; see the issue 6 report)
-    short = locate_target((uf - 0.2 * h, vf - h / 3, 0.4 * h, h / 3), intr, r, (0.0, 0.0), 8.0, p)
-    assert ground_size_disagreement(short) < FollowConfig().estimator.gate_chi2
+    short = locate_target((x, y + 2 * h / 3, w, h / 3), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(short) < gate
+
+
+def test_a_whole_person_near_the_edge_of_a_steep_view_is_placed_and_consistent():
+    """Given a camera looking 60° down from 8 m and a person 4.5 m away, 35° off its axis
+    (near the left edge of the picture, seen tilted: the upright box's centre column is
+    beside the head at the top and beside the feet at the bottom), when the box is located,
+    then the size range is the person's distance (the head and feet are taken on the
+    person's vertical, not on the column: the column gave 6.1 m) and the ground and size
+    ranges agree; a box twice as tall on the same feet is still flagged."""
+    from follow.app import ground_size_disagreement, ground_size_gate
+    from follow.geometry import Attitude, CameraIntrinsics, GimbalMount, camera_to_ned, locate_target
+
+    p = FollowConfig().camera
+    gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
+    intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
+    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-60.0)))
+    cam = np.array([0.0, 0.0, -8.0])
+    az = math.radians(-35.0)
+    feet = (4.5 * math.cos(az), 4.5 * math.sin(az))
+    box = _person_box(intr, r, cam, feet)
+    assert box[0] < 200  # well left of the centre column (320)
+    fix = locate_target(box, intr, r, (0.0, 0.0), 8.0, p)
+    assert fix.size.range_m == pytest.approx(4.5, rel=0.03)
+    # the ground range is the box's bottom edge plus the feet offset (the near foot's edge)
+    assert fix.ground.range_m == pytest.approx(4.5 + p.feet_offset_m, rel=0.03)
+    assert math.atan2(fix.pos_ne_m[1], fix.pos_ne_m[0]) == pytest.approx(az, abs=math.radians(0.5))
+    assert ground_size_disagreement(fix) < 1.0
+    x, y, w, h = box
+    tall = locate_target((x, y - h, w, 2 * h), intr, r, (0.0, 0.0), 8.0, p)
+    assert ground_size_disagreement(tall) > gate
 
 
 def _fix(ground_range, size_range, ground_std=0.5, size_std=0.9):

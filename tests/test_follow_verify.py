@@ -531,8 +531,9 @@ def _two_people(app, snap, seed, tracked_ne, other_ne):
 
 def test_identity_check_restarts_on_the_person_the_earlier_motion_predicts(monkeypatch):
     app, snap = _app_with_identity(monkeypatch)
-    # apart (2 m): the estimate is kept, nothing happens
-    img, tracked, _ = _two_people(app, snap, 1900, (5.0, 0.0), (5.0, 2.0))
+    # apart (1.8 m; the following search reaches 3.5 box widths either side, 2 m at 5 m is its edge):
+    # the estimate is kept, nothing happens
+    img, tracked, _ = _two_people(app, snap, 1900, (5.0, 0.0), (5.0, 1.8))
     assert app._identity_check(img, 2.0, tracked) is None
     assert app._anchor is not None
     # the tracker has slid onto the look-alike (0.9 m off the kept estimate's prediction)
@@ -553,7 +554,7 @@ def test_identity_check_restarts_on_the_person_the_earlier_motion_predicts(monke
 
 def test_identity_check_keeps_the_tracked_person_beside_a_look_alike(monkeypatch):
     app, snap = _app_with_identity(monkeypatch)
-    img, tracked, _ = _two_people(app, snap, 2000, (5.0, 0.0), (5.0, 2.0))
+    img, tracked, _ = _two_people(app, snap, 2000, (5.0, 0.0), (5.0, 1.8))
     assert app._identity_check(img, 2.0, tracked) is None
     for k in range(10):  # a look-alike walking 0.9 m beside the person: no swap
         img, tracked, _ = _two_people(app, snap, 2001 + k, (5.0, 0.0), (5.0, 0.9))
@@ -603,7 +604,7 @@ def test_identity_check_does_not_restart_when_both_are_far_from_the_kept_predict
     # without identity_match_m it restarts there — but neither is where the earlier motion
     # predicts the person: the prediction is what is off, not the tracker
     app, snap = _app_with_identity(monkeypatch)
-    img, tracked, _ = _two_people(app, snap, 1950, (5.0, 0.0), (5.0, 2.0))
+    img, tracked, _ = _two_people(app, snap, 1950, (5.0, 0.0), (5.0, 1.8))
     assert app._identity_check(img, 2.0, tracked) is None
     assert app._anchor is not None
     vp = app.config.verify
