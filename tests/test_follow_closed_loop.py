@@ -261,7 +261,13 @@ def _person_box(intr, r, cam, feet_ne, height_m=1.75):
 
 def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
     from follow.app import ground_size_disagreement, ground_size_gate
-    from follow.geometry import Attitude, CameraIntrinsics, GimbalMount, camera_to_ned, locate_target
+    from follow.geometry import (
+        Attitude,
+        CameraIntrinsics,
+        GimbalMount,
+        camera_to_ned,
+        locate_target,
+    )
 
     p = FollowConfig().camera
     gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
@@ -289,7 +295,13 @@ def test_a_whole_person_near_the_edge_of_a_steep_view_is_placed_and_consistent()
     person's vertical, not on the column: the column gave 6.1 m) and the ground and size
     ranges agree; a box twice as tall on the same feet is still flagged."""
     from follow.app import ground_size_disagreement, ground_size_gate
-    from follow.geometry import Attitude, CameraIntrinsics, GimbalMount, camera_to_ned, locate_target
+    from follow.geometry import (
+        Attitude,
+        CameraIntrinsics,
+        GimbalMount,
+        camera_to_ned,
+        locate_target,
+    )
 
     p = FollowConfig().camera
     gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
