@@ -333,6 +333,8 @@ class FollowApp:
         self._anchor = None  # identity: the estimate (t, x, P) from before a look-alike came near
         self._rival_last_s = math.nan  # identity: when a look-alike was last found
         self._identity_streak = 0  # identity: checks in a row that favoured the look-alike
+        self._break = None  # identity: (when, the estimate (t, x, P) from before a break in the motion)
+        self._break_streak = 0  # identity: checks in a row that found the person at the break's prediction
         self._refit_until_s = -math.inf  # frame time until which a partial box is looked for
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
@@ -460,6 +462,7 @@ class FollowApp:
                 self.verifier.select(frame, box_sel)
                 self._anchor, self._rival_last_s = None, math.nan  # a new person
                 self._identity_streak = 0
+                self._break, self._break_streak = None, 0
                 self._refit_until_s = -math.inf
             elif result is not None and math.isfinite(conf):
                 following = is_following_mode(self.machine.mode.value)
@@ -800,6 +803,9 @@ class FollowApp:
         ((x, y, w, h), Verdict) or None
         """
         vp = self.config.verify
+        broken = self._motion_break(frame_time_s, box)
+        if broken is not None:
+            return self._break_search(frame, frame_time_s, box, broken)
         rival = self._redetect(frame, frame_time_s, box, following=True, exclude=box)
         if rival is None:
             if not frame_time_s - self._rival_last_s <= vp.identity_hold_s:
@@ -839,6 +845,77 @@ class FollowApp:
             self._anchor = self.estimator.past(vp.identity_anchor_lag_s)
         return None
 
+    def _motion_break(self, frame_time_s: float, box):
+        """The estimate from before a break in the tracked box's motion, while one is being
+        looked into (None: no break). A break: the box's fix farther than
+        ``identity_break_m`` from where the estimate of ``identity_anchor_lag_s`` before the
+        latest measurement predicts the person (constant velocity). That estimate is kept
+        for ``identity_break_hold_s``; a new break can start only after."""
+        vp = self.config.verify
+        if self._break is not None:
+            if frame_time_s - self._break[0] <= vp.identity_break_hold_s:
+                return self._break[1]
+            self._break, self._break_streak = None, 0
+        if not vp.identity_break_m > 0.0:
+            return None
+        anchor = self.estimator.past(vp.identity_anchor_lag_s)
+        fix = self._fix_of(box, frame_time_s) if anchor is not None else None
+        if fix is None:
+            return None
+        pred = self.estimator.predicted_from(anchor, frame_time_s).pos_ne_m
+        off = float(np.hypot(*(np.asarray(fix.pos_ne_m, dtype=np.float64) - pred)))
+        if not off > vp.identity_break_m:
+            return None
+        log.debug("identity t=%.2f: the tracked fix left the motion of %.2f s by %.2f m",
+                  frame_time_s, anchor[0], off)
+        self._break, self._break_streak = (frame_time_s, anchor), 0
+        return anchor
+
+    def _break_search(self, frame: np.ndarray, frame_time_s: float, box, anchor):
+        """After a break in the motion (:meth:`_motion_break`): look for a person of the
+        target's colours where the estimate from before it predicts them, at the size a
+        person has there, the tracked box excluded. When one is found within
+        ``identity_match_m`` of that prediction, nearer to it than the tracked box's fix by
+        ``identity_margin_m``, in ``identity_frames`` checks in a row that find someone (the
+        search runs on one frame in ``search_interval_frames``), the tracker is on
+        someone else (a look-alike who passed between the camera and the person, or a
+        tracker that slid): the estimate goes back to the kept one and the other box is
+        handed back. A person who really turned leaves nobody at the prediction — nothing
+        happens.
+
+        Returns
+        -------
+        ((x, y, w, h), Verdict) or None
+        """
+        from tracker.base import Box
+
+        vp = self.config.verify
+        pred = self.estimator.predicted_from(anchor, frame_time_s).pos_ne_m
+        other = self._redetect(frame, frame_time_s, box, following=True, exclude=box,
+                               around_ne=pred, within_m=vp.identity_match_m)
+        if other is None:
+            return None  # nobody found (or a frame the search skips): no news either way
+        fix_t, fix_o = self._fix_of(box, frame_time_s), self._fix_of(Box(*other[0]), frame_time_s)
+        if fix_t is None or fix_o is None:
+            return None
+        d_track = float(np.hypot(*(np.asarray(fix_t.pos_ne_m, dtype=np.float64) - pred)))
+        d_other = float(np.hypot(*(np.asarray(fix_o.pos_ne_m, dtype=np.float64) - pred)))
+        log.debug("identity t=%.2f: after a break, from the estimate of %.2f s the tracked %.2f m, "
+                  "the other %.2f m", frame_time_s, anchor[0], d_track, d_other)
+        if d_track - d_other > vp.identity_margin_m and d_other <= vp.identity_match_m:
+            self._break_streak += 1
+        else:
+            self._break_streak = 0
+        if self._break_streak < vp.identity_frames:
+            return None
+        self._break, self._break_streak = None, 0
+        self._anchor, self._identity_streak = None, 0
+        if self.estimator.initialised and self.estimator.t_s > anchor[0]:
+            self.estimator.rollback(self.estimator.t_s - anchor[0] - 1e-9)
+        return other[0], replace(other[1], note=(
+            f"the tracked box broke from the motion before it; a person of the target's colours "
+            f"is where that motion leads ({d_other:.1f} m vs {d_track:.1f} m): restarted there"))
+
     def _fix_of(self, box, frame_time_s: float) -> TargetFix | None:
         """The fix of ``box`` at ``frame_time_s`` (None: no pose, or no valid whole-person fix)."""
         snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
@@ -863,7 +940,8 @@ class FollowApp:
         gate = ground_size_gate(self.config.estimator.gate_chi2)
         return fix.valid and not ground_size_disagreement(fix) > gate
 
-    def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool, exclude=None):
+    def _redetect(self, frame: np.ndarray, frame_time_s: float, box, following: bool, exclude=None,
+                  around_ne=None, within_m: float = math.nan):
         """Look for the person with :meth:`AppearanceVerifier.search`, sized and placed by the
         geometry.
 
@@ -879,7 +957,9 @@ class FollowApp:
         doubts the tracker's box), only a window around the predicted box is searched, at the
         predicted size, and a candidate that overlaps ``box`` by half is no news (None).
         ``exclude`` (a box): candidates overlapping it by half are skipped, so that the best
-        *other* candidate is found (:meth:`_identity_check`: a second person).
+        *other* candidate is found (:meth:`_identity_check`: a second person). ``around_ne``
+        (a position, NE m): search there instead of at the estimate's prediction, and take
+        only a candidate whose fix is within ``within_m`` of it (:meth:`_break_search`).
 
         Returns
         -------
@@ -893,6 +973,8 @@ class FollowApp:
         snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
         est = self.estimator.predicted(frame_time_s) if self.estimator.initialised else None
         predicted = est is not None and est.valid
+        centre = np.asarray(around_ne, dtype=np.float64) if around_ne is not None else (
+            est.pos_ne_m if predicted else None)
         size = window = accept = r_ned_cam = None
         if snap.complete:
             try:
@@ -900,9 +982,9 @@ class FollowApp:
             except GeometryError:
                 r_ned_cam = None
         if r_ned_cam is not None:
-            if predicted and model.size_wh is not None and model.size_wh[1] > 0.0:
+            if centre is not None and model.size_wh is not None and model.size_wh[1] > 0.0:
                 expect = person_box(self.intrinsics, r_ned_cam, snap.pos_ned_m[:2], snap.height_agl_m,
-                                    est.pos_ne_m, self._person_height_m,
+                                    centre, self._person_height_m,
                                     model.size_wh[0] / model.size_wh[1], cfg.camera.feet_offset_m)
                 if expect is not None and 4.0 <= expect[3] <= self.image_size[1]:
                     size = (expect[2], expect[3])
@@ -916,6 +998,9 @@ class FollowApp:
                     return False
                 if exclude is not None and _iou(cand, exclude) >= 0.5:
                     return False  # the tracker's own box: not a second person
+                if around_ne is not None:
+                    return bool(np.hypot(*(np.asarray(fix.pos_ne_m, dtype=np.float64) - centre))
+                                <= within_m)
                 if not predicted:
                     return True
                 r = measurement_covariance(fix.cov_ne_m2, fix.range_m, 1.0, cfg.estimator)

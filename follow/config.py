@@ -751,6 +751,20 @@ class VerifyParams(_Validated):
         4.0, "the kept estimate is forgotten when no second person has been found for this "
         "long (two people overlapping in the image are one candidate)", unit="s", lo=0.1, hi=30.0,
     )
+    identity_break_m: float = _param(
+        2.0, "a break in the motion: the tracked box's fix this far from where the estimate of "
+        "identity_anchor_lag_s before predicts the person; that estimate is then kept for "
+        "identity_break_hold_s and the check looks for the person where it predicts them "
+        "(a look-alike passing between the camera and the person takes the tracker without "
+        "ever being seen apart from them); 0: off", unit="m", lo=0.0, hi=100.0,
+        source="fix noise at 8 m: 0.3-0.8 m; measured in 'long' (ArduPilot, 153 s): a "
+        "look-alike 4 m in front took the tracker, the fix left the motion by 2-3 m in 0.5 s",
+    )
+    identity_break_hold_s: float = _param(
+        1.5, "how long after a break in the motion the estimate from before it is searched "
+        "from (a constant-velocity prediction is good for about that long)",
+        unit="s", lo=0.1, hi=10.0,
+    )
     search_scale_steps: int = _param(
         4, "while coasting, holding or re-acquiring, re-detection also tries boxes "
         "search_scale_ratio^±k times the expected size, k = 1 … this (the person lost for "

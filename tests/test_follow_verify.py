@@ -613,3 +613,52 @@ def test_identity_check_does_not_restart_when_both_are_far_from_the_kept_predict
         img, slid, _ = _two_people(app, snap, 1951 + k, (5.0, 2.6), (5.0, -1.9))
         assert app._identity_check(img, 2.1 + 0.1 * k, slid) is None
     assert app._identity_streak == 0
+
+
+@pytest.mark.parametrize("interval", [1, 3])
+def test_a_break_in_the_motion_restarts_on_the_person_where_the_earlier_motion_leads(monkeypatch, interval):
+    # A look-alike passed between the camera and the person and took the tracker without
+    # ever being seen apart from them: the tracked box's fix jumps 2.4 m from where the
+    # estimate of half a second before predicts the person (a break), and the person is
+    # there: after identity_frames checks that ran a search (one frame in
+    # search_interval_frames) their box is handed back and the estimate goes back to the
+    # one from before the break.
+    app, snap = _app_with_identity(monkeypatch)
+    app.config = replace(app.config, verify=replace(app.config.verify, search_interval_frames=interval))
+    app.verifier.params = app.config.verify  # the search's own throttle
+    vp = app.config.verify
+    assert 2.4 > vp.identity_break_m
+    found, calls = None, 0
+    while found is None and calls < vp.identity_frames * interval + 1:
+        img, slid, person = _two_people(app, snap, 2300 + calls, (5.0, 2.4), (5.0, 0.0))
+        found = app._identity_check(img, 2.1 + 0.03 * calls, slid)
+        calls += 1
+        assert found is not None or app._break is not None
+    assert found is not None
+    assert calls >= vp.identity_frames + (interval - 1) * (vp.identity_frames - 1)  # no sooner
+    x, y, w, h = found[0]
+    assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
+    assert "broke from the motion" in found[1].note
+    assert app._break is None and app.estimator.t_s <= 1.5 + 1e-9  # rolled back
+
+
+def test_a_break_in_the_motion_with_nobody_where_it_led_changes_nothing(monkeypatch):
+    # The person really turned (the fix left the straight-line prediction) and nobody of their
+    # colours is where the old motion leads: no restart; the kept estimate is let go after
+    # identity_break_hold_s, and a fix back on the motion starts no break.
+    app, snap = _app_with_identity(monkeypatch)
+    vp = app.config.verify
+    t = 2.1
+    while t < 2.1 + vp.identity_break_hold_s - 0.05:
+        img, turned, _ = _two_people(app, snap, 2400 + int(10 * t), (5.0, 2.4), (5.0, 6.0))
+        assert app._identity_check(img, t, turned) is None
+        assert app._break is not None and app._break_streak == 0
+        t += 0.1
+    img, back, _ = _two_people(app, snap, 2499, (5.0, 0.3), (5.0, 6.0))
+    assert app._identity_check(img, 2.1 + vp.identity_break_hold_s + 0.1, back) is None
+    assert app._break is None
+    # identity_break_m 0: no break is looked for
+    app2, snap2 = _app_with_identity(monkeypatch)
+    app2.config = replace(app2.config, verify=replace(app2.config.verify, identity_break_m=0.0))
+    img, slid, _ = _two_people(app2, snap2, 2500, (5.0, 2.4), (5.0, 0.0))
+    assert app2._identity_check(img, 2.1, slid) is None and app2._break is None
