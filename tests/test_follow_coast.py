@@ -27,7 +27,11 @@ def _coast_ticks(config: FollowConfig):
         recs = sim.run().records
     finally:
         sim.close()
-    coast = [r for r in recs if r.state == "coast" and r.cmd_vel_ned_mps is not None]
+    # the coast the fault causes: the first unbroken run of COAST ticks (a refit of the box
+    # after the re-acquisition may cost a few more frames of coast later)
+    first = next((i for i, r in enumerate(recs) if r.state == "coast"), len(recs))
+    end = next((i for i in range(first, len(recs)) if recs[i].state != "coast"), len(recs))
+    coast = [r for r in recs[first:end] if r.cmd_vel_ned_mps is not None]
     hold = next((r.t_s for r in recs if r.state == "hold"), None)
     return coast, hold
 
