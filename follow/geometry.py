@@ -631,8 +631,8 @@ def locate_target(
     # The head and the feet: on the rows of the box's top and bottom edges, where those rows
     # cross the vertical through the box centre's ray (the person's axis). Off the image
     # centre, a camera looking down sees a standing person tilted, so the box's centre column
-    # is beside the head at the top and beside the feet at the bottom (measured: 35° off the
-    # axis, 55° down, 4.5 m: the column's size range 22 % long).
+    # is beside the head at the top and beside the feet at the bottom (35° off the axis, 60°
+    # down, 4.5 m away: the column's size range was 6.1 m; tests/test_follow_closed_loop.py).
     ray_top, ray_bot = (_on_vertical(r_ned_cam, cam_rays[i], az_c) for i in (1, 2))
     axis = r_ned_cam[:, 2]
     az_a, el_a = bearing_elevation(axis)
