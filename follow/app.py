@@ -336,6 +336,7 @@ class FollowApp:
         self._break = None  # identity: (when, the estimate (t, x, P) from before a break in the motion)
         self._break_streak = 0  # identity: checks in a row that found the person at the break's prediction
         self._refit_until_s = -math.inf  # frame time until which a partial box is looked for
+        self._locate_memo = None  # (pose, camera params, {box: fix}): see _locate
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
 
@@ -767,13 +768,27 @@ class FollowApp:
         return float(wrap_angle(self._search_ref_rad + off))
 
     def _locate(self, box, r_ned_cam, snap: VehicleSnapshot) -> TargetFix:
+        """:func:`follow.geometry.locate_target` for ``box`` seen from ``snap`` through
+        ``r_ned_cam``. Within one pose (a frame) each box is located once: the identity
+        check, the re-detection's candidates and the geometry stage ask for the same fixes
+        (≈ 0.4 ms each), so they are kept until the pose, the camera parameters or the
+        learned person height change."""
         from follow.geometry import locate_target
 
         params = self.config.camera
-        if self._person_height_m != params.person_height_m:
-            params = replace(params, person_height_m=self._person_height_m)
-        return locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
-                             snap.height_agl_m, params)
+        pose = (np.asarray(r_ned_cam, dtype=np.float64).tobytes(), *snap.pos_ned_m[:2],
+                snap.height_agl_m, self._person_height_m)
+        memo = self._locate_memo
+        if memo is None or memo[0] != pose or memo[1] is not params:
+            memo = self._locate_memo = (pose, params, {})
+        key = _box_key(box)
+        fix = memo[2].get(key)
+        if fix is None:
+            if self._person_height_m != params.person_height_m:
+                params = replace(params, person_height_m=self._person_height_m)
+            fix = memo[2][key] = locate_target(box, self.intrinsics, r_ned_cam, snap.pos_ned_m[:2],
+                                               snap.height_agl_m, params)
+        return fix
 
     def _identity_check(self, frame: np.ndarray, frame_time_s: float, box):
         """Following: is a look-alike near the tracked person, and has the tracker gone to them?
@@ -1195,6 +1210,14 @@ class FollowApp:
             rec_top_x=min(max((b.x + 0.5) / w, 0.0), 1.0), rec_top_y=min(max((b.y + 0.5) / h, 0.0), 1.0),
             rec_bottom_x=min(max((b.x + b.w + 0.5) / w, 0.0), 1.0),
             rec_bottom_y=min(max((b.y + b.h + 0.5) / h, 0.0), 1.0)))
+
+
+def _box_key(box) -> tuple[float, ...]:
+    """``box`` (a Box or x, y, w, h) as a tuple of floats, a dictionary key."""
+    try:
+        return (float(box.x), float(box.y), float(box.w), float(box.h))
+    except AttributeError:
+        return tuple(float(c) for c in box)
 
 
 def _iou(a, b) -> float:

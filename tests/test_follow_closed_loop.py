@@ -259,22 +259,24 @@ def _person_box(intr, r, cam, feet_ne, height_m=1.75):
     return 0.5 * (uf + uh) - 0.2 * h, vh, 0.4 * h, h
 
 
-def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
-    from follow.app import ground_size_disagreement, ground_size_gate
-    from follow.geometry import (
-        Attitude,
-        CameraIntrinsics,
-        GimbalMount,
-        camera_to_ned,
-        locate_target,
-    )
+def _camera_looking_down(pitch_deg: float):
+    """The default camera 8 m up at the origin, looking north and ``pitch_deg`` down:
+    (camera params, intrinsics, camera → NED rotation, camera position NED)."""
+    from follow.geometry import Attitude, CameraIntrinsics, GimbalMount, camera_to_ned
 
     p = FollowConfig().camera
+    intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
+    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-pitch_deg)))
+    return p, intr, r, np.array([0.0, 0.0, -8.0])
+
+
+def test_a_box_too_tall_for_its_feet_position_is_flagged_as_inconsistent():
+    from follow.app import ground_size_disagreement, ground_size_gate
+    from follow.geometry import locate_target
+
     gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
     assert gate == pytest.approx(10.81, abs=0.01)  # 1 dof, the 2-dof gate's tail (0.1 %)
-    intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
-    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-30.0)))
-    cam = np.array([0.0, 0.0, -8.0])
+    p, intr, r, cam = _camera_looking_down(30.0)
     x, y, w, h = _person_box(intr, r, cam, (12.0, 0.0))
     whole = locate_target((x, y, w, h), intr, r, (0.0, 0.0), 8.0, p)
     assert ground_size_disagreement(whole) < 1.0
@@ -295,19 +297,10 @@ def test_a_whole_person_near_the_edge_of_a_steep_view_is_placed_and_consistent()
     person's vertical, not on the column: the column gave 6.1 m) and the ground and size
     ranges agree; a box twice as tall on the same feet is still flagged."""
     from follow.app import ground_size_disagreement, ground_size_gate
-    from follow.geometry import (
-        Attitude,
-        CameraIntrinsics,
-        GimbalMount,
-        camera_to_ned,
-        locate_target,
-    )
+    from follow.geometry import locate_target
 
-    p = FollowConfig().camera
     gate = ground_size_gate(FollowConfig().estimator.gate_chi2)
-    intr = CameraIntrinsics.from_fov(640, 480, p.hfov_rad)
-    r = camera_to_ned(Attitude(0.0, 0.0, 0.0), GimbalMount(math.radians(-60.0)))
-    cam = np.array([0.0, 0.0, -8.0])
+    p, intr, r, cam = _camera_looking_down(60.0)
     az = math.radians(-35.0)
     feet = (4.5 * math.cos(az), 4.5 * math.sin(az))
     box = _person_box(intr, r, cam, feet)
