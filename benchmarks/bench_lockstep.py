@@ -142,7 +142,11 @@ def measure(args, pipeline: bool) -> dict:
     sim.vehicle.poll = timer.wrap("link", sim.vehicle.poll)
     sim.renderer.render = timer.wrap("render", sim.renderer.render)
     sim._truth = timer.wrap("truth", sim._truth)
-    sim.app.track = worker.wrap(sim.app.track) if pipeline else timer.wrap("track", sim.app.track)
+    if pipeline:  # the worker tracks each frame ahead of its predecessor's decision, or again
+        sim.app.track = worker.wrap(sim.app.track)
+        sim.app.track_ahead = worker.wrap(sim.app.track_ahead)
+    else:
+        sim.app.track = timer.wrap("track", sim.app.track)
     sim.app.decide = timer.wrap("decide", sim.app.decide)
     load0 = os.getloadavg()[0]
     run = sim.run()
@@ -164,7 +168,8 @@ def measure(args, pipeline: bool) -> dict:
         names.insert(names.index("other"), "wait")
         wait_ms = 1000.0 * run.tracker_wait_s / max(len(run.records), 1)
     frame_mean = float(np.mean([r["frame"] for r in rows]))
-    mode = "pipelined (tracker on a worker thread, decision one frame later)" if pipeline else "serial"
+    mode = ("pipelined (tracker on a worker thread ahead of the previous frame's decision, "
+            f"decision one frame later; {run.ahead_discarded} frames tracked again)") if pipeline else "serial"
     print(f"lock-step {mode}: {args.scenario}/{args.autopilot}/{args.tracker} {w}x{h} @ {args.fps:g} fps, "
           f"{run.sim_time_s:g} s simulated, video {'off' if args.no_video else 'on'}, recorder "
           f"{'in the loop' if args.sync_recorder else 'on its writer thread'}"

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import logging
 import math
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -314,6 +315,11 @@ class FollowApp:
         self._perf = perf_clock
         self._tracking = False
         self._pending: tuple[UserCommand, object | None] | None = None
+        # Held while the tracker runs or restarts: a runner may run the tracker on frame k+1
+        # on another thread while frame k is decided (:meth:`track_ahead`); ``decide``'s
+        # restarts then wait for it, and count in ``tracker_restarts``.
+        self.tracker_lock = threading.Lock()
+        self.tracker_restarts = 0
         self._last_step_s = math.nan
         self._last_box = None
         self._last_conf = math.nan
@@ -397,12 +403,56 @@ class FollowApp:
     def track(self, frame: np.ndarray) -> TrackStage:
         """The tracker's half of a tick: (re)initialise on a pending selection, else update.
         Touches nothing but the tracker (no vehicle, no clock but the timing one)."""
+        self._check_frame(frame)
+        pending, self._pending = self._pending, None
+        command, box_sel = pending if pending is not None else (UserCommand.NONE, None)
+        with self.tracker_lock:
+            return self._run_tracker(frame, command, box_sel, self._tracking)
+
+    def track_ahead(self, frame: np.ndarray, tracking: bool) -> TrackStage:
+        """:meth:`track` for a frame whose predecessor is still to be decided, on another
+        thread while ``decide`` runs: no pending command (the caller makes sure of that), and
+        ``tracking`` as :meth:`ahead_state` read it before the handover.
+
+        Its result is :meth:`track`'s only if that decision changed nothing the tracker
+        depends on — the caller compares :meth:`ahead_state` before and after and otherwise
+        calls :meth:`track` again. That is exact because every such change starts the tracker
+        afresh or stops it: a restart (``tracker.init``, which forgets everything before it)
+        or a selection does, and a stop (or stop command) leaves it unused until the next
+        selection. The one exception, a pending ENGAGE, tracks as no command does:
+        :meth:`adopt_ahead` relabels the stage."""
+        self._check_frame(frame)
+        with self.tracker_lock:
+            return self._run_tracker(frame, UserCommand.NONE, None, tracking)
+
+    def ahead_state(self) -> tuple[bool, int, tuple[UserCommand, object | None] | None]:
+        """What :meth:`track` on the next frame depends on besides the tracker's own state:
+        whether it tracks, how often it was restarted, and the pending command."""
+        return self._tracking, self.tracker_restarts, self._pending
+
+    def adopt_ahead(self, stage: TrackStage, before) -> TrackStage | None:
+        """``stage`` from :meth:`track_ahead` as :meth:`track` would have given it, with
+        ``before`` the :meth:`ahead_state` at its handover; None when the decision in between
+        changed what the tracker must do (call :meth:`track`)."""
+        tracking, restarts, _ = before
+        now_tracking, now_restarts, pending = self.ahead_state()
+        if now_tracking != tracking or now_restarts != restarts:
+            return None
+        if pending is None:
+            return stage
+        if pending[0] is UserCommand.ENGAGE:
+            self._pending = None  # consumed, as track would
+            return replace(stage, command=UserCommand.ENGAGE, box_sel=None)
+        return None
+
+    def _check_frame(self, frame) -> None:
         w, h = self.image_size
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8 or frame.shape[:2] != (h, w):
             shape = getattr(frame, "shape", None)
             raise AppError(f"frame must be uint8 {h}×{w}(×3), got {type(frame).__name__} {shape}")
-        pending, self._pending = self._pending, None
-        command, box_sel = pending if pending is not None else (UserCommand.NONE, None)
+
+    def _run_tracker(self, frame: np.ndarray, command: UserCommand, box_sel,
+                     tracking: bool) -> TrackStage:
         timings: dict[str, float] = {}
         result = None
         t0 = self._perf()
@@ -410,10 +460,17 @@ class FollowApp:
             self.tracker.init(frame, box_sel)
             timings["track_init"] = 1000.0 * (self._perf() - t0)
             self._tracking = True
-        elif self._tracking and command is not UserCommand.STOP:
+        elif tracking and command is not UserCommand.STOP:
             result = self.tracker.update(frame)
             timings["track"] = 1000.0 * (self._perf() - t0)
         return TrackStage(frame, command, box_sel, result, timings)
+
+    def _restart_tracker(self, frame: np.ndarray, box) -> None:
+        """``decide`` starts the tracker afresh on ``box`` (after waiting for a tracker that
+        runs ahead on another thread, :meth:`track_ahead`)."""
+        with self.tracker_lock:
+            self.tracker.init(frame, box)
+            self.tracker_restarts += 1
 
     def _link_inputs(self) -> dict[str, object]:
         """Mode changes by others and the link's own release, for the state machine.
@@ -492,7 +549,7 @@ class FollowApp:
                 if found is not None:  # the person elsewhere: restart the tracker there
                     from tracker.base import Box
 
-                    self.tracker.init(frame, Box(*found[0]))
+                    self._restart_tracker(frame, Box(*found[0]))
                     verdict = found[1]
                     conf = 0.0  # this frame's box was not the person's
             timings["verify"] = 1000.0 * (self._perf() - t0)
@@ -572,7 +629,7 @@ class FollowApp:
             self.controller.reset()
         if (act.start_tracker and command is not UserCommand.SELECT and self._last_box is not None
                 and frame is not None):
-            self.tracker.init(frame, self._last_box)  # not reached today: SELECT is the only start
+            self._restart_tracker(frame, self._last_box)  # not reached today: SELECT is the only start
             self._tracking = True
         if command is UserCommand.SELECT:
             self._last_box = box_sel

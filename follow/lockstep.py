@@ -218,6 +218,7 @@ class SimRun:
     autopilot_mode_log: list = field(default_factory=list)
     t0_s: float = 0.0
     tracker_wait_s: float = 0.0  # pipelined: wall seconds the loop waited for the tracker thread
+    ahead_discarded: int = 0  # pipelined: frames tracked again after their decision's predecessor
 
     @property
     def speed_factor(self) -> float:
@@ -373,6 +374,10 @@ class LockstepSim:
         both sides), so they stay an experiment. :attr:`helper_threads` says what was chosen.
     """
 
+    #: Pipelined: track frame k+1 while frame k is decided (tests switch it off to check that it
+    #: changes nothing).
+    _track_ahead = True
+
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
                  perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
@@ -391,6 +396,7 @@ class LockstepSim:
         self.options = options
         self.config = config or FollowConfig()
         self._perf = perf_clock
+        self._tracker_process = None  # pipelined: the tracker's child process (ProcessTracker)
         t_setup = perf_clock()
         self.scenario = build_scenario(options)
         self.duration_s = float(options.duration_s if options.duration_s is not None
@@ -420,7 +426,14 @@ class LockstepSim:
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
             params = app_tracker_params(options.tracker, options.tracker_params)
-            trk = tracker_pkg.create(options.tracker, **params)
+            if options.pipeline:
+                # its own process: beside the loop's Python the tracker waits for the GIL
+                # dozens of times a frame (tracker.process)
+                from tracker.process import ProcessTracker
+
+                trk = self._tracker_process = ProcessTracker(options.tracker, **params)
+            else:
+                trk = tracker_pkg.create(options.tracker, **params)
             if helpers and isinstance(getattr(trk, "params", None), KaotParams):
                 # before init; the same numbers (tracker.kaot.params)
                 extra = {k: v for k, v in (("feature_threads", 2), ("train_in_background", True))
@@ -564,6 +577,7 @@ class LockstepSim:
         self._selected = False
         self._override_at: float | None = None
         self._tracker_wait_s = 0.0
+        self._ahead_discarded = 0
         frozen = _freeze_heap()
         try:
             wall0 = self._perf()
@@ -584,7 +598,8 @@ class LockstepSim:
         return SimRun(ran, self.config, self._records, self._truths, n_frames / opts.fps, wall,
                       self.setup_wall_s, self._override_at, self._counting.setpoints_after,
                       self._counting.gimbal_after, self._setpoints,
-                      list(self.autopilot.mode_log), t0, self._tracker_wait_s)
+                      list(self.autopilot.mode_log), t0, self._tracker_wait_s,
+                      self._ahead_discarded)
 
     def _run_serial(self, t0: float, n_frames: int) -> None:
         """Frame k: physics to t_k, render, track + decide at t_k, the command leaves at t_k."""
@@ -605,8 +620,18 @@ class LockstepSim:
     def _run_pipelined(self, t0: float, n_frames: int) -> None:
         """Frame k's tracker on a worker thread while the main thread advances the physics to
         t_{k+1} and renders frame k+1; frame k's decision at t_{k+1} (one frame of latency).
-        One frame period more is simulated than captured, for the last frame's decision."""
-        pending = None  # (tracker future, frame time, image, truth) of the frame in the tracker
+        One frame period more is simulated than captured, for the last frame's decision.
+
+        The tracker on frame k+1 is handed over *before* frame k's decision, so that the
+        decision overlaps it too (:meth:`FollowApp.track_ahead`). The order of events is
+        the same as with frame k+1's tracker started after that decision: where the decision
+        changed what the tracker must do (a restart, a stop, a command), the look-ahead is
+        thrown away and frame k+1 tracked again (:meth:`FollowApp.adopt_ahead`); a selection
+        due on frame k+1 waits for the decision as before."""
+        app = self.app
+        # frame k in the tracker: (future, ahead_state at the handover or None, frame time,
+        # image, truth); the state is set for a look-ahead, adopted when frame k is decided
+        pending = None
         switch_s = sys.getswitchinterval()
         sys.setswitchinterval(min(switch_s, PIPELINE_SWITCH_INTERVAL_S))
         with concurrent.futures.ThreadPoolExecutor(max_workers=1,
@@ -616,25 +641,43 @@ class LockstepSim:
                     t = self._to_frame(t0, k)
                     captured = self._capture(t, k) if k < n_frames else None
                     done = None
+                    ahead = None
                     if pending is not None:
-                        future, t_frame, image, truth = pending
+                        future, before, t_frame, image, truth = pending
                         pending = None
                         w0 = self._perf()
                         stage = future.result()
                         self._tracker_wait_s += self._perf() - w0
-                        rec = self.app.decide(stage, t_frame, t)
+                        if before is not None:
+                            stage = app.adopt_ahead(stage, before)
+                            if stage is None:  # the last decision changed the tracker's task
+                                self._ahead_discarded += 1
+                                stage = pool.submit(app.track, image).result()
+                        if captured is not None and self._may_track_ahead(captured[1]):
+                            before = app.ahead_state()
+                            ahead = pool.submit(app.track_ahead, captured[0].image, before[0]), before
+                        rec = app.decide(stage, t_frame, t)
                         self.vehicle.poll(t)
                         done = (rec, image, truth)
                     if captured is not None:
                         frame, truth = captured
-                        self._select_if_due(truth)  # after the previous decision, as in serial
-                        pending = (pool.submit(self.app.track, frame.image), t, frame.image, truth)
+                        if ahead is None:
+                            self._select_if_due(truth)  # after the previous decision, as in serial
+                            ahead = pool.submit(app.track, frame.image), None
+                        pending = (*ahead, t, frame.image, truth)
                     if done is not None:  # recording overlaps with the next frame's tracker
                         self._finish_tick(*done, k - 1, n_frames)
             finally:
                 if pending is not None:
                     pending[0].cancel()
                 sys.setswitchinterval(switch_s)
+
+    def _may_track_ahead(self, truth: TickTruth) -> bool:
+        """Whether frame k+1 (its ``truth``) may be tracked before frame k's decision: no
+        command is pending and no automatic selection is due on it (both wait for the
+        decision, which may change them)."""
+        return (self._track_ahead and not self._selection_due(truth)
+                and self.app.ahead_state()[2] is None)
 
     def _to_frame(self, t0: float, k: int) -> float:
         """Advance the link and the physics from frame k−1's time to frame k's; returns t_k."""
@@ -653,12 +696,15 @@ class LockstepSim:
         frame, vs = self._render(t, world_t)
         return frame, self._truth(frame, vs, t, world_t)
 
+    def _selection_due(self, truth: TickTruth) -> bool:
+        return not self._selected and truth.box is not None and truth.visible_fraction >= 0.6
+
     def _select_if_due(self, truth: TickTruth) -> None:
         """The automatic selection: the truth box on the first frame where the target is
         well visible (the app initialises its tracker on it with that frame)."""
         from tracker.base import Box
 
-        if not self._selected and truth.box is not None and truth.visible_fraction >= 0.6:
+        if self._selection_due(truth):
             self.app.select(Box(*truth.box))
             self._selected = True
 
@@ -706,3 +752,5 @@ class LockstepSim:
             except Exception as exc:  # noqa: BLE001 - reported by the run already; closing goes on
                 log.warning("the recorder could not finish before the link closed: %s", exc)
         self.vehicle.close()
+        if self._tracker_process is not None:
+            self._tracker_process.close()

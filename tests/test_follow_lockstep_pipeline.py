@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import threading
 
@@ -14,6 +15,8 @@ import pytest
 from follow.app import FollowApp
 from follow.config import FollowConfig
 from follow.lockstep import LockstepSim, SimError, SimOptions
+from tracker.base import Box
+from tracker.process import ProcessTracker
 
 SMALL = dict(scenario="walk", autopilot="px4", width_px=160, height_px=120, ground_size_m=80.0,
              ground_m_per_px=0.1, fps=15.0)
@@ -43,13 +46,17 @@ def test_a_pipelined_run_decides_each_frame_one_period_after_its_capture_on_anot
     threads: list[str] = []
 
     def spy(sim):
-        track = sim.app.track
+        track, track_ahead = sim.app.track, sim.app.track_ahead
 
         def on_thread(frame):
             threads.append(threading.current_thread().name)
             return track(frame)
 
-        sim.app.track = on_thread
+        def ahead_on_thread(frame, tracking):
+            threads.append(threading.current_thread().name)
+            return track_ahead(frame, tracking)
+
+        sim.app.track, sim.app.track_ahead = on_thread, ahead_on_thread
 
     switch_s = sys.getswitchinterval()
     _, piped = _run(pipeline=True, setup=spy)
@@ -60,7 +67,9 @@ def test_a_pipelined_run_decides_each_frame_one_period_after_its_capture_on_anot
     assert len(frames) == len(piped.records) == int(3.0 * fps)
     assert all(math.isclose(r.t_s - r.frame_time_s, 1.0 / fps, abs_tol=1e-9) for r in frames)
     assert [r.frame_index for r in frames] == list(range(len(frames)))
-    assert threads and all(name.startswith("lockstep-track") for name in threads)
+    assert len(threads) == len(frames)  # every frame tracked once, on the worker
+    assert all(name.startswith("lockstep-track") for name in threads)
+    assert piped.ahead_discarded == 0
     assert threading.current_thread().name not in threads
     assert "follow" in {r.state for r in piped.records}
     assert sum(r.cmd_vel_ned_mps is not None for r in piped.records) > 10
@@ -119,6 +128,61 @@ def test_the_same_pipelined_run_twice_gives_identical_records_truth_and_setpoint
     assert [t.to_dict() for t in a.truth] == [t.to_dict() for t in b.truth]
     assert a.setpoint_samples == b.setpoint_samples and len(a.setpoint_samples) > 10
     assert a.autopilot_mode_log == b.autopilot_mode_log
+
+
+def _interfering(sim):
+    """Decisions that change the tracker's task while the next frame is tracked ahead: a
+    restart on a shifted box (as a re-detection does), an ENGAGE, a STOP, a new selection."""
+    decide, calls, seen = sim.app.decide, [], []
+
+    def decided(stage, frame_time_s, now_s):
+        calls.append(1)
+        rec = decide(stage, frame_time_s, now_s)
+        n = len(calls)
+        if stage.result is not None:
+            seen.append(stage.result.box)
+        if n == 12 and stage.result is not None:
+            b = stage.result.box
+            sim.app._restart_tracker(stage.frame, Box(b.x + 3.0, b.y + 2.0, b.w, b.h))
+        elif n == 18:
+            sim.app.engage()
+        elif n == 24:
+            sim.app.stop()
+        elif n == 30:
+            sim.app.select(seen[-1])  # where the person was when stopped
+        return rec
+
+    sim.app.decide = decided
+
+
+def test_tracking_ahead_of_the_decision_gives_the_records_of_tracking_after_it(monkeypatch):
+    _, ahead = _run(setup=_interfering, pipeline=True)
+    monkeypatch.setattr(LockstepSim, "_track_ahead", False)
+    _, after = _run(setup=_interfering, pipeline=True)
+    assert _decisions(ahead) == _decisions(after)
+    assert ahead.setpoint_samples == after.setpoint_samples
+    assert after.ahead_discarded == 0
+    # thrown away: after the restart, the STOP (pending), its decision (the tracker stopped)
+    # and the selection; the ENGAGE kept its look-ahead
+    assert ahead.ahead_discarded == 4
+    states = [r.state for r in ahead.records]
+    assert "idle" in states and states[-1] != "idle"  # stopped, then selected again
+
+
+def test_a_pipelined_run_tracks_in_a_child_process_that_ends_with_the_runner():
+    sim = LockstepSim(SimOptions(duration_s=1.0, pipeline=True, **SMALL), FollowConfig())
+    try:
+        proc = sim.app.tracker
+        assert isinstance(proc, ProcessTracker) and proc.pid != os.getpid()
+        sim.run()
+    finally:
+        sim.close()
+    assert proc._proc.exitcode == 0
+    serial = LockstepSim(SimOptions(duration_s=0.2, **SMALL), FollowConfig())
+    try:
+        assert not isinstance(serial.app.tracker, ProcessTracker)
+    finally:
+        serial.close()
 
 
 def test_a_tracker_failure_on_the_worker_thread_is_raised_by_run_and_ends_the_thread():

@@ -120,7 +120,9 @@ class Tracker(Protocol):
     """A single-object visual tracker."""
 
     def init(self, frame: np.ndarray, box: Box) -> None:
-        """Start tracking the object inside ``box`` of ``frame``."""
+        """Start tracking the object inside ``box`` of ``frame``, afresh: nothing from before
+        the call changes what follows it (the application's warm-up and the pipelined
+        loop's tracking ahead rely on that)."""
         ...
 
     def update(self, frame: np.ndarray) -> TrackResult:
