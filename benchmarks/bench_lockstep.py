@@ -30,7 +30,9 @@ Stages:
   link        Vehicle.poll (parse telemetry, send setpoints; tlog)        × polls per frame + 1
   render      Renderer.render (camera image of the simulated world)
   truth       the simulator's truth per frame (projection of the target)
-  track       FollowApp.track (the tracker)
+  track       FollowApp.track (the tracker); pipelined: FollowApp.track_ahead or track on the
+              worker thread, which hands the frame to the tracker's child process and waits
+              (wall; the child's own CPU on a line of its own)
   decide      FollowApp.decide (geometry, estimate, state machine, control, link commands)
   record      the recorder (status line, truth line, raw + annotated video) as the loop sees it
               (with the writer thread: the hand-over, plus any wait for a full queue)
@@ -42,6 +44,7 @@ Stages:
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import sys
@@ -106,6 +109,30 @@ class _WorkerTimer:
         return timed
 
 
+def _process_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc; NaN elsewhere)."""
+    if pid is None:
+        return math.nan
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return math.nan
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _process_peak_mb(pid: int | None) -> float:
+    """Peak resident memory of process ``pid`` so far, MB (Linux /proc VmHWM; NaN elsewhere)."""
+    if pid is None:
+        return math.nan
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return math.nan
+
+
 def measure(args, pipeline: bool) -> dict:
     """One run of the lock-step loop; prints its per-stage table, returns its figures."""
     from follow.config import FollowConfig
@@ -149,7 +176,11 @@ def measure(args, pipeline: bool) -> dict:
         sim.app.track = timer.wrap("track", sim.app.track)
     sim.app.decide = timer.wrap("decide", sim.app.decide)
     load0 = os.getloadavg()[0]
+    child = getattr(sim.app.tracker, "pid", None)  # pipelined: the tracker's own process
+    child_cpu0 = _process_cpu_s(child)
     run = sim.run()
+    child_cpu = _process_cpu_s(child) - child_cpu0
+    child_peak_mb = _process_peak_mb(child)
     proc1, main1 = time.process_time(), time.thread_time()
     t0 = time.perf_counter()
     recorder.close()
@@ -184,6 +215,9 @@ def measure(args, pipeline: bool) -> dict:
             track_worker = (float(xs.mean()), float(cs.mean()))
             print(f"  {'track':10s} {np.median(xs):8.2f} {np.percentile(xs, 99):8.2f} {xs.mean():8.2f} "
                   f"{'(worker)':>7s} {cs.mean():9.2f}   (the tracker thread's wall and CPU)")
+            if math.isfinite(child_cpu):
+                print(f"  {'':10s} {'':8s} {'':8s} {'':8s} {'':7s} {1000.0 * child_cpu / max(n + 1, 1):9.2f}"
+                      f"   (CPU of the tracker's child process, pid {child})")
             continue
         if name == "wait":
             print(f"  {'wait':10s} {'':8s} {'':8s} {wait_ms:8.2f} {100.0 * wait_ms / frame_mean:6.1f}% "
@@ -207,7 +241,7 @@ def measure(args, pipeline: bool) -> dict:
         tmp.cleanup()
     return {"mode": "pipelined" if pipeline else "serial", "speed": run.speed_factor,
             "speed_with_close": run.sim_time_s / wall, "frame_ms": frame_mean,
-            "load": (load0, load1), "track_worker": track_worker}
+            "load": (load0, load1), "track_worker": track_worker, "child_peak_mb": child_peak_mb}
 
 
 def main(argv=None) -> int:
@@ -257,7 +291,9 @@ def main(argv=None) -> int:
         ratio = np.median([r["speed"] for r in by["pipelined"]]) / np.median([r["speed"] for r in by["serial"]])
         print(f"pipelined / serial speed: {ratio:.2f}x (medians; back to back in one process)")
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(f"peak RSS: {rss_kb / 1024:.1f} MB")
+    child_mb = max((r["child_peak_mb"] for r in results), default=math.nan)
+    print(f"peak RSS: {rss_kb / 1024:.1f} MB"
+          + (f"; the tracker's child process (pipelined) {child_mb:.1f} MB" if math.isfinite(child_mb) else ""))
     return 0
 
 
