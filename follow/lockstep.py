@@ -17,19 +17,24 @@ on frame k one frame period later, at t_{k+1} — the latency a real loop has (1
 uses that period to overlap the tracker with the simulator on the second core::
 
     for each frame k:
-        advance physics t_{k-1} → t_k     │  worker thread: FollowApp.track(frame k-1)
+        advance physics t_{k-1} → t_k     │  tracker process: frame k-1
         render frame k, its truth          │
-        wait for the tracker
-        FollowApp.decide(stage k-1, t_{k-1}, t_k)
+        wait for the tracker (frame k-1)
+        frame k → tracker (ahead of the decision below)
+        FollowApp.decide(stage k-1, t_{k-1}, t_k) │  tracker process: frame k
         Vehicle.poll(t_k)                  # the command of frame k-1 leaves at t_k
-        FollowApp.track(frame k) → worker thread
         record frame k-1, progress
 
 The physics from t_{k-1} to t_k depends only on the commands up to frame k-2, so it can run
-before frame k-1's decision; every state change still happens in one fixed order (the worker
-only runs the tracker's computation, which touches nothing but the tracker), so a pipelined run
-is as deterministic as a serial one. The tracker's kernels release the GIL (numba
-``nogil=True``, scipy.fft, OpenCV), which is what makes the overlap pay on two cores.
+before frame k-1's decision. Frame k is tracked before frame k-1 is decided
+(:meth:`FollowApp.track_ahead`); where that decision changes what the tracker must do (a
+restart on a re-detected person, a stop, a command) the look-ahead is thrown away and frame k
+tracked again after it (:meth:`FollowApp.adopt_ahead`; exact, because ``Tracker.init`` starts
+afresh). Every state change happens in the order of the serial description above with the
+decision moved, so a pipelined run is as deterministic as a serial one. The tracker runs in a
+child process (:class:`tracker.process.ProcessTracker`, fed by a worker thread that waits on
+it): on a thread of this interpreter it would wait for the GIL dozens of times a frame while
+the loop runs Python.
 
 Before the first frame the runner plays the part of the operator on the field — and only
 here, in the simulator, does anything arm a vehicle: it arms and takes off its own simulated
@@ -124,7 +129,7 @@ class SimOptions:
         Tracker parameters on top of the application's (:func:`follow.app.app_tracker_params`).
     pipeline : bool
         Pipelined lock-step (module docstring): the decision on frame k is taken and sent one
-        frame period after its capture, while the tracker runs on a worker thread beside the
+        frame period after its capture, while the tracker runs in a child process beside the
         simulator. False: serial, the decision at the frame's own time (zero latency). A runner
         whose app is not a plain :class:`~follow.app.FollowApp` (the fault layer's front end)
         runs serially; :attr:`SimRun.options` says which mode ran.
@@ -618,16 +623,16 @@ class LockstepSim:
             sys.setswitchinterval(switch_s)
 
     def _run_pipelined(self, t0: float, n_frames: int) -> None:
-        """Frame k's tracker on a worker thread while the main thread advances the physics to
-        t_{k+1} and renders frame k+1; frame k's decision at t_{k+1} (one frame of latency).
-        One frame period more is simulated than captured, for the last frame's decision.
+        """Frame k's tracker (a worker thread, waiting on the tracker's process) while the main
+        thread decides frame k−1, advances the physics to t_{k+1} and renders frame k+1; frame
+        k's decision at t_{k+1} (one frame of latency). One frame period more is simulated
+        than captured, for the last frame's decision.
 
-        The tracker on frame k+1 is handed over *before* frame k's decision, so that the
-        decision overlaps it too (:meth:`FollowApp.track_ahead`). The order of events is
-        the same as with frame k+1's tracker started after that decision: where the decision
-        changed what the tracker must do (a restart, a stop, a command), the look-ahead is
-        thrown away and frame k+1 tracked again (:meth:`FollowApp.adopt_ahead`); a selection
-        due on frame k+1 waits for the decision as before."""
+        Frame k is handed over *before* frame k−1's decision (:meth:`FollowApp.track_ahead`).
+        The result is that of frame k tracked after the decision: where the decision changed
+        what the tracker must do (a restart, a stop, a command), the look-ahead is thrown away
+        and frame k tracked again (:meth:`FollowApp.adopt_ahead`); a selection due on frame k
+        waits for the decision, as in the serial order."""
         app = self.app
         # frame k in the tracker: (future, ahead_state at the handover or None, frame time,
         # image, truth); the state is set for a look-ahead, adopted when frame k is decided

@@ -61,8 +61,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="the simulated pilot flips the mode switch at this scenario time")
     parser.add_argument("--no-video", action="store_true", help="do not write raw/annotated video")
     parser.add_argument("--pipeline", action=argparse.BooleanOptionalAction, default=None,
-                        help="lock-step: track frame k on a second thread while the simulator "
-                             "renders frame k+1, the command one frame later (default: "
+                        help="lock-step: track frame k in a child process while the simulator "
+                             "decides frame k-1 and renders frame k+1, each command one frame "
+                             "after its capture (faster on two cores; default: serial, "
                              "follow.lockstep.PIPELINE_DEFAULT)")
     parser.add_argument("--realtime", action="store_true",
                         help="serve the simulator in real time for `follow run` in another "
