@@ -17,19 +17,24 @@ on frame k one frame period later, at t_{k+1} — the latency a real loop has (1
 uses that period to overlap the tracker with the simulator on the second core::
 
     for each frame k:
-        advance physics t_{k-1} → t_k     │  worker thread: FollowApp.track(frame k-1)
+        advance physics t_{k-1} → t_k     │  tracker process: frame k-1
         render frame k, its truth          │
-        wait for the tracker
-        FollowApp.decide(stage k-1, t_{k-1}, t_k)
+        wait for the tracker (frame k-1)
+        frame k → tracker (ahead of the decision below)
+        FollowApp.decide(stage k-1, t_{k-1}, t_k) │  tracker process: frame k
         Vehicle.poll(t_k)                  # the command of frame k-1 leaves at t_k
-        FollowApp.track(frame k) → worker thread
         record frame k-1, progress
 
 The physics from t_{k-1} to t_k depends only on the commands up to frame k-2, so it can run
-before frame k-1's decision; every state change still happens in one fixed order (the worker
-only runs the tracker's computation, which touches nothing but the tracker), so a pipelined run
-is as deterministic as a serial one. The tracker's kernels release the GIL (numba
-``nogil=True``, scipy.fft, OpenCV), which is what makes the overlap pay on two cores.
+before frame k-1's decision. Frame k is tracked before frame k-1 is decided
+(:meth:`FollowApp.track_ahead`); where that decision changes what the tracker must do (a
+restart on a re-detected person, a stop, a command) the look-ahead is thrown away and frame k
+tracked again after it (:meth:`FollowApp.adopt_ahead`; exact, because ``Tracker.init`` starts
+afresh). Every state change happens in the order of the serial description above with the
+decision moved, so a pipelined run is as deterministic as a serial one. The tracker runs in a
+child process (:class:`tracker.process.ProcessTracker`, fed by a worker thread that waits on
+it): on a thread of this interpreter it would wait for the GIL dozens of times a frame while
+the loop runs Python.
 
 Before the first frame the runner plays the part of the operator on the field — and only
 here, in the simulator, does anything arm a vehicle: it arms and takes off its own simulated
@@ -124,7 +129,7 @@ class SimOptions:
         Tracker parameters on top of the application's (:func:`follow.app.app_tracker_params`).
     pipeline : bool
         Pipelined lock-step (module docstring): the decision on frame k is taken and sent one
-        frame period after its capture, while the tracker runs on a worker thread beside the
+        frame period after its capture, while the tracker runs in a child process beside the
         simulator. False: serial, the decision at the frame's own time (zero latency). A runner
         whose app is not a plain :class:`~follow.app.FollowApp` (the fault layer's front end)
         runs serially; :attr:`SimRun.options` says which mode ran.
@@ -218,6 +223,7 @@ class SimRun:
     autopilot_mode_log: list = field(default_factory=list)
     t0_s: float = 0.0
     tracker_wait_s: float = 0.0  # pipelined: wall seconds the loop waited for the tracker thread
+    ahead_discarded: int = 0  # pipelined: frames tracked again after their decision's predecessor
 
     @property
     def speed_factor(self) -> float:
@@ -373,6 +379,10 @@ class LockstepSim:
         both sides), so they stay an experiment. :attr:`helper_threads` says what was chosen.
     """
 
+    #: Pipelined: track frame k+1 while frame k is decided (tests switch it off to check that it
+    #: changes nothing).
+    _track_ahead = True
+
     def __init__(self, options: SimOptions, config: FollowConfig | None = None, *,
                  tlog_path=None, frame_sink=None, progress=None,
                  perf_clock: Callable[[], float] = time.perf_counter, warm_up: bool = True,
@@ -391,6 +401,7 @@ class LockstepSim:
         self.options = options
         self.config = config or FollowConfig()
         self._perf = perf_clock
+        self._tracker_process = None  # pipelined: the tracker's child process (ProcessTracker)
         t_setup = perf_clock()
         self.scenario = build_scenario(options)
         self.duration_s = float(options.duration_s if options.duration_s is not None
@@ -420,7 +431,14 @@ class LockstepSim:
             camera=CameraConfig(resolution_px=(options.width_px, options.height_px))), tlog)
         try:
             params = app_tracker_params(options.tracker, options.tracker_params)
-            trk = tracker_pkg.create(options.tracker, **params)
+            if options.pipeline:
+                # its own process: beside the loop's Python the tracker waits for the GIL
+                # dozens of times a frame (tracker.process)
+                from tracker.process import ProcessTracker
+
+                trk = self._tracker_process = ProcessTracker(options.tracker, **params)
+            else:
+                trk = tracker_pkg.create(options.tracker, **params)
             if helpers and isinstance(getattr(trk, "params", None), KaotParams):
                 # before init; the same numbers (tracker.kaot.params)
                 extra = {k: v for k, v in (("feature_threads", 2), ("train_in_background", True))
@@ -564,6 +582,7 @@ class LockstepSim:
         self._selected = False
         self._override_at: float | None = None
         self._tracker_wait_s = 0.0
+        self._ahead_discarded = 0
         frozen = _freeze_heap()
         try:
             wall0 = self._perf()
@@ -584,7 +603,8 @@ class LockstepSim:
         return SimRun(ran, self.config, self._records, self._truths, n_frames / opts.fps, wall,
                       self.setup_wall_s, self._override_at, self._counting.setpoints_after,
                       self._counting.gimbal_after, self._setpoints,
-                      list(self.autopilot.mode_log), t0, self._tracker_wait_s)
+                      list(self.autopilot.mode_log), t0, self._tracker_wait_s,
+                      self._ahead_discarded)
 
     def _run_serial(self, t0: float, n_frames: int) -> None:
         """Frame k: physics to t_k, render, track + decide at t_k, the command leaves at t_k."""
@@ -603,10 +623,20 @@ class LockstepSim:
             sys.setswitchinterval(switch_s)
 
     def _run_pipelined(self, t0: float, n_frames: int) -> None:
-        """Frame k's tracker on a worker thread while the main thread advances the physics to
-        t_{k+1} and renders frame k+1; frame k's decision at t_{k+1} (one frame of latency).
-        One frame period more is simulated than captured, for the last frame's decision."""
-        pending = None  # (tracker future, frame time, image, truth) of the frame in the tracker
+        """Frame k's tracker (a worker thread, waiting on the tracker's process) while the main
+        thread decides frame k−1, advances the physics to t_{k+1} and renders frame k+1; frame
+        k's decision at t_{k+1} (one frame of latency). One frame period more is simulated
+        than captured, for the last frame's decision.
+
+        Frame k is handed over *before* frame k−1's decision (:meth:`FollowApp.track_ahead`).
+        The result is that of frame k tracked after the decision: where the decision changed
+        what the tracker must do (a restart, a stop, a command), the look-ahead is thrown away
+        and frame k tracked again (:meth:`FollowApp.adopt_ahead`); a selection due on frame k
+        waits for the decision, as in the serial order."""
+        app = self.app
+        # frame k in the tracker: (future, ahead_state at the handover or None, frame time,
+        # image, truth); the state is set for a look-ahead, adopted when frame k is decided
+        pending = None
         switch_s = sys.getswitchinterval()
         sys.setswitchinterval(min(switch_s, PIPELINE_SWITCH_INTERVAL_S))
         with concurrent.futures.ThreadPoolExecutor(max_workers=1,
@@ -616,25 +646,43 @@ class LockstepSim:
                     t = self._to_frame(t0, k)
                     captured = self._capture(t, k) if k < n_frames else None
                     done = None
+                    ahead = None
                     if pending is not None:
-                        future, t_frame, image, truth = pending
+                        future, before, t_frame, image, truth = pending
                         pending = None
                         w0 = self._perf()
                         stage = future.result()
                         self._tracker_wait_s += self._perf() - w0
-                        rec = self.app.decide(stage, t_frame, t)
+                        if before is not None:
+                            stage = app.adopt_ahead(stage, before)
+                            if stage is None:  # the last decision changed the tracker's task
+                                self._ahead_discarded += 1
+                                stage = pool.submit(app.track, image).result()
+                        if captured is not None and self._may_track_ahead(captured[1]):
+                            before = app.ahead_state()
+                            ahead = pool.submit(app.track_ahead, captured[0].image, before[0]), before
+                        rec = app.decide(stage, t_frame, t)
                         self.vehicle.poll(t)
                         done = (rec, image, truth)
                     if captured is not None:
                         frame, truth = captured
-                        self._select_if_due(truth)  # after the previous decision, as in serial
-                        pending = (pool.submit(self.app.track, frame.image), t, frame.image, truth)
+                        if ahead is None:
+                            self._select_if_due(truth)  # after the previous decision, as in serial
+                            ahead = pool.submit(app.track, frame.image), None
+                        pending = (*ahead, t, frame.image, truth)
                     if done is not None:  # recording overlaps with the next frame's tracker
                         self._finish_tick(*done, k - 1, n_frames)
             finally:
                 if pending is not None:
                     pending[0].cancel()
                 sys.setswitchinterval(switch_s)
+
+    def _may_track_ahead(self, truth: TickTruth) -> bool:
+        """Whether frame k+1 (its ``truth``) may be tracked before frame k's decision: no
+        command is pending and no automatic selection is due on it (both wait for the
+        decision, which may change them)."""
+        return (self._track_ahead and not self._selection_due(truth)
+                and self.app.ahead_state()[2] is None)
 
     def _to_frame(self, t0: float, k: int) -> float:
         """Advance the link and the physics from frame k−1's time to frame k's; returns t_k."""
@@ -653,12 +701,15 @@ class LockstepSim:
         frame, vs = self._render(t, world_t)
         return frame, self._truth(frame, vs, t, world_t)
 
+    def _selection_due(self, truth: TickTruth) -> bool:
+        return not self._selected and truth.box is not None and truth.visible_fraction >= 0.6
+
     def _select_if_due(self, truth: TickTruth) -> None:
         """The automatic selection: the truth box on the first frame where the target is
         well visible (the app initialises its tracker on it with that frame)."""
         from tracker.base import Box
 
-        if not self._selected and truth.box is not None and truth.visible_fraction >= 0.6:
+        if self._selection_due(truth):
             self.app.select(Box(*truth.box))
             self._selected = True
 
@@ -706,3 +757,5 @@ class LockstepSim:
             except Exception as exc:  # noqa: BLE001 - reported by the run already; closing goes on
                 log.warning("the recorder could not finish before the link closed: %s", exc)
         self.vehicle.close()
+        if self._tracker_process is not None:
+            self._tracker_process.close()
