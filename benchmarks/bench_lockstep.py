@@ -291,7 +291,8 @@ def main(argv=None) -> int:
         ratio = np.median([r["speed"] for r in by["pipelined"]]) / np.median([r["speed"] for r in by["serial"]])
         print(f"pipelined / serial speed: {ratio:.2f}x (medians; back to back in one process)")
     rss_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    child_mb = max((r["child_peak_mb"] for r in results), default=math.nan)
+    child_mb = max((r["child_peak_mb"] for r in results if math.isfinite(r["child_peak_mb"])),
+                   default=math.nan)
     print(f"peak RSS: {rss_kb / 1024:.1f} MB"
           + (f"; the tracker's child process (pipelined) {child_mb:.1f} MB" if math.isfinite(child_mb) else ""))
     return 0
