@@ -447,6 +447,8 @@ class LockstepSim:
         except Exception:
             if tlog is not None:
                 tlog.close()
+            if self._tracker_process is not None:
+                self._tracker_process.close()
             raise
         if warm_up:
             # one-time costs of a fresh process (numba's kernels, FFT set-up) in the set-up,

@@ -97,15 +97,21 @@ class ProcessTracker:
         return self._proc.pid
 
     def close(self) -> None:
-        """End the child (asked first, then terminated if it does not go within 5 s)."""
+        """End the child (asked first, then terminated if it does not go within 5 s; a call
+        still in flight on another thread is waited for up to 5 s)."""
         if self._closed:
             return
         self._closed = True
+        idle = self._lock.acquire(timeout=5.0)
         try:
-            self._conn.send(("close", None, None))
+            if idle:
+                self._conn.send(("close", None, None))
         except (OSError, ValueError):
             pass  # already gone
-        self._proc.join(5.0)
+        finally:
+            if idle:
+                self._lock.release()
+        self._proc.join(5.0 if idle else 0.0)
         if self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(5.0)
