@@ -161,8 +161,13 @@ class ProcessTracker:
 
 def _serve(conn, name: str, params: dict) -> None:  # pragma: no cover - runs in the child
     """The child: create the tracker, then answer init / update requests until told to close
-    or the parent goes away."""
+    or the parent goes away. Ctrl-C in a terminal reaches the whole process group: the child
+    ignores it and lets the parent end it (close, or the pipe's end when the parent exits)."""
+    import signal
+
     import tracker
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     try:
         trk = tracker.create(name, **params)
@@ -173,7 +178,7 @@ def _serve(conn, name: str, params: dict) -> None:  # pragma: no cover - runs in
     while True:
         try:
             op, shape, box = conn.recv()
-        except (EOFError, OSError, KeyboardInterrupt):
+        except (EOFError, OSError):
             return  # the parent is gone
         if op == "close":
             return
