@@ -4,6 +4,7 @@
     python benchmarks/bench_realtime.py --size 1280x720
     python benchmarks/bench_realtime.py --setpoint-on-command  # as follow run sends them
     python benchmarks/bench_realtime.py --context-spread       # KAOT's spread context frames
+    python benchmarks/bench_realtime.py --train-inline         # KAOT's model update before the command
 
 What runs is `follow run`'s real-time runner (``follow.realtime.RealtimeRunner``: capture,
 processing and link threads, the real clock, the writer-thread recorder of the run folder) with
@@ -17,6 +18,10 @@ Prints, per processed frame: capture → command handed to the link (``frame_to_
 capture → the first setpoint sent after it (``frame_to_setpoint``, adds the wait for the link's
 next 20 Hz slot), median, p99, max; frames captured/processed/dropped; the longest setpoint gap;
 the tracker's own time (median, p99) from the status records; the load average; peak RSS.
+
+The tracker is set up as `follow run` sets it up: KAOT's model update runs on its helper thread
+after the box is returned (``follow.realtime.train_in_background``), so the tracker figures are
+the detection's; ``--train-inline`` keeps the update inside ``update`` (before the command).
 
 ``--setpoint-on-command`` turns on ``LinkConfig.setpoint_on_command`` (what `follow run` uses):
 a new velocity command re-phases the setpoint stream so that the next poll — the one the
@@ -64,6 +69,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clip", type=float, default=4.0, help="seconds of rendered clip (played back and forth)")
     ap.add_argument("--tracker", default="kaot")
     ap.add_argument("--context-spread", action="store_true", help="KAOT context_spread=True")
+    ap.add_argument("--train-inline", action="store_true",
+                    help="KAOT's model update before the command, not on its helper thread "
+                         "(follow run trains in the background: follow.realtime.train_in_background)")
     ap.add_argument("--setpoint-on-command", action="store_true",
                     help="emulate the proposed link hook: a new command is sent at once")
     ap.add_argument("--no-record", action="store_true", help="no run folder (status log, videos)")
@@ -75,7 +83,7 @@ def main(argv=None) -> int:
     import tracker as tracker_pkg
     from follow.app import FollowApp, app_tracker_params
     from follow.config import FollowConfig
-    from follow.realtime import LatestFrame, RealtimeRunner, warm_up_tracker
+    from follow.realtime import LatestFrame, RealtimeRunner, train_in_background, warm_up_tracker
     from follow.recording import RunRecorder
     from link.camera import CameraConfig
     from link.transport import memory_pair
@@ -120,6 +128,7 @@ def main(argv=None) -> int:
     vehicle = PolledTogether(Vehicle(ours, link_cfg), autopilot)
     overrides = {"context_spread": True} if args.context_spread else {}
     trk = tracker_pkg.create(args.tracker, **app_tracker_params(args.tracker, overrides))
+    background = False if args.train_inline else train_in_background(trk)
     warm_up_tracker(trk, frames[0], Box(*box))
     app = FollowApp(vehicle, trk, config, (w, h))
     track_cpu_ms: list[float] = []
@@ -166,7 +175,8 @@ def main(argv=None) -> int:
     print(f"real-time {args.tracker}{' context_spread' if args.context_spread else ''} {w}x{h} @ "
           f"{args.fps:g} fps, {stats.duration_s:.1f} s; link: "
           f"{'setpoint on command' if args.setpoint_on_command else 'setpoints at the 20 Hz slots'}; "
-          f"recording {'off' if args.no_record else 'on (writer thread)'}; clip of {len(frames)} frames "
+          f"recording {'off' if args.no_record else 'on (writer thread)'}; model update "
+          f"{'in the background' if background else 'inline'}; clip of {len(frames)} frames "
           f"rendered in {clip_s:.1f} s")
     print(f"  frames             {stats.frames_captured} captured, {stats.frames_processed} processed, "
           f"{stats.frames_dropped} dropped")
@@ -179,7 +189,8 @@ def main(argv=None) -> int:
     if cpu.size:
         print(f"  tracker (CPU)      median {np.median(cpu):6.1f} ms   p99 "
               f"{np.percentile(cpu, 99):6.1f} ms   max {cpu.max():6.1f} ms   (its thread's CPU time: "
-              "what the latency tends to on an idle machine)")
+              "what the latency tends to on an idle machine"
+              + ("; the model update's is on its helper thread)" if background else ")"))
     gap = s["setpoint_gap_max_ms"]
     print(f"  setpoint gap max   {'-' if gap is None else f'{gap:.1f} ms'} ({s['setpoints']} setpoints); "
           f"link poll gap max {s['poll_gap_max_ms']:.1f} ms")

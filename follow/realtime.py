@@ -41,13 +41,44 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["FrameSourceError", "LatestFrame", "RealtimeStats", "RealtimeRunner", "open_video", "same_picture",
-           "warm_up_tracker"]
+           "train_in_background", "warm_up_tracker"]
 
 log = logging.getLogger(__name__)
 
 
 class FrameSourceError(OSError):
     """The video source cannot be opened or read."""
+
+
+def train_in_background(trk) -> bool:
+    """Let a KAOT-family tracker (``kaot``, ``kaot_paper``, ``bacf``: parameters
+    :class:`~tracker.kaot.params.KaotParams`) return each frame's box as soon as it has found
+    the target and leave the frame's model update to a helper thread
+    (``KaotParams.train_in_background``). Call before the tracker's first ``init``.
+
+    The real-time runner wants the box, not the model: the command leaves right after
+    ``decide``, and the update (the ADMM, and on one frame in 16 the context samples and their
+    9×9 solves — KAOT's p99) runs while the processing thread decides, sends and waits for the
+    next frame. The next ``update`` or ``init`` waits for it first, so the boxes are the same
+    numbers as with the update inline (``tests/test_kaot_tracker.py``). The frame must not be
+    changed until the next call: the runner's frames are new arrays from the capture, and
+    nothing draws on them (the annotated video draws on a copy). Measured with
+    ``benchmarks/bench_realtime.py --setpoint-on-command`` on the 2-core development machine
+    (session 10): frame → setpoint p99 32.6–36.4 ms → 17.0–17.2 ms at 640×480, 39.6 → 22.9 ms
+    at 1280×720; on one core (``taskset -c 0``) 22.6 → 20.2 ms.
+
+    Returns whether the tracker now trains in the background (False: not such a tracker).
+    """
+    from dataclasses import replace
+
+    from tracker.kaot.params import KaotParams
+
+    params = getattr(trk, "params", None)
+    if not isinstance(params, KaotParams):
+        return False
+    if not params.train_in_background:
+        trk.params = replace(params, train_in_background=True)
+    return True
 
 
 def warm_up_tracker(trk, frame: np.ndarray, box=None) -> bool:

@@ -262,6 +262,7 @@ def test_follow_run_records_a_replayable_run_folder(tmp_path, capsys):
     assert summary["tracker"] == "kaot"
     assert summary["options"]["tracker"] == "kaot"
     assert summary["options"]["tracker_params"] == app_tracker_params("kaot")
+    assert summary["options"]["train_in_background"] is True  # KAOT's update after the command
     assert summary["options"]["fps"] == pytest.approx(30.0)
     assert (summary["options"]["width_px"], summary["options"]["height_px"]) == (320, 240)
     assert abs(summary["unix_offset_s"] - (time.time() - time.monotonic())) < 1.0
@@ -469,3 +470,28 @@ def test_follow_run_bounds_the_frames_waiting_for_the_writer_by_bytes():
     ticks = recorder_queue_ticks(1280, 720)
     assert ticks * 1280 * 720 * 3 <= RECORDER_QUEUE_BYTES < (ticks + 1) * 1280 * 720 * 3
     assert recorder_queue_ticks(7680, 4320) == 4  # never fewer than 4
+
+
+def test_train_in_background_is_turned_on_for_kaot_family_trackers_only():
+    """`follow run` leaves KAOT's model update to its helper thread (the same boxes, tested in
+    test_kaot_tracker); a tracker without KaotParams is left as it is."""
+    import tracker
+    from follow.app import app_tracker_params
+    from follow.realtime import train_in_background
+
+    for name in ("kaot", "bacf"):
+        trk = tracker.create(name, **app_tracker_params(name))
+        before = trk.params
+        assert not before.train_in_background
+        assert train_in_background(trk) is True
+        assert trk.params.train_in_background
+        # nothing else changed
+        assert trk.params == type(before)(**{**before.__dict__, "train_in_background": True})
+        assert train_in_background(trk) is True  # already on: stays on
+
+    class Plain:
+        params = {"train_in_background": False}
+
+    plain = Plain()
+    assert train_in_background(plain) is False
+    assert plain.params == {"train_in_background": False}

@@ -110,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         LatestFrame,
         RealtimeRunner,
         open_video,
+        train_in_background,
         warm_up_tracker,
     )
     from follow.recording import RecordingError, RunRecorder, json_safe, new_run_dir
@@ -122,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
         trk = tracker_pkg.create(args.tracker, **tracker_params)
     except tracker_pkg.TrackerError as exc:
         return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
+    # KAOT's model update after the command instead of before it (the same boxes): the frame →
+    # setpoint latency is the detection's, and the 1-in-16 context frame no longer sets its p99
+    background_training = train_in_background(trk)
     try:
         cap, first, fps = open_video(args.video)
     except FrameSourceError as exc:
@@ -213,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         "options": {"tracker": args.tracker, "tracker_params": tracker_params, "fps": video_fps,
                     "source_fps": fps or None, "width_px": w, "height_px": h,
                     "box": None if box is None else list(box.as_tuple()),
-                    "duration_s": args.duration},
+                    "duration_s": args.duration, "train_in_background": background_training},
         "unix_offset_s": unix_offset_s,
         "realtime": summary,
         "files": recorder.files + ["flight.tlog", "config.toml", "summary.json"],
