@@ -217,19 +217,32 @@ def region_histograms(frame: np.ndarray, box, params: VerifyParams,
     # Subsample big regions to about max_pixels (the same stride on both axes).
     area = (x1 - x0) * (y1 - y0)
     step = max(1, int(math.ceil(math.sqrt(area / params.max_pixels))))
-    roi = frame[y0:y1:step, x0:x1:step]
-    bins = colour_bins(roi, params).ravel()
     cx, cy = x + 0.5 * w, y + 0.5 * h
     # pixel centres of the subsampled grid, normalised to the box's half sizes
     u = (np.arange(x0, x1, step, dtype=np.float64) + 0.5 - cx) / (0.5 * w)
     v = (np.arange(y0, y1, step, dtype=np.float64) + 0.5 - cy) / (0.5 * h)
+    au, av = np.abs(u), np.abs(v)
+    inside_u, inside_v = au <= 1.0, av <= 1.0
+    enough = int(np.count_nonzero(inside_u)) * int(np.count_nonzero(inside_v)) >= 16
+    if not with_ring:
+        # Only the interior is wanted: its kernel is 0 outside |u|, |v| ≤ 1, so the bins of
+        # the grid's rows and columns there (a contiguous block — u and v are monotonic) are
+        # all it needs. The same grid (origin and step of the whole region), and weights of 0
+        # only left out of the sums: the same numbers at a fifth of the pixels.
+        if not enough:
+            return None, None
+        iu, iv = np.flatnonzero(inside_u), np.flatnonzero(inside_v)
+        u, v = u[iu[0]:iu[-1] + 1], v[iv[0]:iv[-1] + 1]
+        x0, y0 = x0 + int(iu[0]) * step, y0 + int(iv[0]) * step
+        x1, y1 = x0 + (len(u) - 1) * step + 1, y0 + (len(v) - 1) * step + 1
+    roi = frame[y0:y1:step, x0:x1:step]
+    bins = colour_bins(roi, params).ravel()
     # the grid's values by broadcasting a row against a column (no meshgrid copies; the same
     # numbers: u² + v² is computed per pixel as before)
-    au, av = np.abs(u), np.abs(v)
     r2 = np.add(u * u, (v * v)[:, None]).ravel()
     k_in = np.clip(1.0 - r2, 0.0, None)
     interior = None
-    if int(np.count_nonzero(au <= 1.0)) * int(np.count_nonzero(av <= 1.0)) >= 16 and k_in.sum() > 0.0:
+    if enough and k_in.sum() > 0.0:
         hist = np.bincount(bins, weights=k_in, minlength=n)
         interior = hist / hist.sum()
     ring = None

@@ -207,6 +207,31 @@ def test_histograms_are_normalised_and_large_boxes_are_subsampled():
     assert 0.5 * np.abs(fg - full).sum() < 0.1  # subsampling keeps the distribution
 
 
+def test_the_interior_alone_is_the_same_numbers_as_with_the_ring():
+    """``with_ring=False`` bins only the grid's block inside the box (the kernel is 0
+    elsewhere): bit for bit the interior that the whole region gives — boxes inside, cut by
+    an edge, tiny, subsampled, off the image."""
+    rng = np.random.default_rng(11)
+    img = rng.integers(0, 256, (240, 320, 3), dtype=np.uint8)
+    params = (VerifyParams(), VerifyParams(max_pixels=400), VerifyParams(max_pixels=100))
+    boxes = [Box(100.3, 60.7, 24.0, 61.5), Box(-10.0, 200.0, 30.0, 80.0), Box(300.5, -5.2, 40.0, 30.0),
+             Box(150.0, 100.0, 3.0, 4.0), Box(0.0, 0.0, 320.0, 240.0), Box(400.0, 10.0, 20.0, 20.0)]
+    boxes += [Box(float(x), float(y), float(w), float(h)) for x, y, w, h in zip(
+        rng.uniform(-40, 330, 40), rng.uniform(-40, 250, 40), rng.uniform(1, 120, 40), rng.uniform(1, 160, 40), strict=True)]
+    seen = 0
+    for p in params:
+        for box in boxes:
+            alone, none = region_histograms(img, box, p, with_ring=False)
+            both, _ = region_histograms(img, box, p)
+            assert none is None
+            if both is None:
+                assert alone is None, box
+            else:
+                seen += 1
+                np.testing.assert_array_equal(alone, both)
+    assert seen > 60
+
+
 def test_colour_bins_put_both_ends_of_red_together_and_grey_into_the_brightness_bins():
     p = VerifyParams()
     px = np.array([[[30, 30, 200], [40, 20, 200], [128, 128, 128], [10, 10, 10], [240, 240, 240]]],
