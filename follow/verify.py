@@ -228,7 +228,8 @@ def region_histograms(frame: np.ndarray, box, params: VerifyParams,
         # Only the interior is wanted: its kernel is 0 outside |u|, |v| ≤ 1, so the bins of
         # the grid's rows and columns there (a contiguous block — u and v are monotonic) are
         # all it needs. The same grid (origin and step of the whole region), and weights of 0
-        # only left out of the sums: the same numbers at a fifth of the pixels.
+        # only left out of the sums: the same numbers from about a sixth of the pixels (the
+        # default ring and gap make the whole region 2.4² times the box).
         if not enough:
             return None, None
         iu, iv = np.flatnonzero(inside_u), np.flatnonzero(inside_v)
