@@ -39,8 +39,8 @@ from follow.control import (
     VehicleState,
     coast_prediction_unsure,
     coast_speed_scale,
+    coast_steadiness,
     search_yaw_offset,
-    steady_motion,
 )
 from follow.estimator import TargetEstimator, measurement_covariance
 from follow.geometry import (
@@ -327,6 +327,7 @@ class FollowApp:
         self._last_frame_s = math.nan
         self._coast_unsure_since_s = math.nan  # COAST: when the prediction's std passed the limit
         self._coast_steady = False  # COAST: the target moved steadily before the loss
+        self._steady_before = False  # FOLLOW: the last steadiness test's "steady" (not "recent")
         self._vel_history: deque[tuple[float, float, float]] = deque()  # (t, vn, ve) while following
         self._search_ref_rad = math.nan  # SEARCH: the sweep's reference bearing (the prediction's)
         self._search_dir = 1.0  # SEARCH: +1 clockwise first (the side the target went), -1 not
@@ -612,10 +613,12 @@ class FollowApp:
             # Whether the target moved steadily before the frames that may be losing it (the
             # coast starts from before them): a longer coast, at full speed while precise.
             t_end = now_s - cfg.estimator.coast_rollback_s
-            steady = steady_motion([(vn, ve) for t, vn, ve in self._vel_history
-                                    if t_end - cfg.control.coast_steady_window_s <= t <= t_end],
-                                   cfg.control.coast_steady_mps)
-            inputs = replace(inputs, target_steady=steady)
+            c = cfg.control
+            steady, recent = coast_steadiness(self._vel_history, t_end, c.coast_steady_window_s,
+                                              c.coast_steady_mps, c.coast_recent_window_s,
+                                              c.coast_recent_max_mps)
+            self._steady_before = steady  # the coast's speed: full while precise only if steady
+            inputs = replace(inputs, target_steady=steady or recent)
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
         self.machine, act = transition(self.machine, inputs, cfg.state)
@@ -684,7 +687,7 @@ class FollowApp:
                 # the speed decays; after an unsteady one (turning, slowing) it decays at once.
                 if prev_mode is not Mode.COAST:
                     self._coast_unsure_since_s = math.nan
-                    self._coast_steady = inputs.target_steady
+                    self._coast_steady = self._steady_before
                 unsure = (not self._coast_steady
                           or coast_prediction_unsure(est_cmd.pos_std_m, cfg.control.coast_full_speed_std_m))
                 if unsure and not math.isfinite(self._coast_unsure_since_s):
@@ -782,7 +785,8 @@ class FollowApp:
         est = self.estimator.predicted(now_s)
         if est.valid and np.all(np.isfinite(est.vel_ne_mps)):
             hist.append((now_s, float(est.vel_ne_mps[0]), float(est.vel_ne_mps[1])))
-        keep = self.config.control.coast_steady_window_s + self.config.estimator.coast_rollback_s + 1.0
+        c = self.config.control
+        keep = max(c.coast_steady_window_s, c.coast_recent_window_s) + self.config.estimator.coast_rollback_s + 1.0
         while hist and hist[0][0] < now_s - keep:
             hist.popleft()
 

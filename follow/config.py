@@ -377,6 +377,24 @@ class ControlParams(_Validated):
         1.0, "how much of the estimated motion before a loss the steadiness test looks at",
         unit="s", lo=0.1, hi=10.0,
     )
+    coast_recent_window_s: float = _param(
+        0.4, "a target that was not steady over coast_steady_window_s but was over this last "
+        "part of it, at no more than coast_recent_max_mps (a walker who turned a corner just "
+        "before going behind it), is also coasted for state.coast_steady_timeout_s — at the "
+        "unsteady coast's decaying speed, so that a coast shorter than state.coast_timeout_s "
+        "is the same as without it; 0: off", unit="s", lo=0.0, hi=10.0,
+        source="measured ('occlusion', full length, kaot): +-2 m 90.8 -> 95.2 % (PX4), 88.9 -> "
+        "93.6 % (ArduPilot); 'long' unchanged (98.0 / 94.7 %). Tried and not kept: the same "
+        "walker also at the steady coast's full speed — every short coast changes, and "
+        "'long'/ArduPilot lost the runner at 91 s (97.9 % in image)",
+    )
+    coast_recent_max_mps: float = _param(
+        2.0, "the pace up to which coast_recent_window_s applies (a walker: 5 s of coast at "
+        "2 m/s is 10 m of prediction; a runner who turns may stop or turn again)",
+        unit="m/s", lo=0.0, hi=20.0,
+        source="our choice: walking 1-1.6 m/s; the runner of 'long' at 91 s ran 4.2 m/s, "
+        "slowed to 1.4 m/s behind an occluder and was predicted 10.5 m away after 2 s",
+    )
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
         "limited so that it can brake to a stop before brake_margin_m inside the set "

@@ -43,6 +43,7 @@ __all__ = [
     "coast_speed_scale",
     "coast_prediction_unsure",
     "steady_motion",
+    "coast_steadiness",
     "search_yaw_offset",
 ]
 
@@ -405,6 +406,30 @@ def steady_motion(velocities_ne_mps, tolerance_mps: float) -> bool:
         return False
     spread = np.hypot(*(v - v.mean(axis=0)).T)
     return bool(np.max(spread) <= tolerance_mps)
+
+
+def coast_steadiness(history, t_end_s: float, window_s: float, tolerance_mps: float,
+                     recent_s: float = 0.0, recent_max_mps: float = 0.0) -> tuple[bool, bool]:
+    """How steadily the target moved before a loss, from the estimated velocities
+    ``history`` — (t, v_north, v_east) samples (s, m/s) — up to ``t_end_s``.
+
+    Returns ``(steady, recent)``: *steady* — the samples of the last ``window_s`` are
+    :func:`steady_motion` (the longer coast at full speed while the prediction is precise);
+    *recent* — not steady, but the samples of the last ``recent_s`` are, and their mean speed
+    is at most ``recent_max_mps`` (a walker who turned a corner just before the loss: the
+    longer coast, at the unsteady coast's decaying speed). ``recent_s`` 0: never *recent*.
+    """
+    def since(span_s: float) -> list[tuple[float, float]]:
+        return [(vn, ve) for t, vn, ve in history if t_end_s - span_s <= t <= t_end_s]
+
+    steady = steady_motion(since(window_s), tolerance_mps)
+    if steady or recent_s <= 0.0:
+        return steady, False
+    last = since(recent_s)
+    if not steady_motion(last, tolerance_mps):
+        return False, False
+    pace = float(np.hypot(*np.mean(np.asarray(last, dtype=np.float64), axis=0)))
+    return False, bool(pace <= recent_max_mps)
 
 
 def coast_prediction_unsure(pos_std_m: float, full_speed_std_m: float) -> bool:

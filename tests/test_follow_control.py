@@ -20,6 +20,7 @@ from follow.control import (
     VehicleState,
     coast_prediction_unsure,
     coast_speed_scale,
+    coast_steadiness,
     limit_command,
     pid_step,
     search_yaw_offset,
@@ -412,6 +413,38 @@ def test_steady_motion_needs_every_velocity_near_the_mean():
     assert not steady_motion(turning, 0.5)
     assert not steady_motion([], 0.5) and not steady_motion([(1.0, 0.0)], 0.5)
     assert not steady_motion([(1.0, 0.0), (math.nan, 0.0)], 0.5)
+
+
+def _history(vel_at, t0=10.0, t1=12.0, fps=30.0):
+    n = int(round((t1 - t0) * fps)) + 1
+    return [(t0 + k / fps, *vel_at(t0 + k / fps)) for k in range(n)]
+
+
+def test_coast_steadiness_lets_a_walker_who_just_turned_coast_long_but_not_a_runner():
+    """(steady, recent) before a loss at t = 12 s: steady over the 1 s window; or steady only
+    over the last 0.4 s and at walking pace — a person who turned a corner just before going
+    behind it."""
+    args = dict(window_s=1.0, tolerance_mps=0.5, recent_s=0.4, recent_max_mps=2.0)
+
+    def turned(speed, at_s):  # north, then east from at_s on (a 90° corner)
+        return lambda t: (speed, 0.0) if t < at_s else (0.0, speed)
+
+    walk = _history(lambda t: (1.4, 0.05 * math.sin(7 * t)))
+    assert coast_steadiness(walk, 12.0, **args) == (True, False)
+    corner = _history(turned(1.4, 11.4))  # turned 0.6 s before the end
+    assert coast_steadiness(corner, 12.0, **args) == (False, True)
+    run = _history(turned(4.2, 11.4))
+    assert coast_steadiness(run, 12.0, **args) == (False, False)  # too fast for "recent"
+    late = _history(turned(1.4, 11.8))  # turned inside the last 0.4 s: nothing steady
+    assert coast_steadiness(late, 12.0, **args) == (False, False)
+    # off, or a walker still turning: nothing
+    assert coast_steadiness(corner, 12.0, **{**args, "recent_s": 0.0}) == (False, False)
+    curving = _history(lambda t: (1.4 * math.cos(2 * t), 1.4 * math.sin(2 * t)))  # 115°/s
+    assert coast_steadiness(curving, 12.0, **args) == (False, False)
+    # only samples up to t_end count (the coast starts from before the frames losing the person)
+    assert coast_steadiness(corner, 11.3, **args) == (True, False)
+    assert coast_steadiness([], 12.0, **args) == (False, False)
+    assert coast_steadiness([(11.9, 1.0, 0.0)], 12.0, **args) == (False, False)
 
 
 @given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=2, max_size=40),
