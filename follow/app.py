@@ -611,7 +611,8 @@ class FollowApp:
                         **self._link_inputs())
         if self.machine.mode is Mode.FOLLOW:
             # Whether the target moved steadily before the frames that may be losing it (the
-            # coast starts from before them): a longer coast, at full speed while precise.
+            # coast starts from before them): a longer coast, at full speed while precise; or
+            # walked steadily only since a late turn: the longer coast, at decaying speed.
             t_end = now_s - cfg.estimator.coast_rollback_s
             c = cfg.control
             steady, recent = coast_steadiness(self._vel_history, t_end, c.coast_steady_window_s,
