@@ -386,7 +386,8 @@ class ControlParams(_Validated):
         source="measured ('occlusion', full length, kaot): +-2 m 90.8 -> 95.2 % (PX4), 88.9 -> "
         "93.6 % (ArduPilot); 'long' unchanged (98.0 / 94.7 %). Tried and not kept: the same "
         "walker also at the steady coast's full speed — every short coast changes, and "
-        "'long'/ArduPilot lost the runner at 91 s (97.9 % in image)",
+        "'long'/ArduPilot lost the runner at 91 s (97.9 % in image). Cost: csrt on 'long'/PX4 "
+        "then loses the person (100 -> 50 % in image; the flights differ from 118 s on)",
     )
     coast_recent_max_mps: float = _param(
         2.0, "the pace up to which coast_recent_window_s applies (a walker: 5 s of coast at "
