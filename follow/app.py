@@ -327,7 +327,6 @@ class FollowApp:
         self._last_frame_s = math.nan
         self._coast_unsure_since_s = math.nan  # COAST: when the prediction's std passed the limit
         self._coast_steady = False  # COAST: the target moved steadily before the loss
-        self._steady_before = False  # FOLLOW: the last steadiness test's "steady" (not "recent")
         self._vel_history: deque[tuple[float, float, float]] = deque()  # (t, vn, ve) while following
         self._search_ref_rad = math.nan  # SEARCH: the sweep's reference bearing (the prediction's)
         self._search_dir = 1.0  # SEARCH: +1 clockwise first (the side the target went), -1 not
@@ -609,6 +608,7 @@ class FollowApp:
                         estimate_valid=est_now.valid or not self.estimator.initialised,
                         new_frame=new_frame, frame_age_s=frame_age,
                         **self._link_inputs())
+        steady = False  # COAST is entered from FOLLOW only: the test below is this tick's
         if self.machine.mode is Mode.FOLLOW:
             # Whether the target moved steadily before the frames that may be losing it (the
             # coast starts from before them): a longer coast, at full speed while precise; or
@@ -618,7 +618,6 @@ class FollowApp:
             steady, recent = coast_steadiness(self._vel_history, t_end, c.coast_steady_window_s,
                                               c.coast_steady_mps, c.coast_recent_window_s,
                                               c.coast_recent_max_mps)
-            self._steady_before = steady  # the coast's speed: full while precise only if steady
             inputs = replace(inputs, target_steady=steady or recent)
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
@@ -688,7 +687,7 @@ class FollowApp:
                 # the speed decays; after an unsteady one (turning, slowing) it decays at once.
                 if prev_mode is not Mode.COAST:
                     self._coast_unsure_since_s = math.nan
-                    self._coast_steady = self._steady_before
+                    self._coast_steady = steady  # full speed while precise: not for "recent"
                 unsure = (not self._coast_steady
                           or coast_prediction_unsure(est_cmd.pos_std_m, cfg.control.coast_full_speed_std_m))
                 if unsure and not math.isfinite(self._coast_unsure_since_s):
