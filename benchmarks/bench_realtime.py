@@ -70,8 +70,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tracker", default="kaot")
     ap.add_argument("--context-spread", action="store_true", help="KAOT context_spread=True")
     ap.add_argument("--train-inline", action="store_true",
-                    help="KAOT's model update before the command, not on its helper thread "
-                         "(follow run trains in the background: follow.realtime.train_in_background)")
+                    help="KAOT's model update (and its ring search while lost) before the "
+                         "command, not on its helper threads (follow run leaves both to them: "
+                         "follow.realtime.train_in_background)")
     ap.add_argument("--setpoint-on-command", action="store_true",
                     help="emulate the proposed link hook: a new command is sent at once")
     ap.add_argument("--no-record", action="store_true", help="no run folder (status log, videos)")

@@ -50,11 +50,13 @@ class FrameSourceError(OSError):
     """The video source cannot be opened or read."""
 
 
-def train_in_background(trk) -> bool:
+def train_in_background(trk, *, search: bool = True) -> bool:
     """Let a KAOT-family tracker (``kaot``, ``kaot_paper``, ``bacf``: parameters
     :class:`~tracker.kaot.params.KaotParams`) return each frame's box as soon as it has found
     the target and leave the frame's model update to a helper thread
-    (``KaotParams.train_in_background``). Call before the tracker's first ``init``.
+    (``KaotParams.train_in_background``), and with ``search``, while it searches after a loss,
+    also the ring of 8 windows around the last position (``KaotParams.search_in_background``).
+    Call before the tracker's first ``init``.
 
     The real-time runner wants the box, not the model: the command leaves right after
     ``decide``, and the update (the ADMM, and on one frame in 16 the context samples and their
@@ -67,6 +69,12 @@ def train_in_background(trk) -> bool:
     (session 10): frame → setpoint p99 32.6–36.4 ms → 17.0–17.2 ms at 640×480, 39.6 → 22.9 ms
     at 1280×720; on one core (``taskset -c 0``) 22.6 → 20.2 ms.
 
+    The ring search is what a lost frame costs (≈ 20 ms against 4–7 ms for a tracked one):
+    left to the helper, the coast and hold setpoints leave as fast as the follow ones, and a
+    target found on the ring is re-found one frame later (the next frame's search is centred
+    there). That changes the boxes, so a run records it in its tracker parameters (``follow
+    replay`` then does the same).
+
     Returns whether the tracker now trains in the background (False: not such a tracker).
     """
     from dataclasses import replace
@@ -76,8 +84,9 @@ def train_in_background(trk) -> bool:
     params = getattr(trk, "params", None)
     if not isinstance(params, KaotParams):
         return False
-    if not params.train_in_background:
-        trk.params = replace(params, train_in_background=True)
+    wanted = {"train_in_background": True} | ({"search_in_background": True} if search else {})
+    if any(getattr(params, k) != v for k, v in wanted.items()):
+        trk.params = replace(params, **wanted)
     return True
 
 

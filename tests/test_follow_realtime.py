@@ -261,7 +261,10 @@ def test_follow_run_records_a_replayable_run_folder(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tracker"] == "kaot"
     assert summary["options"]["tracker"] == "kaot"
-    assert summary["options"]["tracker_params"] == app_tracker_params("kaot")
+    # the ring search while lost is left to KAOT's helper too: a find is taken a frame later,
+    # so the run records it for `follow replay`
+    assert summary["options"]["tracker_params"] == {**app_tracker_params("kaot"),
+                                                   "search_in_background": True}
     assert summary["options"]["train_in_background"] is True  # KAOT's update after the command
     assert summary["options"]["fps"] == pytest.approx(30.0)
     assert (summary["options"]["width_px"], summary["options"]["height_px"]) == (320, 240)
@@ -295,7 +298,8 @@ def test_follow_run_records_a_replayable_run_folder(tmp_path, capsys):
     assert match == sorted(set(match)), match
     assert float(np.mean(np.abs(ann[0] - raw[0]))) > 1.0  # the annotated one has drawings
     run = load_run(out)
-    assert run.tracker == "kaot" and run.tracker_params == app_tracker_params("kaot")
+    assert run.tracker == "kaot" and run.tracker_params == {**app_tracker_params("kaot"),
+                                                            "search_in_background": True}
     assert run.fps == pytest.approx(30.0)
     assert run.video_path.name == "raw.mp4"
     assert not any("clock offset" in n or "does not name its tracker" in n for n in run.notes), run.notes
@@ -473,21 +477,26 @@ def test_follow_run_bounds_the_frames_waiting_for_the_writer_by_bytes():
 
 
 def test_train_in_background_is_turned_on_for_kaot_family_trackers_only():
-    """`follow run` leaves KAOT's model update to its helper thread (the same boxes, tested in
-    test_kaot_tracker); a tracker without KaotParams is left as it is."""
+    """`follow run` leaves KAOT's model update (the same boxes, tested in test_kaot_tracker)
+    and its ring search while lost (test_kaot_search) to helper threads; a tracker without
+    KaotParams is left as it is."""
     import tracker
     from follow.app import app_tracker_params
     from follow.realtime import train_in_background
 
+    both = {"train_in_background": True, "search_in_background": True}
     for name in ("kaot", "bacf"):
         trk = tracker.create(name, **app_tracker_params(name))
         before = trk.params
-        assert not before.train_in_background
+        assert not (before.train_in_background or before.search_in_background)
         assert train_in_background(trk) is True
-        assert trk.params.train_in_background
         # nothing else changed
-        assert trk.params == type(before)(**{**before.__dict__, "train_in_background": True})
+        assert trk.params == type(before)(**{**before.__dict__, **both})
         assert train_in_background(trk) is True  # already on: stays on
+        assert trk.params == type(before)(**{**before.__dict__, **both})
+        trk = tracker.create(name, **app_tracker_params(name))
+        assert train_in_background(trk, search=False) is True
+        assert trk.params == type(before)(**{**before.__dict__, "train_in_background": True})
 
     class Plain:
         params = {"train_in_background": False}

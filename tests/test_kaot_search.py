@@ -24,13 +24,18 @@ def _texture(rng, h, w, blur):
 
 
 def _pasted_sequence(xs, ys, side=30, size=(300, 480), seed=3):
-    """A side×side textured square pasted at integer (x, y) per frame; boxes (n, 4)."""
+    """A side×side textured square pasted at integer (x, y) per frame (x None: not there, box
+    NaN); boxes (n, 4)."""
     rng = np.random.default_rng(seed)
     bg = textured_background(*size, seed)
     tex = _texture(rng, side, side, 1.0)
     frames, gts = [], []
     for x, y in zip(xs, ys, strict=True):
         f = bg.copy()
+        if x is None:
+            frames.append(f)
+            gts.append((np.nan, np.nan, side, side))
+            continue
         f[int(y) : int(y) + side, int(x) : int(x) + side] = tex
         frames.append(f)
         gts.append((int(x), int(y), side, side))
@@ -156,6 +161,49 @@ def test_redetection_does_not_move_a_well_tracked_target():
     err_plain, _ = _track(frames, gts)
     err_rd, _ = _track(frames, gts, redetect_psr=8.0)
     np.testing.assert_array_equal(err_rd, err_plain)
+
+
+APP = {"update_min_confidence": 0.5, "update_resume_confidence": 0.8}  # follow.app's kaot
+
+
+def test_search_in_background_finds_a_target_back_beyond_the_window_one_frame_later():
+    # moving 1 px a frame, gone for 4 frames, back 80 px further on: beyond what the centre
+    # window reaches, within the ring's — the searched frames give the same results either
+    # way; the ring inline re-finds it on the frame it is back, in the background one later
+    import threading
+
+    back = 16
+    xs = [120.0 + k for k in range(12)] + [None] * 4 + [131.0 + 80.0 + k for k in range(10)]
+    frames, gts = _pasted_sequence(xs, [130.0] * len(xs))
+    threads = set()
+
+    def noting_thread(patches, kinds, cell):
+        threads.add(threading.current_thread().name)
+        return extract(patches, kinds, cell)
+
+    runs = {}
+    for background in (False, True):
+        t = tracker.create("kaot", search_in_background=background, feature_fn=noting_thread, **APP)
+        t.init(frames[0], Box(*gts[0]))
+        runs[background] = [t.update(f) for f in frames[1:]]
+    inline, deferred = runs[False], runs[True]
+
+    def err(r, k):
+        b = r.box
+        return float(np.hypot(b.x + b.w / 2 - gts[k, 0] - gts[k, 2] / 2,
+                              b.y + b.h / 2 - gts[k, 1] - gts[k, 3] / 2))
+
+    assert all(r.confidence < 0.5 for r in inline[11:back - 1])  # lost while gone
+    assert [(r.box, r.confidence) for r in inline[:back - 1]] == [
+        (r.box, r.confidence) for r in deferred[:back - 1]]
+    assert inline[back - 1].confidence >= 0.5 and err(inline[back - 1], back) < 3.0
+    assert deferred[back - 1].confidence < 0.5 and err(deferred[back - 1], back) > 50.0
+    for k in range(back + 1, len(frames)):
+        assert deferred[k - 1].confidence >= 0.5 and err(deferred[k - 1], k) < 3.0
+        assert inline[k - 1].confidence >= 0.5 and err(inline[k - 1], k) < 3.0
+    assert any(n.startswith("kaot-search") for n in threads)  # the ring, on the helper
+    with pytest.raises(BadParamError):
+        KaotParams(search_in_background="yes")
 
 
 # ---------------------------------------------------------------------------- motion prior

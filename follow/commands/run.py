@@ -124,8 +124,11 @@ def run(args: argparse.Namespace) -> int:
     except tracker_pkg.TrackerError as exc:
         return _err(f"tracker {args.tracker!r} cannot be used: {exc}")
     # KAOT's model update after the command instead of before it (the same boxes): the frame →
-    # setpoint latency is the detection's, and the 1-in-16 context frame no longer sets its p99
+    # setpoint latency is the detection's, and the 1-in-16 context frame no longer sets its p99;
+    # while lost, its ring search too (a find is taken one frame later: recorded for replay)
     background_training = train_in_background(trk)
+    if background_training and trk.params.search_in_background:
+        tracker_params = {**tracker_params, "search_in_background": True}
     try:
         cap, first, fps = open_video(args.video)
     except FrameSourceError as exc:

@@ -121,11 +121,22 @@ class KaotParams:
         when a second core is free.
     train_in_background : bool
         ``update`` returns once the target is found and leaves the frame's model update
-        (TRAIN(k): sample, ADMM, keyfilter) to a helper thread; the next ``update``, ``init``
+        (TRAIN(k): sample, ADMM, keyfilter) to a helper thread, as ``init`` does with the first
+        model (a re-selection's 15–50 ms, measured in ``follow run``); the next ``update``, ``init``
         or read of the filter waits for it first, so every detection sees the same filter
         and the numbers are the same. The frame must not be changed until the next call.
         Default False. Less wall time when the caller has other work to do in between (the
         lock-step simulator: decide, physics, render) and a second core is free.
+    search_in_background : bool
+        While searching after a loss (learning frozen by ``update_resume_confidence``, the
+        ring of 8 windows searched): ``update`` returns the centre window's (lost) result at
+        once and leaves the ring to a helper thread; a peak found there becomes the centre of
+        the next frame's search, so the target is re-found one frame later than with the
+        ring inline (a ring peak is only taken when the next frame confirms it). The ring is
+        the cost of a lost frame (≈ 3× a tracked one); a real-time caller wants the
+        setpoint of a lost frame as fast as that of a tracked one. The frame must not be
+        changed until the next call. Default False (the numbers differ from the inline
+        search's: the ring's find waits for the next frame).
     n_scales : int
         Number of scales searched in detection (§6.1); odd, 1..15. Default 5 ([M]).
     scale_step : float
@@ -219,6 +230,7 @@ class KaotParams:
     resize_interpolation: str = "auto"
     feature_threads: int = 1
     train_in_background: bool = False
+    search_in_background: bool = False
     n_scales: int = 5
     scale_step: float = 1.01
     newton_iterations: int = 5
@@ -287,6 +299,8 @@ class KaotParams:
         _check_int(self, "feature_threads", 1, 2)
         if not isinstance(self.train_in_background, bool):
             raise BadParamError(f"train_in_background must be True or False, got {self.train_in_background!r}")
+        if not isinstance(self.search_in_background, bool):
+            raise BadParamError(f"search_in_background must be True or False, got {self.search_in_background!r}")
         _check_int(self, "n_scales", 1, 15)
         if self.n_scales % 2 == 0:
             raise BadParamError(f"n_scales must be odd (centred on 1), got {self.n_scales}")

@@ -99,6 +99,7 @@ class KaotTracker:
         self._feature_fn = feature_fn
         self._initialised = False
         self._training: concurrent.futures.Future | None = None  # train_in_background's update
+        self._searching: concurrent.futures.Future | None = None  # search_in_background's ring
         self._pools: dict[str, concurrent.futures.ThreadPoolExecutor] = {}  # helper threads by role
 
     # ------------------------------------------------------------------ public interface
@@ -111,6 +112,7 @@ class KaotTracker:
             For frames or boxes the tracker cannot use (see ``tracker.base``).
         """
         self._finish_training()
+        self._finish_search()  # a ring search of the old target is dropped
         frame = check_frame(frame)
         b = check_init_box(box, frame.shape)
         p = self.params
@@ -164,9 +166,11 @@ class KaotTracker:
             )
         self._initialised = True
         img = self._prepare(frame)
-        self._train(img)
-        if self._scale_filter is not None:
-            self._scale_filter.train(img, self._pos, self._target_side_px())
+        if p.train_in_background:
+            # the first model too (a re-selection's ≈ 15-50 ms): the next update waits for it
+            self._training = self._helper("train").submit(self._learn, img, None)
+        else:
+            self._learn(img, None)
         log.debug(
             "KAOT init: box %s, S=%d F=%d m=%s csf=%.4f gray=%s gamma=%.3g",
             b, geom.window_px, f, geom.support, self._csf, self._gray, self._gamma,
@@ -185,10 +189,15 @@ class KaotTracker:
         if not self._initialised:
             raise NotInitialisedError("call init(frame, box) before update(frame)")
         self._finish_training()
+        found = self._finish_search()
         frame = check_frame(frame, self._frame_shape)
         img = self._prepare(frame)
         p, geom = self.params, self._geom
         self._k += 1
+        if found is not None:
+            # the ring search of the previous frame (search_in_background) found a peak:
+            # this frame's search is centred there (a jump, not motion: nothing is learned)
+            self._pos = found
         prev_pos = self._pos.copy()
         q = round_half_up(predicted_centre(self._pos, self._velocity, p.motion_prior_gain))
         q = q.astype(np.float64)
@@ -206,15 +215,18 @@ class KaotTracker:
         else:
             need = p.redetect_psr
         if need > 0.0 and psr < need and (searching or p.redetect_psr > 0.0) and math.isfinite(det.value):
-            q_new, det, psr = self._redetect(img, q, int(sides[det.scale_index]), det, psr, need)
-            if not np.array_equal(q_new, q):
-                z_f, q = None, q_new  # the detection samples are no longer at q
+            side = int(sides[det.scale_index])
+            if searching and p.search_in_background:
+                # the ring is looked at on the helper thread; a find centres the next frame
+                self._searching = self._helper("search").submit(
+                    self._ring_find, img, q, side, det, need, (geom.cell, self._csf, sf))
+            else:
+                q_new, det, psr = self._redetect(img, q, side, det, psr, need)
+                if not np.array_equal(q_new, q):
+                    z_f, q = None, q_new  # the detection samples are no longer at q
         shift = np.array(det.shift_cells, dtype=np.float64)
         if math.isfinite(det.value) and np.all(np.isfinite(shift)):
-            step = shift * geom.cell * self._csf * sf
-            if p.integer_positions:  # BACF: whole-pixel translation, MATLAB rounding
-                step = np.sign(step) * np.floor(np.abs(step) + 0.5)
-            self._pos = q + step
+            self._pos = q + self._step(shift, (geom.cell, self._csf, sf))
             self._csf = min(max(self._csf * sf, self._csf_min), self._csf_max)
             if self._scale_filter is not None:
                 rel = self._scale_filter.estimate(img, self._pos, self._target_side_px())
@@ -262,6 +274,36 @@ class KaotTracker:
         self._train(img, reuse)
         if self._scale_filter is not None:
             self._scale_filter.train(img, self._pos, self._target_side_px())
+
+    def _step(self, shift_cells: np.ndarray, scale) -> np.ndarray:
+        """The translation (px) of a peak ``shift_cells`` away; ``scale`` = (cell px, the
+        window's scale factor, the chosen scale's), multiplied in this order."""
+        cell, csf, sf = scale
+        step = shift_cells * cell * csf * sf
+        if self.params.integer_positions:  # BACF: whole-pixel translation, MATLAB rounding
+            step = np.sign(step) * np.floor(np.abs(step) + 0.5)
+        return step
+
+    def _ring_find(self, img, q, side, det, need, scale) -> np.ndarray | None:
+        """``search_in_background``'s job: where the ring's peak puts the target (px), when
+        :meth:`_redetect` would take it, else None. Runs while learning is frozen, so the
+        filter it reads does not change meanwhile."""
+        ring_q, found, _ = self._redetect(img, q, side, det, 0.0, need)
+        if found is det:
+            return None
+        shift = np.array(found.shift_cells, dtype=np.float64)
+        if not np.all(np.isfinite(shift)):
+            return None
+        return ring_q + self._step(shift, scale)
+
+    def _finish_search(self) -> np.ndarray | None:
+        """Wait for the ring search left to the helper thread (``search_in_background``):
+        the position it found, or None; its error, if any, is raised here."""
+        pending = self._searching
+        if pending is None:
+            return None
+        self._searching = None
+        return pending.result()
 
     def _finish_training(self) -> None:
         """Wait for a frame's model update left to the helper thread (``train_in_background``);
