@@ -14,7 +14,10 @@ The simulated vehicle starts already airborne — hovering at the follow height 
 target, armed (the simulator arms its own simulated vehicle, nothing else), in the position-
 hold mode, gimbal at the target — as if a pilot had flown it there; the app then engages
 OFFBOARD/GUIDED itself. ``/truth.json`` gives the target's current box (for ``--box``).
-Only 127.0.0.1 is ever bound.
+The scenario's clock starts when the application first engages (the autopilot in
+OFFBOARD/GUIDED, as the fault scenarios are armed): until then the people stand where the
+scenario starts them, so the box printed at the start is still the person's when ``follow run``
+— started by hand, or seconds later by a script — selects it. Only 127.0.0.1 is ever bound.
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ __all__ = ["RealtimeSimServer"]
 log = logging.getLogger(__name__)
 
 _HOLD_MODE = {"px4": "AUTO.LOITER", "ardupilot": "LOITER"}
+_FOLLOW_MODE = {"px4": "OFFBOARD", "ardupilot": "GUIDED"}
 
 
 class _Frames:
@@ -140,7 +144,7 @@ class RealtimeSimServer:
         self.http = http.server.ThreadingHTTPServer(("127.0.0.1", int(http_port)), _handler(self.frames))
         self.http.daemon_threads = True
         self._stop = threading.Event()
-        self._t_world0 = t0
+        self._t_world0: float | None = None  # set when the application first engages
 
     @property
     def mavlink_address(self) -> tuple[str, int]:
@@ -153,6 +157,24 @@ class RealtimeSimServer:
     def stop(self) -> None:
         self._stop.set()
 
+    @property
+    def world_started_s(self) -> float | None:
+        """When (on :attr:`clock`) the scenario's clock started — the application's first
+        engagement — or None while it has not."""
+        return self._t_world0
+
+    def world_time_s(self, now_s: float) -> float:
+        """The scenario's time at ``now_s``: 0 until the application first engages, then the
+        seconds since."""
+        t0 = self._t_world0
+        return 0.0 if t0 is None else max(now_s - t0, 0.0)
+
+    def _note_engagement(self, now_s: float) -> None:
+        """Start the scenario's clock the first time the autopilot is in its follow mode."""
+        if self._t_world0 is None and self.autopilot.mode.name == _FOLLOW_MODE[self.options.autopilot]:
+            self._t_world0 = now_s
+            log.info("the application engaged: the scenario's clock starts")
+
     def _render_loop(self) -> None:
         import cv2
 
@@ -163,7 +185,7 @@ class RealtimeSimServer:
         while not self._stop.is_set():
             with self.lock:
                 vs, gs = self.autopilot.vehicle, self.autopilot.gimbal_state
-            world_t = self.clock() - self._t_world0
+            world_t = self.world_time_s(self.clock())
             pose = camera_pose(vs.position_ned_m, vs.roll_rad, vs.pitch_rad, vs.yaw_rad,
                                max(gs.pitch_rad if gs else 0.0, -math.pi / 2),
                                gs.yaw_rad if gs else 0.0, CameraMount.gimbal())
@@ -198,6 +220,7 @@ class RealtimeSimServer:
                     break
                 with self.lock:
                     self.autopilot.poll(now)
+                    self._note_engagement(now)
                 if not ready and self.frames.index >= 0:
                     ready = True
                     if on_ready is not None:

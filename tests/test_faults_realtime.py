@@ -58,6 +58,22 @@ def test_link_faults_are_armed_when_the_app_engages_and_mirrored_onto_the_simula
     assert "telemetry-dropout" in faults.report() and "armed at 101.00 s" in faults.report()
 
 
+def test_the_scenario_clock_starts_when_the_app_engages(server):
+    # until then the people stand where the scenario starts them: the box printed at the start
+    # (and /truth.json) is still the person's when `follow run` selects it seconds later
+    ap = server.autopilot
+    for t in (100.0, 103.0, 130.0):
+        ap.poll(t)
+        server._note_engagement(t)
+        assert server.world_started_s is None and server.world_time_s(t) == 0.0
+    ap.enter_mode(ap.personality.mode("OFFBOARD"), "test: the application engaged")
+    server._note_engagement(131.0)
+    assert server.world_started_s == 131.0 and server.world_time_s(133.5) == pytest.approx(2.5)
+    ap.enter_mode(ap.personality.mode("POSCTL"), "test: the pilot took over")
+    server._note_engagement(140.0)  # started once: the scenario goes on
+    assert server.world_started_s == 131.0 and server.world_time_s(140.0) == pytest.approx(9.0)
+
+
 def test_mirrored_flips_directions_and_keeps_cuts():
     p = LinkFaultParams(drop_rate=0.1, direction="incoming", cuts=((1.0, 2.0),),
                         blocks=(MessageBlock((dialect.MAVLINK_MSG_ID_ATTITUDE,), 1.0, 2.0, "both"),))

@@ -387,7 +387,7 @@ def _serve_realtime(args, opts, config, fault=None) -> int:
         print(f"follow sim --realtime: {args.scenario}, {args.autopilot}, airborne and holding.\n"
               f"  MAVLink  udp 127.0.0.1:{mport}\n"
               f"  camera   http://127.0.0.1:{hport}/video.mjpg   (truth: /truth.json)\n"
-              f"  follow it with:\n"
+              f"  the scenario starts when the app engages; follow it with:\n"
               f"  follow run --video http://127.0.0.1:{hport}/video.mjpg "
               f"--mavlink udpout:127.0.0.1:{mport}{sel}", flush=True)
         if faults is not None:
