@@ -184,6 +184,10 @@ class WalkPath:
             if length < 1e-6:
                 continue
             direction = d / length
+            if leg_speed and seg.speed_mps < leg_speed[-1][2]:
+                # a slower leg: the person slows down to it before it starts, at the same
+                # rate as they speed up (without this cap a runner became a walker at once)
+                limits.append((s, float(seg.speed_mps)))
             if prev_dir is not None:
                 turn = math.acos(float(np.clip(direction @ prev_dir, -1.0, 1.0)))
                 if turn > math.radians(60):

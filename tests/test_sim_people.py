@@ -45,6 +45,21 @@ def test_legs_reach_their_speed_and_never_exceed_it():
     assert np.max(np.abs(np.diff(v4))) / 0.2 <= 2.0 + 0.2 / 0.2 + 1e-6
 
 
+def test_a_slower_leg_is_reached_by_slowing_down_at_the_same_rate():
+    # a runner who walks the next leg slows down to walking pace before it starts (≤ 2 m/s²,
+    # as when speeding up), not from 5 to 1.4 m/s between two frames
+    path = WalkPath((0, 0), [Leg((60, 0), RUN_MPS), Leg((120, 0), WALK_MPS),
+                             Leg((150, 0), JOG_MPS), Leg((180, 0), WALK_MPS)])
+    ts, states = _samples(path, 0.02)
+    v = np.array([s.speed_mps for s in states])
+    north = np.array([s.position_ned_m[0] for s in states])
+    assert np.max(np.abs(np.diff(v[::10]))) / 0.2 <= 2.0 + 0.2 / 0.2 + 1e-6  # as above
+    assert np.max(v[(north > 60.0 + 1e-3) & (north < 120)]) <= WALK_MPS + 0.02  # one step
+    assert np.max(v[(north > 61) & (north < 120)]) == pytest.approx(WALK_MPS, abs=1e-3)
+    assert np.max(v[(north > 45) & (north < 50)]) == pytest.approx(RUN_MPS, rel=1e-3)  # ran first
+    assert np.max(v[(north > 149) & (north < 150)]) < JOG_MPS - 0.5  # slowing before the walk
+
+
 def test_measured_displacement_matches_the_reported_speed():
     path = WalkPath((0, 0), [Leg((20, 0), WALK_MPS), Leg((20, 40), RUN_MPS)])
     for t in (5.0, 9.0, 14.0):
