@@ -219,7 +219,7 @@ class KaotTracker:
             if searching and p.search_in_background:
                 # the ring is looked at on the helper thread; a find centres the next frame
                 self._searching = self._helper("search").submit(
-                    self._ring_find, img, q, side, det, need, (geom.cell, self._csf, sf))
+                    self._ring_find, img, q, side, det, psr, need, (geom.cell, self._csf, sf))
             else:
                 q_new, det, psr = self._redetect(img, q, side, det, psr, need)
                 if not np.array_equal(q_new, q):
@@ -284,11 +284,11 @@ class KaotTracker:
             step = np.sign(step) * np.floor(np.abs(step) + 0.5)
         return step
 
-    def _ring_find(self, img, q, side, det, need, scale) -> np.ndarray | None:
+    def _ring_find(self, img, q, side, det, psr, need, scale) -> np.ndarray | None:
         """``search_in_background``'s job: where the ring's peak puts the target (px), when
         :meth:`_redetect` would take it, else None. Runs while learning is frozen, so the
         filter it reads does not change meanwhile."""
-        ring_q, found, _ = self._redetect(img, q, side, det, 0.0, need)
+        ring_q, found, _ = self._redetect(img, q, side, det, psr, need)
         if found is det:
             return None
         shift = np.array(found.shift_cells, dtype=np.float64)
