@@ -44,6 +44,10 @@ RUN_MPS = 5.0
 _DT_S = 0.02  # motion table step
 _ACCEL_MPS2 = 2.0  # speed change limit of a person starting/stopping (≈ 0.2 g)
 _TURN_SPEED_FRACTION = 0.6  # speed kept through a turn sharper than 60°
+# Centripetal acceleration of a person rounding a corner (≈ 0.4 g): a runner at 5 m/s on a 6 m
+# curve, well below maximal sprinting effort on tight curves (Chang & Kram 2007, J. Exp. Biol.
+# 210:971). Without it a corner turned the velocity at once (up to 3 m/s between two frames).
+_TURN_ACCEL_MPS2 = 4.0
 
 
 class PathError(ValueError):
@@ -129,6 +133,31 @@ def stride_m(speed_mps: float | np.ndarray) -> float | np.ndarray:
     return np.clip(0.8 + 0.52 * v, 0.9, 4.0)
 
 
+def _corner(d_in, d_out, v_in: float, v_out: float, room_in_m: float, room_out_m: float):
+    """The rounding of a corner between legs of directions ``d_in`` and ``d_out`` (unit): its
+    tangent length (how far before and after the waypoint the arc begins and ends), radius,
+    turn angle and the speed cap along it (a radius of 0: a sharp corner, passed at that cap);
+    None for a corner too slight to matter.
+
+    The arc is taken at the speed a person keeps through the turn (the slower leg's; 60 % of it
+    through a turn sharper than 60°) with ``_TURN_ACCEL_MPS2`` toward the centre, r = v²/a. A
+    turn sharper than 90° cuts the corner by no more than that radius (it is taken on a
+    tighter arc, more slowly: a near-reversal is nearly a stop), and no arc takes more than
+    ``room_in_m`` / ``room_out_m`` of its legs (half of each, so arcs never overlap).
+    """
+    turn = math.acos(float(np.clip(d_in @ d_out, -1.0, 1.0)))
+    if turn < 1e-3:
+        return None
+    v = min(v_in, v_out) * (_TURN_SPEED_FRACTION if turn > math.radians(60) else 1.0)
+    r_nominal = v * v / _TURN_ACCEL_MPS2
+    half = math.tan(0.5 * turn) if turn < math.pi - 1e-6 else math.inf
+    tangent = min(r_nominal * half, r_nominal, room_in_m, room_out_m)
+    radius = tangent / half
+    if radius < 1e-3:  # a reversal: stop and turn on the spot
+        return 0.0, 0.0, turn, 0.0
+    return tangent, radius, turn, min(v, math.sqrt(_TURN_ACCEL_MPS2 * radius))
+
+
 class WalkPath:
     """A person's motion from a start point through legs and stops, planned at construction.
 
@@ -142,9 +171,12 @@ class WalkPath:
     start_time_s : float
         Time at which the person sets off (stands still before).
 
-    Speed changes are limited to ±2 m/s²; the person slows to 60 % of the leg speed through
-    turns sharper than 60° and to zero before stops and at the end, so every speed is
-    physically reachable. After the last segment the person stands still.
+    Speed changes are limited to ±2 m/s²; corners are rounded into arcs taken at 4 m/s²
+    toward their centre (:func:`_corner`), the person slowing to 60 % of the leg speed through
+    turns sharper than 60° (and more on a tight arc), and to zero before stops and at the end,
+    so every velocity is physically reachable: neither speed nor direction jumps. After the
+    last segment the person stands still. A path through a waypoint with a stop keeps its
+    corner there (the person turns on the spot).
     """
 
     def __init__(
@@ -159,18 +191,15 @@ class WalkPath:
             raise PathError(f"start point must be 2 finite metres, got {start_ne_m!r}")
         if not segments:
             raise PathError("a path needs at least one Leg or Stop")
+        # 1. the polyline: waypoints, each leg's speed, the stops at each waypoint
         pts = [start]
-        limits: list[tuple[float, float]] = []  # (arc length, speed cap)
-        leg_speed: list[tuple[float, float, float]] = []  # (s0, s1, speed)
-        stops: list[tuple[float, float]] = []  # (arc length, duration)
-        s = 0.0
-        prev_dir = None
+        speeds: list[float] = []  # speeds[i]: the leg pts[i] -> pts[i + 1]
+        stop_at: dict[int, list[float]] = {}  # waypoint index -> stop durations there
         for seg in segments:
             if isinstance(seg, Stop):
                 if not (math.isfinite(seg.duration_s) and seg.duration_s >= 0):
                     raise PathError(f"stop duration {seg.duration_s!r} s is not ≥ 0")
-                stops.append((s, float(seg.duration_s)))
-                limits.append((s, 0.0))
+                stop_at.setdefault(len(pts) - 1, []).append(float(seg.duration_s))
                 continue
             if not isinstance(seg, Leg):
                 raise PathError(f"path segments must be Leg or Stop, got {type(seg).__name__}")
@@ -179,28 +208,74 @@ class WalkPath:
                 raise PathError(f"waypoint must be 2 finite metres, got {seg.to_ne_m!r}")
             if not (math.isfinite(seg.speed_mps) and 0.1 <= seg.speed_mps <= 12.0):
                 raise PathError(f"leg speed {seg.speed_mps!r} m/s is outside 0.1..12 m/s")
-            d = to - pts[-1]
-            length = float(np.hypot(*d))
-            if length < 1e-6:
+            if float(np.hypot(*(to - pts[-1]))) < 1e-6:
                 continue
-            direction = d / length
-            if leg_speed and seg.speed_mps < leg_speed[-1][2]:
-                # a slower leg: the person slows down to it before it starts, at the same
-                # rate as they speed up (without this cap a runner became a walker at once)
-                limits.append((s, float(seg.speed_mps)))
-            if prev_dir is not None:
-                turn = math.acos(float(np.clip(direction @ prev_dir, -1.0, 1.0)))
-                if turn > math.radians(60):
-                    cap = _TURN_SPEED_FRACTION * min(seg.speed_mps, leg_speed[-1][2])
-                    limits.append((s, cap))
-            leg_speed.append((s, s + length, float(seg.speed_mps)))
-            s += length
             pts.append(to)
-            prev_dir = direction
-        limits.append((s, 0.0))
+            speeds.append(float(seg.speed_mps))
+        # 2. the corners, rounded: the path is lines and arcs (:func:`_corner`)
+        n_legs = len(speeds)
+        lengths = [float(np.hypot(*(pts[i + 1] - pts[i]))) for i in range(n_legs)]
+        dirs = [(pts[i + 1] - pts[i]) / lengths[i] for i in range(n_legs)]
+        corners = [None] * (n_legs + 1)  # per waypoint: (tangent length, radius, turn, speed cap)
+        for j in range(1, n_legs):
+            if j not in stop_at:  # a stop is a standstill: the person turns on the spot
+                corners[j] = _corner(dirs[j - 1], dirs[j], speeds[j - 1], speeds[j],
+                                     0.5 * lengths[j - 1], 0.5 * lengths[j])
+        prims: list[tuple] = []  # ("line", p0, u, length) / ("arc", centre, r, phi0, sign, length)
+        limits: list[tuple[float, float]] = []  # (arc length, speed cap)
+        leg_speed: list[tuple[float, float, float]] = []  # (s0, s1, speed)
+        stops: list[tuple[float, float]] = []  # (arc length, duration)
+        arcs: list[tuple[float, float, float]] = []  # (s0, s1, speed cap along it)
+        s = 0.0
+        leg_start = turn_start_s = 0.0
+        for d in stop_at.get(0, []):
+            stops.append((0.0, d))
+            limits.append((0.0, 0.0))
+        for i in range(n_legs):
+            cin, cout = corners[i], corners[i + 1]
+            a = pts[i] + (cin[0] if cin else 0.0) * dirs[i]
+            b = pts[i + 1] - (cout[0] if cout else 0.0) * dirs[i]
+            sharp = cout is not None and cout[1] <= 0.0
+            straight = float(np.hypot(*(b - a)))
+            if straight > 1e-9:
+                prims.append(("line", a, dirs[i], straight))
+            if i > 0 and speeds[i] < speeds[i - 1]:
+                # a slower leg: the person slows down to it before it starts (before the turn
+                # into it), at the same rate as they speed up
+                limits.append((turn_start_s, speeds[i]))
+            s += straight
+            turn_start_s = s
+            if cout is None or sharp:
+                leg_speed.append((leg_start, s, speeds[i]))
+                leg_start = s
+                if i + 1 in stop_at or i + 1 == n_legs:
+                    for d in stop_at.get(i + 1, []):
+                        stops.append((s, d))
+                    limits.append((s, 0.0))
+                elif sharp:
+                    limits.append((s, cout[3]))
+                continue
+            tangent, radius, turn, cap = cout
+            sign = 1.0 if dirs[i][0] * dirs[i + 1][1] - dirs[i][1] * dirs[i + 1][0] > 0.0 else -1.0
+            centre = b + sign * radius * np.array([-dirs[i][1], dirs[i][0]])
+            phi0 = math.atan2(b[1] - centre[1], b[0] - centre[0])
+            arc = radius * turn
+            prims.append(("arc", centre, radius, phi0, sign, arc))
+            # reached a step before the arc begins (a planner step covers ≤ 0.1 m at up to
+            # 5 m/s), held along it
+            limits.append((max(s - 0.1, 0.0), cap))
+            arcs.append((max(s - 0.1, 0.0), s + arc, cap))
+            s += arc
+            leg_speed.append((leg_start, s, speeds[i]))
+            leg_start = s
+        if not prims:  # no leg at all: a standing person
+            prims.append(("line", start, np.array([1.0, 0.0]), 0.0))
+        if not limits or limits[-1] != (s, 0.0):
+            limits.append((s, 0.0))
         self._pts = np.array(pts)
-        self._cum = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(self._pts, axis=0).T))))
-        self.length_m = float(self._cum[-1])
+        self._prims = prims
+        self._prim_s = np.concatenate(([0.0], np.cumsum([q[-1] for q in prims])))
+        self.length_m = float(s)
         self.start_time_s = float(start_time_s)
         if start_heading_rad is None:
             if len(self._pts) > 1:
@@ -210,18 +285,19 @@ class WalkPath:
                 start_heading_rad = 0.0
         self._start_heading = float(start_heading_rad)
         self.leg_speeds = tuple(leg_speed)
-        self._plan(leg_speed, limits, stops)
+        self._plan(leg_speed, limits, stops, arcs)
 
     # -- planning -------------------------------------------------------------------------------
-    def _plan(self, leg_speed, limits, stops) -> None:
-        """Integrate arc length s(t) under speed targets, the speed caps ahead and stops."""
+    def _plan(self, leg_speed, limits, stops, arcs=()) -> None:
+        """Integrate arc length s(t) under speed targets, the speed caps ahead (points), the
+        caps along arcs ((s0, s1, cap), in order) and stops."""
         a = _ACCEL_MPS2
         limits = sorted(limits)
         zero_points = sorted({sl for sl, cap in limits if cap == 0.0})
         stop_list = sorted(stops)
         ts, ss, vs = [0.0], [0.0], [0.0]
         s, v, t = 0.0, 0.0, 0.0
-        si = li = gi = zi = 0
+        si = li = gi = zi = ai = 0
         guard = 0
         while True:
             guard += 1
@@ -249,6 +325,10 @@ class WalkPath:
                 allowed = min(allowed, math.sqrt(cap * cap + 2.0 * a * dist))
                 if 2.0 * a * dist > target * target:
                     break
+            while ai < len(arcs) and arcs[ai][1] <= s + 1e-9:
+                ai += 1
+            if ai < len(arcs) and arcs[ai][0] <= s + 1e-9:
+                allowed = min(allowed, arcs[ai][2])
             v_new = max(min(allowed, v + a * _DT_S), 0.05)
             s_new = s + 0.5 * (v + v_new) * _DT_S
             while zi < len(zero_points) and zero_points[zi] <= s + 1e-9:
@@ -272,8 +352,16 @@ class WalkPath:
         """The plan as Python lists (built on first use): scalar look-ups without numpy calls."""
         tab = self.__dict__.get("_lists")
         if tab is None:
+            prims = []
+            for q in self._prims:
+                if q[0] == "line":
+                    _, p0, u, length = q
+                    prims.append(("line", (float(p0[0]), float(p0[1])), (float(u[0]), float(u[1])), length))
+                else:
+                    _, c, r, phi0, sign, length = q
+                    prims.append(("arc", (float(c[0]), float(c[1])), r, phi0, sign, length))
             tab = (self._t.tolist(), self._s.tolist(), self._v.tolist(), self._phase.tolist(),
-                   self._cum.tolist(), self._pts.tolist())
+                   prims, self._prim_s.tolist())
             self._lists = tab
         return tab
 
@@ -291,17 +379,20 @@ class WalkPath:
         return slope * (x - xs[j]) + ys[j]
 
     def _point_at(self, s: float) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Point at arc length ``s`` and the unit direction of its segment (north, east)."""
-        cum, pts = self._tables()[4:6]
-        if len(pts) == 1:
-            return (pts[0][0], pts[0][1]), (math.cos(self._start_heading),
-                                            math.sin(self._start_heading))
-        i = min(max(bisect.bisect_right(cum, s) - 1, 0), len(pts) - 2)
-        (n0, e0), (n1, e1) = pts[i], pts[i + 1]
-        seg_len = cum[i + 1] - cum[i]
-        un, ue = (n1 - n0) / seg_len, (e1 - e0) / seg_len
-        ds = s - cum[i]
-        return (n0 + un * ds, e0 + ue * ds), (un, ue)
+        """Point at arc length ``s`` and the unit direction of travel there (north, east)."""
+        prims, prim_s = self._tables()[4:6]
+        i = min(max(bisect.bisect_right(prim_s, s) - 1, 0), len(prims) - 1)
+        q = prims[i]
+        u = min(max(s - prim_s[i], 0.0), q[-1])
+        if q[0] == "line":
+            (n0, e0), (un, ue) = q[1], q[2]
+            if q[-1] <= 0.0:
+                return (n0, e0), (math.cos(self._start_heading), math.sin(self._start_heading))
+            return (n0 + un * u, e0 + ue * u), (un, ue)
+        _, (cn, ce), r, phi0, sign, _ = q
+        phi = phi0 + sign * u / r
+        c, sn = math.cos(phi), math.sin(phi)
+        return (cn + r * c, ce + r * sn), (-sign * sn, sign * c)
 
     def state_at(self, t_s: float) -> MotionState:
         """The person's state at time ``t_s`` (seconds, same clock as the scenario)."""

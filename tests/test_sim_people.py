@@ -82,10 +82,39 @@ def test_a_stop_holds_position_with_zero_speed_for_its_duration():
 def test_sharp_turns_slow_the_person_down():
     path = WalkPath((0, 0), [Leg((10, 0), JOG_MPS), Leg((10, 10), JOG_MPS)])  # 90° turn
     ts, states = _samples(path, 0.02)
-    near_corner = [s.speed_mps for s in states if np.hypot(*(s.position_ned_m[:2] - (10, 0))) < 0.05]
-    # the cap (60 %) holds at the corner within one planner step (0.02 s at ≤ 2 m/s²)
-    assert min(near_corner) <= 0.6 * JOG_MPS + 0.06
-    assert max(near_corner) < 0.65 * JOG_MPS
+    turning = [s.speed_mps for s in states
+               if math.radians(3) < s.heading_rad < math.radians(87) and s.position_ned_m[0] > 5.0]
+    assert turning, "the corner is rounded: the heading passes through the angles between"
+    # the cap (60 %) holds along the arc within one planner step (0.02 s at ≤ 2 m/s²)
+    assert max(turning) <= 0.6 * JOG_MPS + 0.06
+    assert min(turning) >= 0.6 * JOG_MPS - 0.06
+
+
+def test_corners_are_rounded_so_the_velocity_never_jumps():
+    """Given a seeded random walk of walking, jogging and running legs (turns up to 100°,
+    stops), when it is sampled every planner step, then the velocity changes at no more than
+    the person's limits: 2 m/s² along the path and 4 m/s² across it (a corner is an arc, not a
+    jump of direction); a reversal slows the person almost to a stop."""
+    path = random_walk(7, duration_s=120.0, speeds_mps=(WALK_MPS, JOG_MPS, RUN_MPS))
+    dt = 0.02
+    ts, states = _samples(path, dt)
+    vel = np.array([s.velocity_ned_mps[:2] for s in states])
+    speed = np.array([s.speed_mps for s in states])
+    dv = np.diff(vel, axis=0) / dt
+    u = vel[:-1] / np.maximum(speed[:-1], 1e-9)[:, None]
+    along = np.einsum("ij,ij->i", dv, u)
+    across = dv[:, 0] * u[:, 1] - dv[:, 1] * u[:, 0]
+    moving = speed[:-1] > 0.2
+    # along: the planner's 2 m/s², but for its first step from standing (to 0.05 m/s in one
+    # 0.02 s step: 2.5 m/s²) and its square-root braking's steps (≤ 2.1)
+    assert np.abs(along[moving]).max() <= 2.6
+    assert np.abs(across[moving]).max() <= 4.0 * 1.02  # (a jump of direction: > 100 m/s²)
+    assert speed.max() > 0.9 * RUN_MPS  # it ran
+    heading = np.unwrap([s.heading_rad for s in states])
+    assert np.abs(np.diff(heading)[moving]).max() < math.radians(10.0)
+    back = WalkPath((0, 0), [Leg((10, 0), RUN_MPS), Leg((0, 0.2), RUN_MPS)])  # a near-reversal
+    _, states = _samples(back, dt)
+    assert min(s.speed_mps for s in states if 0.5 < s.distance_m < back.length_m - 0.5) < 0.5
 
 
 def test_state_is_a_pure_function_of_time():
