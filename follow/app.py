@@ -918,15 +918,30 @@ class FollowApp:
                     f"({d_track:.1f} m vs {d_rival:.1f} m): restarted on the other"))
         if sep > vp.identity_apart_m and not d_rival < d_track:
             # far enough apart that the estimate is still the tracked person's alone
-            self._anchor = self.estimator.past(vp.identity_anchor_lag_s)
+            self._anchor = self._estimate_before(frame_time_s)
         return None
+
+    def _estimate_before(self, frame_time_s: float):
+        """The estimate of ``identity_anchor_lag_s`` before the latest measurement
+        (:meth:`TargetEstimator.past`) — None when that is more than twice the lag before
+        ``frame_time_s``: the filter was rolled back since (a restart on someone else, a
+        coast) or measured nothing for a while, and an estimate seconds old predicts a person
+        who may have turned since somewhere else; a passer-by found there is no evidence
+        (in `crossing` it sent the tracker straight back to the look-alike it had just been
+        taken off)."""
+        lag = self.config.verify.identity_anchor_lag_s
+        past = self.estimator.past(lag)
+        if past is None or frame_time_s - past[0] > 2.0 * lag:
+            return None
+        return past
 
     def _motion_break(self, frame_time_s: float, box):
         """The estimate from before a break in the tracked box's motion, while one is being
         looked into (None: no break). A break: the box's fix farther than
         ``identity_break_m`` from where the estimate of ``identity_anchor_lag_s`` before the
         latest measurement predicts the person (constant velocity). That estimate is kept
-        for ``identity_break_hold_s``; a new break can start only after."""
+        for ``identity_break_hold_s``; a new break can start only after. Without a recent
+        estimate (:meth:`_estimate_before`) there is no break."""
         vp = self.config.verify
         if self._break is not None:
             if frame_time_s - self._break[0] <= vp.identity_break_hold_s:
@@ -934,7 +949,7 @@ class FollowApp:
             self._break, self._break_streak = None, 0
         if not vp.identity_break_m > 0.0:
             return None
-        anchor = self.estimator.past(vp.identity_anchor_lag_s)
+        anchor = self._estimate_before(frame_time_s)
         fix = self._fix_of(box, frame_time_s) if anchor is not None else None
         if fix is None:
             return None

@@ -667,6 +667,31 @@ def test_a_break_in_the_motion_restarts_on_the_person_where_the_earlier_motion_l
     assert app._break is None and app.estimator.t_s <= 1.5 + 1e-9  # rolled back
 
 
+def test_no_break_or_anchor_is_taken_from_an_estimate_from_before_a_roll_back(monkeypatch):
+    # The estimate was just rolled back a second (a restart on the person after the tracker
+    # had slid to a look-alike): measurements since then are fresh, and "the estimate of half
+    # a second before" is the one from before the gap, which predicts a person who may have
+    # turned since. A look-alike found where it leads is no evidence (in `crossing` that
+    # restarted the tracker straight back on the look-alike): no break is started. The same
+    # jump half a second after a dense history is a break.
+    app, snap = _app_with_identity(monkeypatch)
+    vp = app.config.verify
+    assert app.estimator.rollback(1.0)  # back to the estimate of 1.0 s
+    for t in (2.1, 2.2):
+        app.estimator.update(np.array([5.0, 0.0]), np.eye(2) * 0.05, t)
+    img, jumped, _ = _two_people(app, snap, 2600, (5.0, 2.4), (5.0, 0.0))
+    assert app._identity_check(img, 2.25, jumped) is None
+    assert app._break is None
+    # nor is it kept as the person's motion from before a meeting (the identity check's anchor)
+    img, tracked, _ = _two_people(app, snap, 2601, (5.0, 0.0), (5.0, 1.8))
+    assert app._identity_check(img, 2.25, tracked) is None
+    assert app._anchor is None
+    fresh, _ = _app_with_identity(monkeypatch)
+    assert 2.0 - 1.5 + 0.1 <= 2.0 * vp.identity_anchor_lag_s
+    fresh._identity_check(img, 2.1, jumped)
+    assert fresh._break is not None
+
+
 def test_a_break_in_the_motion_with_nobody_where_it_led_changes_nothing(monkeypatch):
     # The person really turned (the fix left the straight-line prediction) and nobody of their
     # colours is where the old motion leads: no restart; the kept estimate is let go after
