@@ -576,6 +576,17 @@ class StateParams(_Validated):
         "turned the camera away from a person predicted within 1 m behind the wall and lost "
         "them (+-2 m 89.6 -> 51.4 %); the estimate runs out about 8 s into a hold after a 2 s coast",
     )
+    search_delay_unsteady_s: float = _param(
+        1.0, "the same, for a hold that follows a coast of a target that was not moving "
+        "steadily (turning, slowing, starting: the coast of coast_timeout_s): the prediction "
+        "says least where they are — a person who turned back while hidden is beside or "
+        "behind the vehicle, not ahead — so the sweep starts this long into the hold", unit="s",
+        lo=0.0, hi=600.0,
+        source="measured in the simulator ('long', PX4, 265 s): a runner who turned back behind "
+        "an occluder walked out of the side of the picture 0.7 s into the hold while the camera "
+        "followed the prediction the other way; the sweep 8 s in found them 16 s after the hold "
+        "began (in image 95.4 %)",
+    )
     search_sweep_rad: float = _param(
         45.0, "how far the first swings of the sweep turn to either side of the predicted "
         "bearing (the picture covers another half field of view beyond)", unit="deg",

@@ -15,7 +15,8 @@ tested exhaustively and replayed from a log.
           moving target) or estimate invalid ──► HOLD (hover)
     HOLD ──good frame near the prediction──► REACQUIRE ──reacquire_frames──► FOLLOW
     HOLD: hover, camera on the prediction; when the estimate runs out (at the latest
-          search_delay_s after the hold began) a yaw-only search sweep starts (Output.SEARCH,
+          search_delay_s after the hold began — search_delay_unsteady_s after the coast of a
+          target that was not moving steadily) a yaw-only search sweep starts (Output.SEARCH,
           position and height held) and runs its configured length once (search_duration_s)
     HOLD / REACQUIRE ──hold_timeout_s since the hold began, and no search sweep unfinished──►
           LOST (the lost action)
@@ -187,6 +188,8 @@ class MachineState:
     mode_changes_at_select: int = -1  # Inputs.external_mode_changes when CONFIRM began
     coast_timeout_s: float = math.nan  # COAST: this coast's timeout (NaN: params.coast_timeout_s)
     search_since_s: float = math.nan  # when the search sweep of the current hold began
+    coast_steady: bool = False  # COAST: the target moved steadily before the loss
+    search_delay_s: float = math.nan  # HOLD / REACQUIRE: this hold's sweep delay (NaN: params')
 
 
 @dataclass(frozen=True)
@@ -231,10 +234,11 @@ def search_duration_s(params: StateParams) -> float:
 
 def hold_end_bound_s(params: StateParams) -> float:
     """The longest a hold lasts before the lost action (s from the start of the hold): the hold
-    timeout, or the end of a search sweep that starts at the latest ``search_delay_s`` into the
-    hold, whichever is later."""
+    timeout, or the end of a search sweep that starts at the latest ``search_delay_s`` (or
+    ``search_delay_unsteady_s``) into the hold, whichever is later."""
     sweep = search_duration_s(params)
-    return max(params.hold_timeout_s, params.search_delay_s + sweep) if sweep > 0.0 else params.hold_timeout_s
+    delay = max(params.search_delay_s, params.search_delay_unsteady_s)
+    return max(params.hold_timeout_s, delay + sweep) if sweep > 0.0 else params.hold_timeout_s
 
 
 def tracking_status(mode: Mode) -> str:
@@ -397,7 +401,7 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
         why = ("not near the prediction" if healthy else
                f"no frame for {inp.frame_age_s:.2f} s" if not fresh else "tracker unsure or no result")
         timeout = params.coast_steady_timeout_s if inp.target_steady else params.coast_timeout_s
-        return _fresh(Mode.COAST, now, coast_timeout_s=timeout), Actions(
+        return _fresh(Mode.COAST, now, coast_timeout_s=timeout, coast_steady=inp.target_steady), Actions(
             output=Output.COAST, statustext="follow: target unsure, coasting",
             severity=StatusSeverity.NOTICE,
             reason=f"coasting: {why} (up to {timeout:g} s{', steady target' if inp.target_steady else ''})")
@@ -407,7 +411,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             return _fresh(Mode.FOLLOW, now), Actions(output=Output.FOLLOW, reason="target back")
         timeout = state.coast_timeout_s if math.isfinite(state.coast_timeout_s) else params.coast_timeout_s
         if now - state.since_s >= timeout or not inp.estimate_valid:
-            return _fresh(Mode.HOLD, now, hold_since_s=now), Actions(
+            delay = params.search_delay_s if state.coast_steady else params.search_delay_unsteady_s
+            return _fresh(Mode.HOLD, now, hold_since_s=now, search_delay_s=delay), Actions(
                 output=Output.HOVER, reset_controller=True, statustext="follow: target lost, holding",
                 severity=StatusSeverity.WARNING,
                 reason="coast timed out" if inp.estimate_valid else "estimate invalid")
@@ -416,15 +421,18 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
     if mode in (Mode.HOLD, Mode.REACQUIRE) or (mode is Mode.LOST and not handed_over):
         hold_since = state.hold_since_s if math.isfinite(state.hold_since_s) else state.since_s
         search_since = state.search_since_s
+        delay = state.search_delay_s if math.isfinite(state.search_delay_s) else params.search_delay_s
         sweep_s = search_duration_s(params)
         started = (mode is Mode.HOLD and sweep_s > 0.0 and not math.isfinite(search_since)
-                   and (now - hold_since >= params.search_delay_s or not inp.estimate_valid))
+                   and (now - hold_since >= delay or not inp.estimate_valid))
         if started:
             # The prediction no longer tells where to look (or the hold has waited long
             # enough): sweep. While the prediction is valid the camera stays on it — a person
-            # walking on behind a wall reappears there. The sweep is anchored to the hold (at
-            # the latest search_delay_s into it), so a late tick cannot extend it.
-            search_since = min(now, hold_since + params.search_delay_s)
+            # walking on behind a wall reappears there — for search_delay_s, or for
+            # search_delay_unsteady_s after a coast of a target that was not moving steadily
+            # (a prediction that says little). The sweep is anchored to the hold (at the
+            # latest the delay into it), so a late tick cannot extend it.
+            search_since = min(now, hold_since + delay)
             state = replace(state, search_since_s=search_since)
         searching = math.isfinite(search_since) and now - search_since < sweep_s
         if mode is not Mode.LOST and now - hold_since >= params.hold_timeout_s and not searching:
@@ -434,7 +442,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             if not inp.new_frame and fresh:
                 return state, Actions(output=Output.HOVER, reason="re-acquiring (between frames)")
             if not good:
-                return _fresh(Mode.HOLD, now, hold_since_s=hold_since, search_since_s=search_since), Actions(
+                return _fresh(Mode.HOLD, now, hold_since_s=hold_since, search_since_s=search_since,
+                              search_delay_s=state.search_delay_s), Actions(
                     output=Output.SEARCH if searching else Output.HOVER,
                     reason="re-acquisition failed: " + ("searching" if searching else "holding"))
             n = state.healthy_frames + 1
@@ -453,7 +462,8 @@ def transition(state: MachineState, inp: Inputs, params: StateParams) -> tuple[M
             # (with the search sweep, if one is unfinished, going on where it was).
             since = now if mode is Mode.LOST else hold_since
             return _fresh(Mode.REACQUIRE, now, healthy_frames=1, needed_frames=params.reacquire_frames,
-                          hold_since_s=since, search_since_s=search_since), Actions(
+                          hold_since_s=since, search_since_s=search_since,
+                          search_delay_s=state.search_delay_s), Actions(
                 output=Output.HOVER, reason="target seen near the prediction")
         if mode is Mode.HOLD:
             if started and searching:

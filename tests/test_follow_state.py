@@ -173,25 +173,37 @@ def test_engage_streams_first_then_requests_the_mode_once():
     assert requests == 1 and s.mode is Mode.ENGAGE
 
 
-def test_coast_then_hold_then_lost_action_with_timings():
+@pytest.mark.parametrize("steady", [False, True])
+def test_coast_then_hold_then_lost_action_with_timings(steady):
+    """Given a target lost for good, when the machine runs on, then it coasts (2 s; 5 s after a
+    target that moved steadily), holds, sweeps — search_delay_unsteady_s into the hold after
+    an unsteady target, search_delay_s after a steady one — and takes the lost action when
+    the sweep ends (it outlasts the hold timeout)."""
     s = MachineState(Mode.FOLLOW, 0.0)
-    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True)
+    live = dict(telemetry_age_s=0.1, airborne=True, follow_mode_active=True, target_steady=steady)
     seen = {}
     t = 10.0
-    while t < 40.0:
+    while t < 45.0:
         s, a = transition(s, Inputs(t, track_confidence=0.0, **live), P_RTL)
         seen.setdefault(s.mode, (t, a))
+        if a.output is Output.SEARCH:
+            seen.setdefault("search", (t, a))
         if s.mode is Mode.LOST:
             break
         t = round(t + 0.05, 10)
+    coast = P.coast_steady_timeout_s if steady else P.coast_timeout_s
+    delay = P.search_delay_s if steady else P.search_delay_unsteady_s
+    assert delay < P.hold_timeout_s
     assert seen[Mode.COAST][0] == 10.0
-    assert seen[Mode.HOLD][0] == pytest.approx(10.0 + P.coast_timeout_s)
+    assert seen[Mode.HOLD][0] == pytest.approx(10.0 + coast)
     assert "holding" in seen[Mode.HOLD][1].statustext
+    assert seen["search"][0] == pytest.approx(10.0 + coast + delay, abs=0.051)
     t_lost, a_lost = seen[Mode.LOST]
     # the search sweep outlasts the hold timeout: the lost action follows at its end
+    assert delay + search_duration_s(P) > P.hold_timeout_s
+    assert t_lost == pytest.approx(10.0 + coast + delay + search_duration_s(P), abs=0.051)
     assert hold_end_bound_s(P) == pytest.approx(P.search_delay_s + search_duration_s(P))
-    assert hold_end_bound_s(P) > P.hold_timeout_s
-    assert t_lost == pytest.approx(10.0 + P.coast_timeout_s + hold_end_bound_s(P), abs=0.051)
+    assert t_lost - seen[Mode.HOLD][0] <= hold_end_bound_s(P) + 0.051
     assert a_lost.request_mode == "rtl" and a_lost.release and a_lost.output is Output.NONE
     # without the search: the hold timeout
     s, t = MachineState(Mode.HOLD, 0.0, hold_since_s=0.0), 0.0
@@ -347,7 +359,10 @@ def test_target_back_after_any_loss_is_followed_again_unless_handed_over(loss_s,
                           params)
     if handed_over:
         assert s.mode is Mode.LOST and a.output is Output.NONE
-        assert loss_s >= P.coast_timeout_s + hold_end_bound_s(P) - tick
+        # (an unsteady target: the sweep starts search_delay_unsteady_s into the hold)
+        hold = max(P.hold_timeout_s, P.search_delay_unsteady_s + search_duration_s(P))
+        assert hold <= hold_end_bound_s(P)
+        assert loss_s >= P.coast_timeout_s + hold - tick
     else:
         assert s.mode is Mode.FOLLOW and a.output is Output.FOLLOW
 
