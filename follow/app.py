@@ -611,14 +611,15 @@ class FollowApp:
         steady = False  # COAST is entered from FOLLOW only: the test below is this tick's
         if self.machine.mode is Mode.FOLLOW:
             # Whether the target moved steadily before the frames that may be losing it (the
-            # coast starts from before them): a longer coast, at full speed while precise; or
-            # walked steadily only since a late turn: the longer coast, at decaying speed.
+            # coast starts from before them), or walked steadily since a late turn: either
+            # way a longer coast, at full speed while the prediction is precise.
             t_end = now_s - cfg.estimator.coast_rollback_s
             c = cfg.control
             steady, recent = coast_steadiness(self._vel_history, t_end, c.coast_steady_window_s,
                                               c.coast_steady_mps, c.coast_recent_window_s,
                                               c.coast_recent_max_mps)
-            inputs = replace(inputs, target_steady=steady or recent)
+            steady = steady or recent
+            inputs = replace(inputs, target_steady=steady)
         prev_mode = self.machine.mode
         prev_since = self.machine.since_s
         self.machine, act = transition(self.machine, inputs, cfg.state)
@@ -687,7 +688,7 @@ class FollowApp:
                 # the speed decays; after an unsteady one (turning, slowing) it decays at once.
                 if prev_mode is not Mode.COAST:
                     self._coast_unsure_since_s = math.nan
-                    self._coast_steady = steady  # full speed while precise: not for "recent"
+                    self._coast_steady = steady  # full speed while precise
                 unsure = (not self._coast_steady
                           or coast_prediction_unsure(est_cmd.pos_std_m, cfg.control.coast_full_speed_std_m))
                 if unsure and not math.isfinite(self._coast_unsure_since_s):

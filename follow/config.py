@@ -380,14 +380,15 @@ class ControlParams(_Validated):
     coast_recent_window_s: float = _param(
         0.4, "a target that was not steady over coast_steady_window_s but was over this last "
         "part of it, at no more than coast_recent_max_mps (a walker who turned a corner just "
-        "before going behind it), is also coasted for state.coast_steady_timeout_s — at the "
-        "unsteady coast's decaying speed, so that a coast shorter than state.coast_timeout_s "
-        "is the same as without it; 0: off", unit="s", lo=0.0, hi=10.0,
-        source="measured ('occlusion', full length, kaot): +-2 m 90.8 -> 95.2 % (PX4), 88.9 -> "
-        "93.6 % (ArduPilot); 'long' unchanged (98.0 / 94.7 %). Tried and not kept: the same "
-        "walker also at the steady coast's full speed — every short coast changes, and "
-        "'long'/ArduPilot lost the runner at 91 s (97.9 % in image). Cost: csrt on 'long'/PX4 "
-        "then loses the person (100 -> 50 % in image; the flights differ from 118 s on)",
+        "before going behind it), is coasted as a steady one: for "
+        "state.coast_steady_timeout_s, at full speed while the prediction is precise; 0: off",
+        unit="s", lo=0.0, hi=10.0,
+        source="measured ('occlusion', full length, kaot). Session 10, at the unsteady coast's "
+        "decaying speed: +-2 m 90.8 -> 95.2 % (PX4), 88.9 -> 93.6 % (ArduPilot). Session 12 "
+        "(people round corners), at full speed as now: 93.7 -> 97.3 %, 93.9 -> 95.8 %; 'long' "
+        "seeds 1-3 against the decaying speed: PX4 97.1 / 100 / 65.7 % in image (was 97.6 / "
+        "97.7 / 65.7), ArduPilot 97.8 / 100 / 75.8 % (was 99.4 / 100 / 75.6) - no better, no "
+        "worse over the seeds",
     )
     coast_recent_max_mps: float = _param(
         2.0, "the pace up to which coast_recent_window_s applies (a walker: 5 s of coast at "

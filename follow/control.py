@@ -417,7 +417,7 @@ def coast_steadiness(history, t_end_s: float, window_s: float, tolerance_mps: fl
     :func:`steady_motion` (the longer coast at full speed while the prediction is precise);
     *recent* — not steady, but the samples of the last ``recent_s`` are, and their mean speed
     is at most ``recent_max_mps`` (a walker who turned a corner just before the loss: the
-    longer coast, at the unsteady coast's decaying speed). ``recent_s`` 0: never *recent*.
+    longer coast too, as for a steady one). ``recent_s`` 0: never *recent*.
     """
     def since(span_s: float) -> list[tuple[float, float]]:
         return [(vn, ve) for t, vn, ve in history if t_end_s - span_s <= t <= t_end_s]
