@@ -133,6 +133,10 @@ def stride_m(speed_mps: float | np.ndarray) -> float | np.ndarray:
     return np.clip(0.8 + 0.52 * v, 0.9, 4.0)
 
 
+def _xy(v) -> tuple[float, float]:
+    return float(v[0]), float(v[1])
+
+
 def _corner(d_in, d_out, v_in: float, v_out: float, room_in_m: float, room_out_m: float):
     """The rounding of a corner between legs of directions ``d_in`` and ``d_out`` (unit): its
     tangent length (how far before and after the waypoint the arc begins and ends), radius,
@@ -221,7 +225,8 @@ class WalkPath:
             if j not in stop_at:  # a stop is a standstill: the person turns on the spot
                 corners[j] = _corner(dirs[j - 1], dirs[j], speeds[j - 1], speeds[j],
                                      0.5 * lengths[j - 1], 0.5 * lengths[j])
-        prims: list[tuple] = []  # ("line", p0, u, length) / ("arc", centre, r, phi0, sign, length)
+        # ("line", p0, u, length) / ("arc", centre, r, phi0, sign, length), points as float pairs
+        prims: list[tuple] = []
         limits: list[tuple[float, float]] = []  # (arc length, speed cap)
         leg_speed: list[tuple[float, float, float]] = []  # (s0, s1, speed)
         stops: list[tuple[float, float]] = []  # (arc length, duration)
@@ -238,7 +243,7 @@ class WalkPath:
             sharp = cout is not None and cout[1] <= 0.0
             straight = float(np.hypot(*(b - a)))
             if straight > 1e-9:
-                prims.append(("line", a, dirs[i], straight))
+                prims.append(("line", _xy(a), _xy(dirs[i]), straight))
             if i > 0 and speeds[i] < speeds[i - 1]:
                 # a slower leg: the person slows down to it before it starts (before the turn
                 # into it), at the same rate as they speed up
@@ -260,7 +265,7 @@ class WalkPath:
             centre = b + sign * radius * np.array([-dirs[i][1], dirs[i][0]])
             phi0 = math.atan2(b[1] - centre[1], b[0] - centre[0])
             arc = radius * turn
-            prims.append(("arc", centre, radius, phi0, sign, arc))
+            prims.append(("arc", _xy(centre), radius, phi0, sign, arc))
             # reached a step before the arc begins (a planner step covers ≤ 0.1 m at up to
             # 5 m/s), held along it
             limits.append((max(s - 0.1, 0.0), cap))
@@ -269,7 +274,7 @@ class WalkPath:
             leg_speed.append((leg_start, s, speeds[i]))
             leg_start = s
         if not prims:  # no leg at all: a standing person
-            prims.append(("line", start, np.array([1.0, 0.0]), 0.0))
+            prims.append(("line", _xy(start), (1.0, 0.0), 0.0))
         if not limits or limits[-1] != (s, 0.0):
             limits.append((s, 0.0))
         self._pts = np.array(pts)
@@ -352,16 +357,8 @@ class WalkPath:
         """The plan as Python lists (built on first use): scalar look-ups without numpy calls."""
         tab = self.__dict__.get("_lists")
         if tab is None:
-            prims = []
-            for q in self._prims:
-                if q[0] == "line":
-                    _, p0, u, length = q
-                    prims.append(("line", (float(p0[0]), float(p0[1])), (float(u[0]), float(u[1])), length))
-                else:
-                    _, c, r, phi0, sign, length = q
-                    prims.append(("arc", (float(c[0]), float(c[1])), r, phi0, sign, length))
             tab = (self._t.tolist(), self._s.tolist(), self._v.tolist(), self._phase.tolist(),
-                   prims, self._prim_s.tolist())
+                   self._prims, self._prim_s.tolist())
             self._lists = tab
         return tab
 
