@@ -332,6 +332,8 @@ class FollowApp:
         self._search_dir = 1.0  # SEARCH: +1 clockwise first (the side the target went), -1 not
         self._search_since_s = math.nan  # the sweep those two belong to (MachineState.search_since_s)
         self._seen_bearings: deque[tuple[float, float]] = deque(maxlen=64)  # (t, bearing) of good fixes
+        self._last_seen_ne: tuple[float, float] | None = None  # where the last good fix put the person
+        self._search_fixed = False  # SEARCH: the reference stays put (the last-seen place's bearing)
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
         self._person_height_m = self.config.camera.person_height_m  # learned apparent height
@@ -639,6 +641,7 @@ class FollowApp:
             self._last_box = box_sel
             self._person_height_m = cfg.camera.person_height_m  # a new person
             self._seen_bearings.clear()
+            self._last_seen_ne = None
         est_update = "none"
         nis = None
         t0 = self._perf()
@@ -662,6 +665,8 @@ class FollowApp:
         if (new_frame and self.machine.mode is Mode.FOLLOW and est_update == "accepted"
                 and fix is not None and math.isfinite(fix.bearing_ned_rad)):
             self._seen_bearings.append((frame_time_s, float(fix.bearing_ned_rad)))
+        if est_update in ("init", "accepted", "reset_after_rejects") and fix is not None:
+            self._last_seen_ne = (float(fix.pos_ne_m[0]), float(fix.pos_ne_m[1]))
         self._apply_link_actions(act)
 
         # 6. control
@@ -793,10 +798,11 @@ class FollowApp:
 
     def _search_heading(self, now_s: float, vstate: VehicleState, est) -> float:
         """The search sweep's heading now: :func:`follow.control.search_yaw_offset` around the
-        predicted bearing (extrapolated past the estimate's horizon), first toward the
-        side the person was moving to across the picture when last seen (their measured
-        bearings' last second; the prediction's when those hardly moved; clockwise when
-        neither is known)."""
+        predicted bearing (extrapolated past the estimate's horizon) — or, after a coast of a
+        target that was not moving steadily (``search_last_seen_unsteady``), around the
+        bearing of the place they were last seen — first toward the side the person was
+        moving to across the picture when last seen (their measured bearings' last second;
+        the prediction's when those hardly moved; clockwise when neither is known)."""
         p = self.config.state
         pn, pe, _ = vstate.pos_ned_m
         since = self.machine.search_since_s
@@ -819,7 +825,17 @@ class FollowApp:
                 rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
                 turning = float(rel[0] * est.vel_ne_mps[1] - rel[1] * est.vel_ne_mps[0])
                 self._search_dir = -1.0 if turning < 0.0 else 1.0
-        if self.estimator.initialised and math.isfinite(pn) and math.isfinite(pe):
+            # After an unsteady coast the camera has just followed the prediction there and
+            # not found them: look round the place they were last seen instead, and keep it.
+            self._search_fixed = False
+            if (p.search_last_seen_unsteady and not self._coast_steady
+                    and self._last_seen_ne is not None and math.isfinite(pn) and math.isfinite(pe)):
+                dn, de = self._last_seen_ne[0] - pn, self._last_seen_ne[1] - pe
+                if math.hypot(dn, de) > 0.5:  # not (nearly) under the vehicle
+                    self._search_ref_rad = math.atan2(de, dn)
+                    self._search_fixed = True
+        if (not self._search_fixed and self.estimator.initialised
+                and math.isfinite(pn) and math.isfinite(pe)):
             # centred on the predicted bearing, extrapolated past the estimate's horizon too:
             # it only says where to look first (nothing is flown toward it), and a person
             # walking steadily behind a long wall is still there

@@ -588,6 +588,15 @@ class StateParams(_Validated):
         "followed the prediction the other way; the sweep 8 s in found them 16 s after the hold "
         "began (in image 95.4 %)",
     )
+    search_last_seen_unsteady: bool = _param(
+        True, "after a coast of a target that was not moving steadily, centre the sweep on "
+        "where the person was last seen instead of on the prediction: the coast has just "
+        "turned the camera along the prediction without finding them, and a person who "
+        "turned, stopped or went back while hidden is nearer the place they were last seen",
+        source="measured in the simulator ('long', ArduPilot, 265 s): a walker who stopped "
+        "and turned back behind an occluder; the sweep centred on a prediction running away "
+        "at 2.8 m/s turned the camera 95 deg past them first",
+    )
     search_sweep_rad: float = _param(
         45.0, "how far the first swings of the sweep turn to either side of the predicted "
         "bearing (the picture covers another half field of view beyond)", unit="deg",
@@ -712,9 +721,10 @@ class VerifyParams(_Validated):
     )
     redetect: bool = _param(
         True, "while coasting, holding or re-acquiring with the tracker on something unlike the "
-        "person (or following a box in doubt), look for the person's colours in the frame and "
-        "restart the tracker there (the state machine still needs that box near the "
-        "prediction for several frames)",
+        "person, or on the person for match_frames frames while the tracker is unsure of them "
+        "(its model gone stale), or following a box in doubt, look for the person's colours "
+        "in the frame and restart the tracker there (the state machine still needs that box "
+        "near the prediction for several frames)",
     )
     doubt_frames: int = _param(
         8, "while following, a box that has not passed the match rule (match_score and "

@@ -58,3 +58,52 @@ def test_the_vehicle_searches_by_turning_in_place_then_takes_the_lost_action():
     gap = np.abs((bearings[:, None] - yaw[None, :] + np.pi) % (2 * np.pi) - np.pi).min(axis=1)
     assert np.all(gap <= 0.5 * cfg.camera.hfov_rad)
     assert np.ptp(np.unwrap(yaw)) > np.radians(300.0)  # turned (nearly) all the way round
+
+
+class _NoVehicle:
+    telemetry = None
+    follow_state = None
+
+
+class _NoTracker:
+    def init(self, frame, box):
+        pass
+
+    def update(self, frame):
+        raise AssertionError("not used")
+
+
+def _sweep_start(steady: bool, last_seen_unsteady: bool = True) -> float:
+    """The sweep heading (deg) at its first tick for a person last seen 8 m north of the
+    vehicle, moving east, and predicted (after a 4 s coast at 2.5 m/s) 10 m further east."""
+    from dataclasses import replace
+
+    from follow.app import FollowApp
+    from follow.control import VehicleState
+    from follow.state import MachineState, Mode
+
+    cfg = FollowConfig()
+    cfg = replace(cfg, state=replace(cfg.state, search_last_seen_unsteady=last_seen_unsteady))
+    app = FollowApp(_NoVehicle(), _NoTracker(), cfg, (320, 240))
+    app.estimator.reset(np.array([8.0, 0.0]), np.eye(2) * 0.05, 0.0)
+    for k in range(1, 11):  # walking east at 2.5 m/s
+        app.estimator.update(np.array([8.0, 0.25 * k]), np.eye(2) * 0.05, 0.1 * k)
+    app._seen_bearings.extend((0.1 * k, math.atan2(0.25 * k, 8.0)) for k in range(1, 11))
+    app._last_seen_ne = (8.0, 2.5)
+    app._coast_steady = steady
+    app.machine = MachineState(Mode.HOLD, 5.0, hold_since_s=5.0, search_since_s=5.0)
+    est = app.estimator.predicted(5.0)
+    assert est.pos_ne_m[1] > 12.0  # the prediction ran on east
+    vstate = VehicleState((0.0, 0.0, -8.0), 0.0, 8.0, (0.0, 0.0), -0.7)
+    return math.degrees(app._search_heading(5.0, vstate, est))
+
+
+def test_after_an_unsteady_coast_the_sweep_is_centred_where_the_person_was_last_seen():
+    # after a coast that followed the prediction east and found nobody, a person who had been
+    # turning is looked for round the place they were last seen (bearing 17 deg), not round
+    # the prediction (56 deg); after a steady coast the prediction stays the reference
+    last_seen = math.degrees(math.atan2(2.5, 8.0))
+    assert _sweep_start(steady=False) == pytest.approx(last_seen, abs=0.5)
+    predicted = _sweep_start(steady=True)
+    assert predicted > last_seen + 30.0
+    assert _sweep_start(steady=False, last_seen_unsteady=False) == pytest.approx(predicted, abs=1e-9)
