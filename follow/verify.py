@@ -424,8 +424,10 @@ class Verdict:
         This frame updated the models.
     redetect : bool
         Worth looking for the person elsewhere (:meth:`AppearanceVerifier.search`): searching,
-        and the tracker's box itself is unlike the person; or following, and the box has not
-        matched for ``doubt_frames`` frames in a row.
+        and the tracker's box itself is unlike the person, or like them for ``match_frames``
+        frames in a row while the tracker is unsure of it (a stale model: the search finds
+        them there and the tracker restarts on a fresh one); or following, and the box has
+        not matched for ``doubt_frames`` frames in a row.
     doubt : int
         Following: frames in a row whose box was scored and did not pass the match rule
         (score ≥ ``match_score`` and similarity ≥ ``match_similarity``) — milder than a
@@ -458,6 +460,7 @@ class AppearanceVerifier:
         self.params = params or VerifyParams()
         self.model = AppearanceModel(self.params)
         self._match_streak = 0
+        self._like_streak = 0  # searching: frames in a row the box passed the match rule, tracked or not
         self._mismatch_streak = 0
         self._doubt_streak = 0
         self._searches = 0
@@ -465,7 +468,8 @@ class AppearanceVerifier:
     def reset(self) -> None:
         """Forget the person (a new selection)."""
         self.model = AppearanceModel(self.params)
-        self._match_streak = self._mismatch_streak = self._doubt_streak = self._searches = 0
+        self._match_streak = self._like_streak = self._mismatch_streak = self._doubt_streak = 0
+        self._searches = 0
 
     @property
     def ready(self) -> bool:
@@ -531,7 +535,7 @@ class AppearanceVerifier:
         sim_v = sim if math.isfinite(sim) else 0.0
         sim_min = self.similarity_threshold(box)
         if following:
-            self._match_streak = 0
+            self._match_streak = self._like_streak = 0
             if scored and (score < p.mismatch_score or sim_v < p.mismatch_similarity):
                 self._mismatch_streak += 1
             elif scored:
@@ -564,12 +568,21 @@ class AppearanceVerifier:
             # No usable model: the check abstains, the tracker decides alone.
             self._match_streak = self._match_streak + 1 if tracked else 0
             return Verdict(True, score, contrast, sim, False, self._match_streak)
-        matching = tracked and scored and score >= p.match_score and sim_v >= sim_min
+        like = scored and score >= p.match_score and sim_v >= sim_min
+        self._like_streak = self._like_streak + 1 if like else 0
+        matching = tracked and like
         self._match_streak = self._match_streak + 1 if matching else 0
         accepted = self._match_streak >= p.match_frames
+        # The tracker's own box is the person's, frame after frame, but the tracker is unsure
+        # of it (its model went stale: the person turned, or came out from behind something
+        # larger or nearer than they went in): worth looking again, which restarts it there.
+        stale = like and not tracked and self._like_streak >= p.match_frames
         note = ""
         if not accepted:
-            if not tracked:
+            if stale:
+                note = (f"appearance matches but the tracker is unsure ({self._like_streak} "
+                        f"frames, score {score:.2f})")
+            elif not tracked:
                 note = f"appearance {score:.2f}"
             elif not scored:
                 note = "appearance not measurable (box outside the picture)"
@@ -580,9 +593,8 @@ class AppearanceVerifier:
                         f"(appearance {score:.2f})")
             else:
                 note = f"appearance matches ({self._match_streak}/{p.match_frames} frames)"
-        unlike = not (scored and score >= p.match_score and sim_v >= sim_min)
         return Verdict(accepted, score, contrast, sim, True, self._match_streak, False, note,
-                       redetect=p.redetect and unlike)
+                       redetect=p.redetect and (not like or stale))
 
     def search(self, frame: np.ndarray, size_wh: tuple[float, float] | None = None,
                window: tuple[float, float, float, float] | None = None,

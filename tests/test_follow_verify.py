@@ -317,6 +317,33 @@ def test_a_passer_by_with_only_some_of_the_colours_is_told_apart_by_the_colour_m
         assert not verdict.accepted and verdict.redetect
 
 
+def test_a_box_on_the_person_that_the_tracker_doubts_is_looked_at_again_after_match_frames():
+    # searching (coast, hold): the tracker's box is on the person, frame after frame, but its
+    # own confidence stays low (a stale model: the person came out from behind an occluder
+    # nearer and turned). Not accepted as tracked; after match_frames such frames a search
+    # is asked for (it finds the person there and the tracker restarts on a fresh model).
+    # A tracked box on the person is the usual recovery, and asks for none.
+    v = learned_verifier()
+    n = v.params.match_frames
+    got = []
+    for k in range(n + 2):
+        img = grass(1150 + k)
+        verdict = v.check(img, draw_person(img, 150, 100), 0.2, False, following=False)
+        got.append((verdict.accepted, verdict.redetect))
+    assert got == [(False, False)] * (n - 1) + [(False, True)] * 3
+    assert "tracker is unsure" in verdict.note
+    for k in range(n):
+        img = grass(1160 + k)
+        verdict = v.check(img, draw_person(img, 150, 100), 0.9, True, following=False)
+        assert not verdict.redetect
+    assert verdict.accepted
+    # grass in between starts the count again
+    img = grass(1170)
+    assert v.check(img, Box(20.0, 20.0, 30.0, 60.0), 0.2, False, following=False).redetect  # unlike
+    img = grass(1171)
+    assert not v.check(img, draw_person(img, 150, 100), 0.2, False, following=False).redetect
+
+
 def test_search_finds_the_person_elsewhere_in_the_frame_and_nothing_when_they_are_gone():
     v = learned_verifier(VerifyParams(search_interval_frames=1))
     img = grass(1200)
