@@ -541,6 +541,14 @@ class FollowApp:
                     found = self._redetect(frame, frame_time_s, result.box, following=following)
                     if found is not None:
                         self._refit_until_s = frame_time_s + cfg.verify.refit_window_s
+                elif (not following and verdict.accepted and cfg.verify.redetect
+                      and not self._box_is_whole(result.box, frame_time_s)):
+                    # Tracker and appearance agree the box is the person, but it cannot be
+                    # placed as a whole upright person: its size went wrong (a person running
+                    # in under the camera is seen more and more from above, shorter and
+                    # wider, while the tracker's box keeps its shape and grows). Look for the
+                    # whole person; the tracker restarts on a box of the right size.
+                    found = self._redetect(frame, frame_time_s, result.box, following=False)
                 elif following and verdict.accepted:
                     if refit:
                         found = self._refit(frame, frame_time_s, result.box)
@@ -1041,6 +1049,19 @@ class FollowApp:
         mount = mount_from_params(self.config.camera, snap.gimbal_pitch_rad,
                                   snap.gimbal_yaw_rad if math.isfinite(snap.gimbal_yaw_rad) else 0.0)
         return camera_to_ned(snap.attitude, mount)
+
+    def _box_is_whole(self, box, frame_time_s: float) -> bool:
+        """Whether the tracker's ``box`` in the frame of ``frame_time_s`` places a whole
+        upright person (:meth:`_whole_person`); True when it cannot be judged (no complete
+        pose, no camera rotation, a box the geometry cannot place)."""
+        snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
+        if not snap.complete:
+            return True
+        try:
+            fix = self._locate(box, self._camera_rotation(snap), snap)
+        except GeometryError:
+            return True
+        return not fix.valid or self._whole_person(fix)
 
     def _whole_person(self, fix: TargetFix) -> bool:
         """Whether ``fix`` places a whole upright person: valid, and its ground and size ranges

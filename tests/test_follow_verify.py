@@ -485,6 +485,25 @@ def _expected_box(app, snap, ne):
                       app.config.camera.person_height_m, w / h, app.config.camera.feet_offset_m)
 
 
+def test_a_tracked_box_grown_too_tall_for_a_whole_person_is_found_again_at_the_right_size(monkeypatch):
+    # The person under a steeply looking camera: the tracker's box kept its shape and grew
+    # (twice as tall as a person standing where its feet are). Ground and size ranges
+    # disagree, so the box is not a whole person; the search finds the person at the size
+    # the geometry gives, which the tracker is restarted on.
+    app, snap = _app_looking_at(monkeypatch)
+    right = _expected_box(app, snap, (5.0, 0.0))
+    img = grass(1590)
+    person = draw_person(img, int(right[0]), int(right[1]), w=int(round(right[2])), h=int(round(right[3])))
+    assert app._box_is_whole(person, 0.1)
+    tall = Box(person.x - 0.5 * person.w, person.y - person.h, 2.0 * person.w, 2.0 * person.h)
+    assert not app._box_is_whole(tall, 0.1)
+    found = app._redetect(img, 0.1, tall, following=False)
+    assert found is not None
+    (x, y, w, h), _ = found
+    assert app._box_is_whole(Box(x, y, w, h), 0.1)
+    assert abs(h - person.h) <= 0.2 * person.h and abs(y - person.y) <= 0.2 * person.h
+
+
 def test_the_app_searches_at_the_predicted_size_and_takes_only_a_candidate_near_the_prediction(monkeypatch):
     app, snap = _app_looking_at(monkeypatch)
     near = _expected_box(app, snap, (5.0, 0.0))  # where the estimate says the person is
