@@ -850,6 +850,15 @@ class FollowApp:
             rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
             if np.all(np.isfinite(rel)):
                 self._search_ref_rad = math.atan2(rel[1], rel[0])
+        last = self.estimator.last_update_s
+        if (self.estimator.initialised and math.isfinite(last) and last >= since
+                and now_s - last <= p.search_sighting_s and est.valid
+                and math.isfinite(pn) and math.isfinite(pe)):
+            # seen since the sweep began (a re-acquisition that failed, a frame or two at the
+            # edge of the picture): face the prediction from that sighting for a while
+            rel = np.asarray(est.pos_ne_m) - np.array([pn, pe])
+            if np.all(np.isfinite(rel)) and math.hypot(rel[0], rel[1]) > 0.5:
+                return float(math.atan2(rel[1], rel[0]))
         off = search_yaw_offset(now_s - since, p.search_sweep_rad, p.search_yaw_rate_rads, self._search_dir)
         return float(wrap_angle(self._search_ref_rad + off))
 

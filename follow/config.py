@@ -597,6 +597,16 @@ class StateParams(_Validated):
         "and turned back behind an occluder; the sweep centred on a prediction running away "
         "at 2.8 m/s turned the camera 95 deg past them first",
     )
+    search_sighting_s: float = _param(
+        3.0, "a sighting during the sweep (a fix the estimator took: a re-acquisition begun, "
+        "perhaps failed) stops the sweep for this long: the camera faces the prediction from "
+        "it, then the sweep goes on where its time has come to (0: the sweep never stops)",
+        unit="s", lo=0.0, hi=60.0,
+        source="measured in the simulator ('long', ArduPilot): a person re-detected at the "
+        "edge of the picture, coming out from behind an occluder, was carried out of it by the "
+        "sweep turning on at 30 deg/s before three frames had confirmed them, and was not "
+        "seen again",
+    )
     search_sweep_rad: float = _param(
         45.0, "how far the first swings of the sweep turn to either side of the predicted "
         "bearing (the picture covers another half field of view beyond)", unit="deg",

@@ -73,9 +73,10 @@ class _NoTracker:
         raise AssertionError("not used")
 
 
-def _sweep_start(steady: bool, last_seen_unsteady: bool = True) -> float:
-    """The sweep heading (deg) at its first tick for a person last seen 8 m north of the
-    vehicle, moving east, and predicted (after a 4 s coast at 2.5 m/s) 10 m further east."""
+def _holding_app(steady: bool, last_seen_unsteady: bool = True):
+    """A FollowApp in a hold whose sweep starts at 5 s, for a person last seen 8 m north of
+    the vehicle, moving east, and predicted (after a 4 s coast at 2.5 m/s) 10 m further
+    east; the vehicle state to steer with."""
     from dataclasses import replace
 
     from follow.app import FollowApp
@@ -92,9 +93,14 @@ def _sweep_start(steady: bool, last_seen_unsteady: bool = True) -> float:
     app._last_seen_ne = (8.0, 2.5)
     app._coast_steady = steady
     app.machine = MachineState(Mode.HOLD, 5.0, hold_since_s=5.0, search_since_s=5.0)
+    return app, VehicleState((0.0, 0.0, -8.0), 0.0, 8.0, (0.0, 0.0), -0.7)
+
+
+def _sweep_start(steady: bool, last_seen_unsteady: bool = True) -> float:
+    """The sweep heading (deg) at its first tick (:func:`_holding_app`)."""
+    app, vstate = _holding_app(steady, last_seen_unsteady)
     est = app.estimator.predicted(5.0)
     assert est.pos_ne_m[1] > 12.0  # the prediction ran on east
-    vstate = VehicleState((0.0, 0.0, -8.0), 0.0, 8.0, (0.0, 0.0), -0.7)
     return math.degrees(app._search_heading(5.0, vstate, est))
 
 
@@ -107,3 +113,19 @@ def test_after_an_unsteady_coast_the_sweep_is_centred_where_the_person_was_last_
     predicted = _sweep_start(steady=True)
     assert predicted > last_seen + 30.0
     assert _sweep_start(steady=False, last_seen_unsteady=False) == pytest.approx(predicted, abs=1e-9)
+
+
+def test_a_sighting_during_the_sweep_stops_it_on_the_person_for_a_while():
+    # 1 s into the sweep the person is seen (the estimator takes a fix) to the north-west:
+    # for search_sighting_s the camera faces the prediction from that sighting, not the
+    # sweep's heading; then the sweep goes on where its time has come to
+    app, vstate = _holding_app(steady=True)
+    hold_s = app.config.state.search_sighting_s
+    sweep = [math.degrees(app._search_heading(t, vstate, app.estimator.predicted(t))) for t in (5.0, 6.0)]
+    app.estimator.reset(np.array([6.0, -6.0]), np.eye(2) * 0.05, 6.0)
+    for t in (6.0, 6.0 + hold_s - 0.1):
+        heading = math.degrees(app._search_heading(t, vstate, app.estimator.predicted(t)))
+        assert heading == pytest.approx(-45.0, abs=0.5)
+    later = 6.0 + hold_s + 0.1
+    resumed = math.degrees(app._search_heading(later, vstate, app.estimator.predicted(later)))
+    assert abs(resumed + 45.0) > 20.0 and abs(sweep[1] + 45.0) > 20.0
