@@ -714,7 +714,8 @@ class FollowApp:
                 elevation_ned_rad=fix.elevation_ned_rad if seen else math.nan,
                 speed_scale=scale)
         elif act.output is Output.SEARCH:
-            cmd = self.controller.search(vstate, self._search_heading(now_s, vstate, est_cmd), dt)
+            cmd = self.controller.search(vstate, self._search_heading(now_s, vstate, est_cmd), dt,
+                                         distance_m=cfg.state.search_distance_m)
         elif (act.output is Output.HOVER and self.machine.mode is not Mode.ENGAGE
               and self.estimator.initialised and est_cmd.valid):
             # HOLD / REACQUIRE / LOST (hold): stay, but keep the camera on the prediction

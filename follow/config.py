@@ -607,6 +607,16 @@ class StateParams(_Validated):
         "sweep turning on at 30 deg/s before three frames had confirmed them, and was not "
         "seen again",
     )
+    search_distance_m: float = _param(
+        12.0, "the sweep tilts the camera to a person this far away (at least "
+        "control.follow_distance_m): a person lost seconds ago may have walked on, and a "
+        "picture aimed at the set distance shows no one standing beyond it by much",
+        unit="m", lo=0.0, hi=200.0,
+        source="geometry: 8 m up with a 55 deg vertical field of view (70 deg across at 4:3), "
+        "aimed at 12 m the picture holds a standing person from 5 m out to the horizon, aimed "
+        "at 8 m only to about 25 m; measured in the simulator ('long', seed 3, ArduPilot): "
+        "the sweep passed the person 35 m away above the top of the picture",
+    )
     search_sweep_rad: float = _param(
         45.0, "how far the first swings of the sweep turn to either side of the predicted "
         "bearing (the picture covers another half field of view beyond)", unit="deg",

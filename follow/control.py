@@ -566,15 +566,18 @@ class FollowController:
         self.prev = out
         return out
 
-    def search(self, vehicle: VehicleState, heading_rad: float, dt_s: float) -> FollowCommand:
+    def search(self, vehicle: VehicleState, heading_rad: float, dt_s: float,
+               distance_m: float = math.nan) -> FollowCommand:
         """Hover and turn toward ``heading_rad`` (the search sweep's moving heading): no
         horizontal velocity, height held, the yaw loop on the heading (its rate limits apply),
-        the camera tilted to where a person at the set distance would be. An unknown position
-        or heading: hold."""
+        the camera tilted to where a person ``distance_m`` away would be (at least the set
+        distance; NaN: the set distance). An unknown position or heading: hold."""
         pn, pe, _ = vehicle.pos_ned_m
         if not (math.isfinite(heading_rad) and math.isfinite(pn) and math.isfinite(pe)):
             return self.hold(vehicle, dt_s)
         d = self.distance_setpoint_m(vehicle.height_agl_m)
+        if math.isfinite(distance_m):
+            d = max(d, distance_m)
         aim = (pn + d * math.cos(heading_rad), pe + d * math.sin(heading_rad))
         return self.step(vehicle, aim, (0.0, 0.0), dt_s, bearing_ned_rad=heading_rad, hover=True)
 

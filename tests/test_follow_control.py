@@ -545,6 +545,20 @@ def test_search_hovers_holds_height_and_turns_toward_the_sweep_heading():
     assert controller().search(lost, 0.3, 0.05).yaw_rate_rads == pytest.approx(0.0, abs=1e-9)
 
 
+def test_search_tilts_the_camera_to_the_search_distance_never_nearer_than_the_set_distance():
+    # 8 m up, the camera 30 deg down (aimed at a person about 12 m away): a search at 12 m
+    # hardly moves it, one at the set distance (8 m) tilts it further down; a search distance
+    # under the set distance is the set distance
+    v = level(yaw=0.0, h=8.0, gimbal=math.radians(-30.0))
+
+    def tilt(distance_m):
+        return controller().search(v, 0.0, 0.05, distance_m=distance_m).gimbal_pitch_rad
+
+    at_set = tilt(math.nan)
+    assert at_set < math.radians(-31.0) < tilt(12.0) < math.radians(-29.0)
+    assert tilt(4.0) == pytest.approx(at_set, abs=1e-12)
+
+
 def test_behind_term_moves_the_vehicle_across_the_line_of_sight_toward_the_point_behind_the_person():
     # the person 8 m east of the vehicle walks north: the point behind them is 8 m south of
     # them, so the vehicle is sent south (across its line of sight, which points east)
