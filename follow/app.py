@@ -332,7 +332,7 @@ class FollowApp:
         self._search_dir = 1.0  # SEARCH: +1 clockwise first (the side the target went), -1 not
         self._search_since_s = math.nan  # the sweep those two belong to (MachineState.search_since_s)
         self._seen_bearings: deque[tuple[float, float]] = deque(maxlen=64)  # (t, bearing) of good fixes
-        self._last_seen_ne: tuple[float, float] | None = None  # where the last good fix put the person
+        self._last_seen_ne: tuple[float, float] | None = None  # the last fix the estimator took (NE m)
         self._search_fixed = False  # SEARCH: the reference stays put (the last-seen place's bearing)
         self.home_ne_m: tuple[float, float] | None = None
         self._last_texts: dict[str, float] = {}  # status text -> when it was last sent
@@ -811,7 +811,9 @@ class FollowApp:
         target that was not moving steadily (``search_last_seen_unsteady``), around the
         bearing of the place they were last seen — first toward the side the person was
         moving to across the picture when last seen (their measured bearings' last second;
-        the prediction's when those hardly moved; clockwise when neither is known)."""
+        the prediction's when those hardly moved; clockwise when neither is known). For
+        ``search_sighting_s`` after a fix the estimator took since the sweep began, the
+        heading is the prediction's bearing instead (the sweep stops on the sighting)."""
         p = self.config.state
         pn, pe, _ = vstate.pos_ned_m
         since = self.machine.search_since_s
