@@ -1044,16 +1044,21 @@ class FollowApp:
             f"the tracked box broke from the motion before it; a person of the target's colours "
             f"is where that motion leads ({d_other:.1f} m vs {d_track:.1f} m): restarted there"))
 
-    def _fix_of(self, box, frame_time_s: float) -> TargetFix | None:
-        """The fix of ``box`` at ``frame_time_s`` (None: no pose, or no valid whole-person fix)."""
+    def _located(self, box, frame_time_s: float) -> TargetFix | None:
+        """:meth:`_locate` for ``box`` at ``frame_time_s``'s pose (None: no complete pose, or
+        a camera or box the geometry cannot place)."""
         snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
         if not snap.complete:
             return None
         try:
-            fix = self._locate(box, self._camera_rotation(snap), snap)
+            return self._locate(box, self._camera_rotation(snap), snap)
         except GeometryError:
             return None
-        return fix if self._whole_person(fix) else None
+
+    def _fix_of(self, box, frame_time_s: float) -> TargetFix | None:
+        """The fix of ``box`` at ``frame_time_s`` (None: no pose, or no valid whole-person fix)."""
+        fix = self._located(box, frame_time_s)
+        return fix if fix is not None and self._whole_person(fix) else None
 
     def _camera_rotation(self, snap: VehicleSnapshot) -> np.ndarray:
         """The camera-to-NED rotation at ``snap`` (its gimbal angles; an unknown gimbal yaw
@@ -1066,14 +1071,8 @@ class FollowApp:
         """Whether the tracker's ``box`` in the frame of ``frame_time_s`` places a whole
         upright person (:meth:`_whole_person`); True when it cannot be judged (no complete
         pose, no camera rotation, a box the geometry cannot place)."""
-        snap = vehicle_snapshot(self.vehicle.telemetry, frame_time_s)
-        if not snap.complete:
-            return True
-        try:
-            fix = self._locate(box, self._camera_rotation(snap), snap)
-        except GeometryError:
-            return True
-        return not fix.valid or self._whole_person(fix)
+        fix = self._located(box, frame_time_s)
+        return fix is None or not fix.valid or self._whole_person(fix)
 
     def _whole_person(self, fix: TargetFix) -> bool:
         """Whether ``fix`` places a whole upright person: valid, and its ground and size ranges
