@@ -627,7 +627,7 @@ class FollowApp:
             c = cfg.control
             steady, recent = coast_steadiness(self._vel_history, t_end, c.coast_steady_window_s,
                                               c.coast_steady_mps, c.coast_recent_window_s,
-                                              c.coast_recent_max_mps)
+                                              c.coast_recent_max_mps, c.coast_max_decel_mps2)
             steady = steady or recent
             inputs = replace(inputs, target_steady=steady)
         prev_mode = self.machine.mode

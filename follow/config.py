@@ -397,6 +397,19 @@ class ControlParams(_Validated):
         source="our choice: walking 1-1.6 m/s; the runner of 'long' at 91 s ran 4.2 m/s, "
         "slowed to 1.4 m/s behind an occluder and was predicted 10.5 m away after 2 s",
     )
+    coast_max_decel_mps2: float = _param(
+        1.5, "a target whose estimated speed fell faster than this over coast_recent_window_s "
+        "before the loss (the least-squares slope of the speeds) is slowing down, about to "
+        "stop: it counts as neither steady nor recently steady (the short coast, its speed "
+        "decaying at once), however little its velocities spread; 0: off",
+        unit="m/s^2", lo=0.0, hi=50.0,
+        source="measured ('long', seed 3, ArduPilot, 261 s): a person slowing from 2.8 to "
+        "0.3 m/s as they stopped behind an occluder (-2.3 m/s^2 over those 0.4 s) passed the "
+        "0.4 s steadiness test, was coasted 5 s at full speed on a prediction running on at "
+        "1.8 m/s and lost for 81 s. Over the coasts of 'long' seeds 1-3 and 'occlusion' "
+        "(640x480), people slowing hard read -1.7 to -2.3 m/s^2, the other coasts judged "
+        "steady -1.2 to +2.5; a steady walker's estimate at 320x240 -1.2",
+    )
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
         "limited so that it can brake to a stop before brake_margin_m inside the set "

@@ -44,6 +44,7 @@ __all__ = [
     "coast_prediction_unsure",
     "steady_motion",
     "coast_steadiness",
+    "speed_trend",
     "search_yaw_offset",
 ]
 
@@ -408,8 +409,25 @@ def steady_motion(velocities_ne_mps, tolerance_mps: float) -> bool:
     return bool(np.max(spread) <= tolerance_mps)
 
 
+def speed_trend(history, t_end_s: float, span_s: float) -> float:
+    """The rate of change of the target's speed (m/s², negative: slowing) over the last
+    ``span_s`` up to ``t_end_s``: the least-squares slope of the speeds of ``history``'s
+    (t, v_north, v_east) samples. Fewer than two finite samples, or all at one time: 0."""
+    rows = np.asarray([s for s in history if t_end_s - span_s <= s[0] <= t_end_s],
+                      dtype=np.float64).reshape(-1, 3)
+    rows = rows[np.all(np.isfinite(rows), axis=1)]
+    if len(rows) < 2:
+        return 0.0
+    t = rows[:, 0] - rows[:, 0].mean()
+    den = float(t @ t)
+    if den <= 0.0:
+        return 0.0
+    return float(t @ np.hypot(rows[:, 1], rows[:, 2]) / den)
+
+
 def coast_steadiness(history, t_end_s: float, window_s: float, tolerance_mps: float,
-                     recent_s: float = 0.0, recent_max_mps: float = 0.0) -> tuple[bool, bool]:
+                     recent_s: float = 0.0, recent_max_mps: float = 0.0,
+                     max_decel_mps2: float = 0.0) -> tuple[bool, bool]:
     """How steadily the target moved before a loss, from the estimated velocities
     ``history`` — (t, v_north, v_east) samples (s, m/s) — up to ``t_end_s``.
 
@@ -418,10 +436,16 @@ def coast_steadiness(history, t_end_s: float, window_s: float, tolerance_mps: fl
     *recent* — not steady, but the samples of the last ``recent_s`` are, and their mean speed
     is at most ``recent_max_mps`` (a walker who turned a corner just before the loss: the
     longer coast too, as for a steady one). ``recent_s`` 0: never *recent*.
+    ``max_decel_mps2`` > 0: a target whose speed fell faster than this over the last
+    ``recent_s`` (``window_s`` when that is 0; :func:`speed_trend`) is slowing down, about to
+    stop, and is neither: their velocities may spread little over so short a time.
     """
     def since(span_s: float) -> list[tuple[float, float]]:
         return [(vn, ve) for t, vn, ve in history if t_end_s - span_s <= t <= t_end_s]
 
+    trend_s = recent_s if recent_s > 0.0 else window_s
+    if max_decel_mps2 > 0.0 and speed_trend(history, t_end_s, trend_s) < -max_decel_mps2:
+        return False, False
     steady = steady_motion(since(window_s), tolerance_mps)
     if steady or recent_s <= 0.0:
         return steady, False

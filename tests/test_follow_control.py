@@ -24,6 +24,7 @@ from follow.control import (
     limit_command,
     pid_step,
     search_yaw_offset,
+    speed_trend,
     steady_motion,
     wrap_pi,
 )
@@ -445,6 +446,32 @@ def test_coast_steadiness_lets_a_walker_who_just_turned_coast_long_but_not_a_run
     assert coast_steadiness(corner, 11.3, **args) == (True, False)
     assert coast_steadiness([], 12.0, **args) == (False, False)
     assert coast_steadiness([(11.9, 1.0, 0.0)], 12.0, **args) == (False, False)
+
+
+def test_coast_steadiness_does_not_call_a_person_who_is_slowing_to_a_stop_steady():
+    """A person braking at 2 m/s² (2.8 m/s down to 1.2 m/s at the loss, about to stand still
+    behind the occluder) spreads their velocities by only ±0.4 m/s over the last 0.4 s and
+    passed the *recent* test; their speed falling over those 0.4 s now rules both tests out.
+    A walker who turned a corner at an even pace is still *recent*; a steady walker, one easing
+    off at 0.5 m/s² and one whose estimated speed wobbles by ±0.35 m/s (−1.2 m/s² over the
+    last 0.4 s, as a walker's estimate at 320×240 does) are still steady."""
+    args = dict(window_s=1.0, tolerance_mps=0.5, recent_s=0.4, recent_max_mps=2.0)
+    braking = _history(lambda t: (max(0.0, 2.8 - 2.0 * max(0.0, t - 11.2)), 0.0))
+    assert coast_steadiness(braking, 12.0, **args) == (False, True)  # the old verdict
+    assert coast_steadiness(braking, 12.0, **args, max_decel_mps2=1.5) == (False, False)
+    assert speed_trend(braking, 12.0, 0.4) == pytest.approx(-2.0)
+    corner = _history(lambda t: (1.4, 0.0) if t < 11.4 else (0.0, 1.4))
+    assert coast_steadiness(corner, 12.0, **args, max_decel_mps2=1.5) == (False, True)
+    walk = _history(lambda t: (1.4, 0.05 * math.sin(7 * t)))
+    assert coast_steadiness(walk, 12.0, **args, max_decel_mps2=1.5) == (True, False)
+    gentle = _history(lambda t: (1.6 - 0.5 * (t - 10.0), 0.0))  # easing off at 0.5 m/s²
+    assert coast_steadiness(gentle, 12.0, **args, max_decel_mps2=1.5) == (True, False)
+    # the estimate's speed of a walker wobbling ±0.35 m/s, falling most steeply 0.1 s before the end
+    wobble = _history(lambda t: (1.4 + 0.35 * math.sin(4.0 * (t - 12.0) + math.pi + 0.4), 0.0))
+    assert -1.5 < speed_trend(wobble, 12.0, 0.4) < -1.1
+    assert coast_steadiness(wobble, 12.0, **args, max_decel_mps2=1.5) == (True, False)
+    assert speed_trend([], 12.0, 0.4) == 0.0
+    assert speed_trend([(11.9, 1.0, 0.0), (11.9, 2.0, 0.0)], 12.0, 0.4) == 0.0
 
 
 @given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10)), min_size=2, max_size=40),
