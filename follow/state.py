@@ -139,8 +139,8 @@ class Inputs:
         -1: not known (no check; only for callers without a link).
     target_steady : bool
         The target moved steadily before the loss, or walked steadily since a turn just before
-        it (``follow.control.coast_steadiness``): the coast may last ``coast_steady_timeout_s``
-        instead of ``coast_timeout_s``. Read when COAST is entered.
+        it, and was not slowing hard (``follow.control.coast_steadiness``): the coast may last
+        ``coast_steady_timeout_s`` instead of ``coast_timeout_s``. Read when COAST is entered.
     link_release_reason : str
         Why the link stopped commanding by itself: ``"pilot_override"``, ``"disarmed"``,
         ``"link_lost"``, ``"engage_failed"`` (``Vehicle.release_reason.value``), or ``""``
