@@ -258,14 +258,32 @@ def ground_size_gate(gate_chi2: float) -> float:
 
 
 def coast_rollback_age(rollback_s: float, doubt_age_s: float, last_update_s: float,
-                       follow_since_s: float) -> float:
+                       follow_since_s: float, doubt_since_s: float = math.nan,
+                       refit_s: float = math.nan) -> float:
     """How far back (s before the latest measurement) a coast that ends a FOLLOW starts from:
     ``rollback_s`` (the last frames before a loss are the least trustworthy), plus the time
     the verifier has doubted the box (``doubt_age_s``; NaN: no doubt), but not back past the
     start of that FOLLOW (``follow_since_s``): after a short re-acquisition — a person who
-    turned, found again away from the old prediction — its first measurement stays."""
+    turned, found again away from the old prediction — its first measurement stays.
+
+    Unless that FOLLOW resumed after a *refit* (``refit_s``, the frame time of the latest
+    restart of the tracker on the whole person around a box that held only part of them,
+    within ``rollback_s`` before ``follow_since_s``) and the verifier began to doubt the box
+    within ``rollback_s`` of the FOLLOW's start (``doubt_since_s``, the frame time of the
+    first doubted frame): then the refit put the tracker on something else — seen in the
+    pipelined loop in ``occlusion``: a person just going behind an occluder was refitted,
+    the new box stayed on the occluder's edge and dragged the estimate's velocity from 1.2
+    to 0.1 m/s along the line of sight — and the coast starts from before it, as though the
+    refit had not happened. A re-acquisition after a colour re-detection that is doubted at
+    once is kept as before: in ``long`` those were people who had turned. (``follow_since_s``
+    is a link time, the other two frame times; they differ by the processing latency, well
+    inside ``rollback_s``.)"""
     age = rollback_s + (doubt_age_s if math.isfinite(doubt_age_s) else 0.0)
-    if math.isfinite(last_update_s) and math.isfinite(follow_since_s):
+    refitted = (math.isfinite(refit_s) and math.isfinite(follow_since_s)
+                and follow_since_s - refit_s <= rollback_s)
+    disowned = (refitted and math.isfinite(doubt_since_s)
+                and doubt_since_s - follow_since_s < rollback_s)
+    if math.isfinite(last_update_s) and math.isfinite(follow_since_s) and not disowned:
         age = min(age, last_update_s - follow_since_s)
     return age
 
@@ -344,6 +362,7 @@ class FollowApp:
         self._break = None  # identity: (when, the estimate (t, x, P) from before a break in the motion)
         self._break_streak = 0  # identity: checks in a row that found the person at the break's prediction
         self._refit_until_s = -math.inf  # frame time until which a partial box is looked for
+        self._refit_s = math.nan  # frame time of the latest refit (a restart on the whole person)
         self._locate_memo = None  # (pose, camera params, {box: fix}): see _locate
         # A second opinion on the target's identity (colours), independent of the tracker.
         self.verifier = AppearanceVerifier(self.config.verify) if self.config.verify.enabled else None
@@ -554,6 +573,7 @@ class FollowApp:
                         found = self._refit(frame, frame_time_s, result.box)
                         if found is not None:
                             self._refit_until_s = -math.inf  # once: the whole person is in the box
+                            self._refit_s = frame_time_s
                     if found is None and cfg.verify.identity_check:
                         found = self._identity_check(frame, frame_time_s, result.box)
                 if found is not None:  # the person elsewhere: restart the tracker there
@@ -663,7 +683,8 @@ class FollowApp:
         if (self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW
                 and self.estimator.rollback(coast_rollback_age(
                     cfg.estimator.coast_rollback_s, doubt_age_s,
-                    self.estimator.last_update_s, prev_since))):
+                    self.estimator.last_update_s, prev_since, self._doubt_since_s,
+                    self._refit_s))):
             est_update = "rollback"  # coast from before the frames that lost the target
         if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)

@@ -103,3 +103,50 @@ def test_a_coast_after_a_short_follow_keeps_that_follows_first_measurement():
     for t in found:
         est2.update(np.array([1.7, 3.0 + 1.4 * (t - 1.5)]), np.eye(2) * 4.0, t)
     assert est2.rollback(cfg.coast_rollback_s) and est2.t_s <= 1.0 + 1e-9
+
+
+def test_a_coast_after_a_refit_doubted_from_its_start_goes_back_past_the_re_acquisition():
+    """A refit (the tracker restarted on the whole person around a partial box) whose
+    re-acquisition the verifier doubts from its first frames put the tracker on something
+    else (seen pipelined in 'occlusion': a person going behind an occluder was refitted, the
+    new box stayed on the occluder's edge and dragged the velocity from 1.2 to 0.1 m/s along
+    the line of sight): the coast starts from before it. Without a refit the re-acquisition's
+    first measurement stays, doubted or not (in 'long': people who had turned)."""
+    import numpy as np
+
+    from follow.app import coast_rollback_age
+    from follow.estimator import TargetEstimator
+
+    # FOLLOW from 30.0 s, latest measurement 30.2 s, doubted for 0.1 s (since 30.1 s)
+    assert coast_rollback_age(0.4, 0.1, 30.2, 30.0) == pytest.approx(0.2)  # capped, as before
+    assert coast_rollback_age(0.4, 0.1, 30.2, 30.0, 30.1) == pytest.approx(0.2)  # no refit
+    assert coast_rollback_age(0.4, 0.1, 30.2, 30.0, 30.1, 29.9) == pytest.approx(0.5)
+    assert coast_rollback_age(0.4, 0.1, 30.2, 30.0, 30.1, 29.0) == pytest.approx(0.2)  # an old refit
+    assert coast_rollback_age(0.4, 0.1, 30.2, 30.0, math.nan, 29.9) == pytest.approx(0.2)  # no doubt
+    # a long FOLLOW: the cap does not bind either way
+    assert coast_rollback_age(0.4, 0.1, 32.0, 30.0, 31.9, 29.9) == pytest.approx(0.5)
+
+    # on the filter: a person walking north at 1.4 m/s, lost at 1.0 s (a coast from before
+    # the loss), the tracker refitted at 1.1 s, its box "found" at 1.2 s on a still edge
+    # 0.3 m behind, doubted from 1.27 s
+    cfg = FollowConfig().estimator
+    est = TargetEstimator(cfg)
+    r = np.eye(2) * 0.04
+    for k in range(31):
+        est.update(np.array([1.4 * k / 30.0, 0.0]), r, k / 30.0)
+    assert est.rollback(cfg.coast_rollback_s)  # the first coast
+    walking = est.predicted(est.t_s).vel_ne_mps.copy()
+    assert walking[0] == pytest.approx(1.4, abs=0.15)
+    found = [1.2 + k / 30.0 for k in range(6)]
+    for t in found:
+        est.update(np.array([1.1, 0.0]), np.eye(2) * 0.09, t)
+    assert est.predicted(found[-1]).vel_ne_mps[0] < 0.8  # dragged toward the still edge
+    doubt_since = found[2]
+    kept = coast_rollback_age(cfg.coast_rollback_s, found[-1] - doubt_since, est.last_update_s,
+                              found[0], doubt_since)  # no refit: the first measurement stays
+    assert kept == pytest.approx(found[-1] - found[0])
+    age = coast_rollback_age(cfg.coast_rollback_s, found[-1] - doubt_since, est.last_update_s,
+                             found[0], doubt_since, refit_s=found[0] - 0.1)
+    assert est.rollback(age)
+    assert est.t_s < found[0]  # back to before the re-acquisition
+    assert est.predicted(est.t_s).vel_ne_mps == pytest.approx(walking)
