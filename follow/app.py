@@ -924,8 +924,10 @@ class FollowApp:
         the tracker has slid to the look-alike: the
         estimate goes back to the anchor and the other box is handed back (the caller
         restarts the tracker there and treats the frame as "tracker unsure"; the state
-        machine then confirms the person as after any loss). The anchor is forgotten when no
-        second person has been found for ``identity_hold_s``.
+        machine then confirms the person as after any loss). The anchor outlives the restart
+        (in `crossing` the restarted tracker slid to the look-alike again half a second later, still
+        beside the person); it is forgotten when no second person has been found for
+        ``identity_hold_s``, or replaced once the two are apart again.
 
         Colour cannot tell look-alikes apart; positions in one frame can (they share the
         drone's pose error, so they are compared in metres). The rule is only as good as the
@@ -970,7 +972,8 @@ class FollowApp:
                 self._identity_streak = 0
                 if self.estimator.initialised and self.estimator.t_s > self._anchor[0]:
                     self.estimator.rollback(self.estimator.t_s - self._anchor[0] - 1e-9)
-                self._anchor = None
+                # the anchor is kept: while the look-alike is still near, the restarted
+                # tracker can slide again, and only the motion from before they met tells
                 return rival[0], replace(rival[1], note=(
                     f"the tracked box left the motion from before a look-alike came near "
                     f"({d_track:.1f} m vs {d_rival:.1f} m): restarted on the other"))

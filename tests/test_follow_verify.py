@@ -620,7 +620,32 @@ def test_identity_check_restarts_on_the_person_the_earlier_motion_predicts(monke
     x, y, w, h = found[0]
     assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
     assert "look-alike" in found[1].note
-    assert app._anchor is None and app.estimator.t_s <= 1.5 + 1e-9  # rolled back to the kept estimate
+    assert app.estimator.t_s <= 1.5 + 1e-9  # rolled back to the kept estimate
+    assert app._anchor is not None  # kept: the two are still near
+
+
+def test_identity_check_catches_a_second_slide_while_the_look_alike_is_still_near(monkeypatch):
+    # After a restart on the person the look-alike keeps walking beside them (0.9 m, nearer
+    # than identity_apart_m, so no new estimate is kept); the restarted tracker slides to
+    # them again and is caught again, judged by the estimate from before they met.
+    app, snap = _app_with_identity(monkeypatch)
+    vp = app.config.verify
+    img, tracked, _ = _two_people(app, snap, 1960, (5.0, 0.0), (5.0, 1.8))
+    assert app._identity_check(img, 2.0, tracked) is None
+    t, found = 2.0, None
+    for _ in range(2):  # slid, restarted; slid again, restarted again
+        found = None
+        for _k in range(vp.identity_frames):
+            t += 0.1
+            img, slid, person = _two_people(app, snap, 1961 + int(10 * t), (5.0, 0.9), (5.0, 0.0))
+            found = app._identity_check(img, t, slid)
+        assert found is not None and "look-alike" in found[1].note
+        x, y, w, h = found[0]
+        assert abs(x + w / 2 - (person.x + person.w / 2)) <= 4
+        for _k in range(5):  # the restarted tracker on the person, the look-alike 0.9 m beside
+            t += 0.1
+            img, tracked, _ = _two_people(app, snap, 1961 + int(10 * t), (5.0, 0.0), (5.0, 0.9))
+            assert app._identity_check(img, t, tracked) is None
 
 
 def test_identity_check_keeps_the_tracked_person_beside_a_look_alike(monkeypatch):
