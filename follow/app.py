@@ -925,9 +925,9 @@ class FollowApp:
         estimate goes back to the anchor and the other box is handed back (the caller
         restarts the tracker there and treats the frame as "tracker unsure"; the state
         machine then confirms the person as after any loss). The anchor outlives the restart
-        (in `crossing` the restarted tracker slid to the look-alike again half a second later, still
-        beside the person); it is forgotten when no second person has been found for
-        ``identity_hold_s``, or replaced once the two are apart again.
+        (in `crossing` the restarted tracker slid to the look-alike again half a second
+        later, still beside the person); it is forgotten when no second person has been
+        found for ``identity_hold_s``, or replaced once the two are apart again.
 
         Colour cannot tell look-alikes apart; positions in one frame can (they share the
         drone's pose error, so they are compared in metres). The rule is only as good as the
