@@ -40,6 +40,7 @@ from follow.control import (
     coast_prediction_unsure,
     coast_speed_scale,
     coast_steadiness,
+    coast_stop_decel,
     search_yaw_offset,
 )
 from follow.estimator import TargetEstimator, measurement_covariance
@@ -686,6 +687,13 @@ class FollowApp:
                     self.estimator.last_update_s, prev_since, self._doubt_since_s,
                     self._refit_s))):
             est_update = "rollback"  # coast from before the frames that lost the target
+        if self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW:
+            # a person slowing hard as they were lost is predicted to stop, not to run on
+            decel = coast_stop_decel(self._vel_history, now_s, cfg.control.coast_stop_window_s,
+                                     cfg.control.coast_stop_decel_mps2)
+            if decel > 0.0 and self.estimator.initialised:
+                self.estimator.brake(decel)
+                log.info("coasting to a stop: the target was slowing at %.2f m/s^2", decel)
         if est_update in ("none", "rollback") and new_frame and self.estimator.initialised:
             self.estimator.predict_to(frame_time_s)
             est_update = "coast" if est_update == "none" else est_update

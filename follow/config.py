@@ -410,6 +410,25 @@ class ControlParams(_Validated):
         "(640x480), people slowing hard read -1.7 to -2.3 m/s^2, the other coasts judged "
         "steady -1.2 to +2.5; a steady walker's estimate at 320x240 -1.2",
     )
+    coast_stop_decel_mps2: float = _param(
+        0.0, "a target whose estimated speed fell faster than this over the last "
+        "coast_stop_window_s before a loss (up to the loss: the frames the coast's roll-back "
+        "leaves out included) is predicted to stop: while coasting and holding, the estimate "
+        "slows to a stop at the rate it was slowing instead of running on at its last speed; "
+        "0: off (the default until the whole closed-loop table has been run with it)",
+        unit="m/s^2", lo=0.0, hi=50.0,
+        source="measured (session 16, 1.5, single flights): it acted once in each flight of "
+        "'long' (seed 1 at 94-96 s, seed 3 at 262 s) and never in 'occlusion', 'zigzag' or "
+        "'stop-and-go' (ArduPilot), whose flights stayed the same; 'long' +-2 m: pipelined "
+        "ArduPilot 94.7 -> 98.6 %, PX4 96.7 -> 99.3 %, serial ArduPilot 96.2 -> 97.9 %, PX4 "
+        "98.4 -> 98.9 %, seed 3 ArduPilot 95.8 -> 96.2 %",
+    )
+    coast_stop_window_s: float = _param(
+        0.8, "the span of estimated velocities before a loss that coast_stop_decel_mps2 "
+        "judges (the least-squares slope of their speeds)", unit="s", lo=0.1, hi=10.0,
+        source="our choice: twice estimator.coast_rollback_s, so that a person still slowing in the "
+        "last frames before the loss counts",
+    )
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
         "limited so that it can brake to a stop before brake_margin_m inside the set "

@@ -45,6 +45,7 @@ __all__ = [
     "steady_motion",
     "coast_steadiness",
     "speed_trend",
+    "coast_stop_decel",
     "search_yaw_offset",
 ]
 
@@ -423,6 +424,17 @@ def speed_trend(history, t_end_s: float, span_s: float) -> float:
     if den <= 0.0:
         return 0.0
     return float(t @ np.hypot(rows[:, 1], rows[:, 2]) / den)
+
+
+def coast_stop_decel(history, t_end_s: float, window_s: float, threshold_mps2: float) -> float:
+    """The deceleration (m/s², > 0) at which to predict a target lost while slowing hard: the
+    fall of its speed over the last ``window_s`` up to ``t_end_s`` (:func:`speed_trend` of
+    ``history``'s (t, v_north, v_east) samples) when faster than ``threshold_mps2``; 0 when it
+    is not, or with ``threshold_mps2`` 0 (off)."""
+    if not threshold_mps2 > 0.0:
+        return 0.0
+    trend = speed_trend(history, t_end_s, window_s)
+    return -trend if trend < -threshold_mps2 else 0.0
 
 
 def coast_steadiness(history, t_end_s: float, window_s: float, tolerance_mps: float,

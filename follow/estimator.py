@@ -231,6 +231,7 @@ class TargetEstimator:
         self.resets = 0
         # (t, x, P, last_update_s) after each accepted measurement, for :meth:`rollback`
         self._history: deque[tuple[float, np.ndarray, np.ndarray, float]] = deque(maxlen=256)
+        self.brake_mps2 = 0.0  # > 0: predictions slow the target to a stop (:meth:`brake`)
 
     @property
     def accel_psd_m2ps3(self) -> float:
@@ -249,6 +250,7 @@ class TargetEstimator:
         r = _cov2(r_ne_m2, "r_ne_m2")
         if not math.isfinite(t_s):
             raise EstimatorError(f"time must be finite, got {t_s!r}")
+        self.brake_mps2 = 0.0
         self.kf.x = np.vstack([z, np.zeros((2, 1))])
         p = np.zeros((4, 4))
         p[:2, :2] = r
@@ -283,11 +285,32 @@ class TargetEstimator:
         self.t_s, self.last_update_s = t, last
         return True
 
+    def brake(self, decel_mps2: float) -> None:
+        """From now on predict the target slowing to a stop along its estimated heading at
+        ``decel_mps2`` (0: constant velocity again), until the next accepted measurement or
+        restart. For a person who was slowing hard when they were lost."""
+        if not (math.isfinite(decel_mps2) and decel_mps2 >= 0.0):
+            raise EstimatorError(f"deceleration must be finite and >= 0, got {decel_mps2!r}")
+        self.brake_mps2 = float(decel_mps2)
+
     def _propagate(self, x: np.ndarray, p: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """State ``x`` (4, 1) and covariance ``p`` carried ``dt`` ahead at constant velocity
-        with the filter's process noise (new arrays; the filter unchanged)."""
+        with the filter's process noise (new arrays; the filter unchanged). While braking
+        (:meth:`brake`) the mean slows along its heading to a stop instead; the covariance
+        grows as at constant velocity (no less uncertain for the assumption)."""
         f = cv_transition(dt)
-        return f @ x, f @ p @ f.T + self.process_noise(dt)
+        xn, pn = f @ x, f @ p @ f.T + self.process_noise(dt)
+        a = self.brake_mps2
+        if a > 0.0 and dt > 0.0:
+            v = x[2:, 0]
+            speed = float(np.hypot(v[0], v[1]))
+            if speed > 1e-9:
+                heading = v / speed
+                after = max(speed - a * dt, 0.0)
+                xn = x.copy()
+                xn[:2, 0] = x[:2, 0] + heading * ((speed * speed - after * after) / (2.0 * a))
+                xn[2:, 0] = heading * after
+        return xn, pn
 
     def past(self, age_s: float) -> tuple[float, np.ndarray, np.ndarray] | None:
         """The estimate ``(t, x (4, 1), P (4, 4))`` as it was after the last measurement at
@@ -325,7 +348,10 @@ class TargetEstimator:
         dt = t_s - self.t_s
         if dt <= 0.0:
             return
-        self.kf.predict(F=cv_transition(dt), Q=self.process_noise(dt))
+        if self.brake_mps2 > 0.0:
+            self.kf.x, self.kf.P = self._propagate(self.kf.x, self.kf.P, dt)
+        else:
+            self.kf.predict(F=cv_transition(dt), Q=self.process_noise(dt))
         self.t_s = float(t_s)
 
     def innovation(self, z_ne_m, r_ne_m2) -> tuple[np.ndarray, np.ndarray, float]:
@@ -371,6 +397,7 @@ class TargetEstimator:
                 self.reset(z, r, t_s)
                 return UpdateResult("reset_after_rejects", nis)
             return UpdateResult("rejected", nis)
+        self.brake_mps2 = 0.0  # measured again: its own velocity from here
         self.kf.update(z, R=r)
         self.kf.P = 0.5 * (self.kf.P + self.kf.P.T)
         self.last_update_s = float(t_s)

@@ -21,6 +21,7 @@ from follow.control import (
     coast_prediction_unsure,
     coast_speed_scale,
     coast_steadiness,
+    coast_stop_decel,
     limit_command,
     pid_step,
     search_yaw_offset,
@@ -619,3 +620,21 @@ def test_behind_term_moves_the_vehicle_across_the_line_of_sight_toward_the_point
         b = on.step(level(), (0.0, 8.0), (1.5, 0.0), 0.05)
     assert a.vn_mps == pytest.approx(1.5, abs=1e-6)  # feed-forward only
     assert b.vn_mps < a.vn_mps - 0.5  # slower north than the person: falling in behind
+
+
+def test_coast_stop_decel_is_the_rate_a_person_was_slowing_at_when_lost():
+    """A runner slowing from 3.4 m/s at 2 m/s² up to the loss at t = 12 s reads about 2 m/s²
+    over the last 0.8 s (the frames the roll-back leaves out included); a steady walker, one
+    slowing gently, a runner who speeds up, or the rule off (threshold 0): 0."""
+    slowing = _history(lambda t: (max(3.4 - 2.0 * max(t - 11.2, 0.0), 0.0), 0.0))
+    assert coast_stop_decel(slowing, 12.0, 0.8, 1.5) == pytest.approx(2.0, abs=0.05)
+    assert coast_stop_decel(slowing, 12.0, 0.8, 0.0) == 0.0
+    gently = _history(lambda t: (3.4 - 1.0 * max(t - 11.2, 0.0), 0.0))
+    assert coast_stop_decel(gently, 12.0, 0.8, 1.5) == 0.0
+    walk = _history(lambda t: (1.4, 0.05 * math.sin(7 * t)))
+    assert coast_stop_decel(walk, 12.0, 0.8, 1.5) == 0.0
+    speeding = _history(lambda t: (1.0 + 2.0 * max(t - 11.2, 0.0), 0.0))
+    assert coast_stop_decel(speeding, 12.0, 0.8, 1.5) == 0.0
+    # only samples up to t_end, and an empty history: 0
+    assert coast_stop_decel(slowing, 11.2, 0.8, 1.5) == 0.0
+    assert coast_stop_decel([], 12.0, 0.8, 1.5) == 0.0

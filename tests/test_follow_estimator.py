@@ -255,3 +255,29 @@ def test_rollback_undoes_the_measurements_of_the_last_moments_before_a_loss():
     fresh.update([0.0, 0.1], R0, 0.1)
     assert not fresh.rollback(0.4) and fresh.t_s == 0.1
     assert not fresh.rollback(0.0)
+
+
+def test_a_braking_prediction_slows_the_target_to_a_stop_and_a_measurement_ends_it():
+    """Braking at 2 m/s² from 2 m/s east: 0.5 s on, 1 m/s and 0.75 m on; from 1 s on,
+    stopped 1 m on (v²/2a), however far ahead; the covariance grows as at constant velocity.
+    The filter's own prediction (coasting) agrees; an accepted measurement ends it."""
+    est = TargetEstimator(EstimatorParams())
+    est.reset([0.0, 0.0], R0, 0.0)
+    est.kf.x[2:, 0] = (0.0, 2.0)
+    plain = est.predicted(0.5)
+    est.brake(2.0)
+    half = est.predicted(0.5)
+    assert half.pos_ne_m == pytest.approx([0.0, 0.75]) and half.vel_ne_mps == pytest.approx([0.0, 1.0])
+    assert np.allclose(half.cov, plain.cov)
+    for t in (1.0, 3.0):
+        stop = est.predicted(t)
+        assert stop.pos_ne_m == pytest.approx([0.0, 1.0]) and stop.vel_ne_mps == pytest.approx([0.0, 0.0])
+    for k in range(1, 16):  # coasting at 30 frames/s to 0.5 s
+        est.predict_to(k / 30.0)
+    assert est.kf.x[:, 0] == pytest.approx([0.0, 0.75, 0.0, 1.0])
+    with pytest.raises(EstimatorError):
+        est.brake(-1.0)
+    assert est.update([0.0, 0.8], R0, 0.6).accepted
+    assert est.brake_mps2 == 0.0
+    est.brake(0.0)
+    assert est.predicted(1.6).pos_ne_m[1] > est.predicted(0.6).pos_ne_m[1]  # constant velocity again
