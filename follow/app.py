@@ -687,8 +687,9 @@ class FollowApp:
                     self.estimator.last_update_s, prev_since, self._doubt_since_s,
                     self._refit_s))):
             est_update = "rollback"  # coast from before the frames that lost the target
-        if self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW:
+        if self.machine.mode is Mode.COAST and prev_mode is Mode.FOLLOW and not steady:
             # a person slowing hard as they were lost is predicted to stop, not to run on
+            # (after steady motion the slowing in the last frames is an occluder's drag)
             decel = coast_stop_decel(self._vel_history, now_s, cfg.control.coast_stop_window_s,
                                      cfg.control.coast_stop_decel_mps2)
             if decel > 0.0 and self.estimator.initialised:
