@@ -420,15 +420,15 @@ class ControlParams(_Validated):
         unit="m/s^2", lo=0.0, hi=50.0,
         source="measured (session 16, 1.5, single flights, full length): 'long' +-2 m "
         "pipelined ArduPilot 94.7 -> 98.5 %, PX4 96.7 -> 99.3 %, serial ArduPilot 96.2 -> "
-        "97.9 %; pipelined "
-        "'occlusion'/ArduPilot unchanged 96.6 % - without the steadiness condition it acted "
-        "there on a walker whose box the occluder's edge had dragged (96.6 -> 89.7 %)",
+        "97.9 %; pipelined 'occlusion'/ArduPilot unchanged 96.6 % - without the steadiness "
+        "condition it acted there on a walker whose box the occluder's edge had dragged "
+        "(96.6 -> 89.7 %)",
     )
     coast_stop_window_s: float = _param(
         0.8, "the span of estimated velocities before a loss that coast_stop_decel_mps2 "
         "judges (the least-squares slope of their speeds)", unit="s", lo=0.1, hi=10.0,
-        source="our choice: twice estimator.coast_rollback_s, so that a person still slowing in the "
-        "last frames before the loss counts",
+        source="our choice: twice estimator.coast_rollback_s, so that a person still "
+        "slowing in the last frames before the loss counts",
     )
     brake_decel_mps2: float = _param(
         2.0, "deceleration the vehicle is assumed to manage: its speed toward the person is "
