@@ -411,18 +411,17 @@ class ControlParams(_Validated):
         "steady -1.2 to +2.5; a steady walker's estimate at 320x240 -1.2",
     )
     coast_stop_decel_mps2: float = _param(
-        0.0, "a target that did not move steadily before a loss (the coast's steadiness test) "
+        1.5, "a target that did not move steadily before a loss (the coast's steadiness test) "
         "and whose estimated speed fell faster than this over the last coast_stop_window_s "
         "before it (up to the loss: the frames the coast's roll-back leaves out included) is "
         "predicted to stop: while coasting and holding, the estimate slows to a stop at the "
-        "rate it was slowing instead of running on at its last speed; 0: off (the default "
-        "until the whole closed-loop table has been run with it)",
+        "rate it was slowing instead of running on at its last speed; 0: off",
         unit="m/s^2", lo=0.0, hi=50.0,
-        source="measured (session 16, 1.5, single flights, full length): 'long' +-2 m "
-        "pipelined ArduPilot 94.7 -> 98.5 %, PX4 96.7 -> 99.3 %, serial ArduPilot 96.2 -> "
-        "97.9 %; pipelined 'occlusion'/ArduPilot unchanged 96.6 % - without the steadiness "
-        "condition it acted there on a walker whose box the occluder's edge had dragged "
-        "(96.6 -> 89.7 %)",
+        source="measured (session 17, the closed-loop table with kaot, 1.5 against off): "
+        "only 'long' moved, +-2 m serial PX4 98.4 -> 98.9 %, ArduPilot 96.2 -> 97.9 %, "
+        "pipelined PX4 96.7 -> 99.3 %, ArduPilot 94.7 -> 98.5 %; without the steadiness "
+        "condition it acted in pipelined 'occlusion'/ArduPilot on a walker whose box the "
+        "occluder's edge had dragged (96.6 -> 89.7 %, session 16)",
     )
     coast_stop_window_s: float = _param(
         0.8, "the span of estimated velocities before a loss that coast_stop_decel_mps2 "

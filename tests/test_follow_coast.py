@@ -14,7 +14,7 @@ from dataclasses import replace
 import pytest
 
 from follow.config import FollowConfig
-from follow.faults import FaultLockstepSim, fault_scenario
+from follow.faults import FaultLockstepSim, FaultScenario, FrameFault, fault_scenario
 from follow.lockstep import SimOptions
 
 SMALL = dict(width_px=320, height_px=240, ground_size_m=80.0, ground_m_per_px=0.1)
@@ -150,3 +150,54 @@ def test_a_coast_after_a_refit_doubted_from_its_start_goes_back_past_the_re_acqu
     assert est.rollback(age)
     assert est.t_s < found[0]  # back to before the re-acquisition
     assert est.predicted(est.t_s).vel_ne_mps == pytest.approx(walking)
+
+
+class _HiddenAt(FaultLockstepSim):
+    """The target painted over from ``hide_s`` to ``show_s`` of scenario time (the fault
+    layer's frame faults run on the link clock, which starts ahead of the scenario's)."""
+
+    hide_s = show_s = 0.0
+
+    def _render(self, t, world_t):
+        if not getattr(self, "_armed", False):
+            self._armed = True
+            self.faulty_frames.add(FrameFault("occlude", t - world_t + self.hide_s, t - world_t + self.show_s))
+        return super()._render(t, world_t)
+
+
+def _hidden_as_they_stop(config: FollowConfig):
+    # 'stop-and-go': the person jogs at 2.75 m/s, slows at 2 m/s^2 from 21.0 s and stands
+    # still from 22.3 s; they are hidden from 22.1 s (still in the last steps) to 24.1 s
+    hide_s, show_s = 22.1, 24.1
+    sim = _HiddenAt(FaultScenario("hidden-as-they-stop", "", "", base_scenario="stop-and-go"),
+                    SimOptions(scenario="stop-and-go", duration_s=show_s + 1.0, **SMALL), config)
+    sim.hide_s, sim.show_s = hide_s, show_s
+    try:
+        run = sim.run()
+    finally:
+        sim.close()
+    person = sim.scenario.world.target
+    assert 0.2 < person.state_at(hide_s).speed_mps < 1.0 and person.state_at(22.4).speed_mps == 0.0
+    ticks = list(zip(run.records, run.truth, strict=True))
+    coast = [(r, tr) for r, tr in ticks if hide_s <= tr.world_t_s <= show_s and r.state == "coast"]
+    after = [r for r, tr in ticks if show_s <= tr.world_t_s]
+    return coast, after
+
+
+@pytest.mark.slow
+def test_a_person_hidden_as_they_stop_is_coasted_to_a_stop_not_flown_over():
+    cfg = FollowConfig()
+    assert cfg.control.coast_stop_decel_mps2 > 0.0  # on by default
+    coast, after = _hidden_as_they_stop(cfg)
+    assert len(coast) >= 30  # coasted (not held) for at least 1 s of the 2 s
+    est_speed = [math.hypot(*r.est_vel_ne_mps) for r, _ in coast]
+    assert max(est_speed[3:]) < 0.3  # predicted to stand, not to jog on
+    assert min(tr.distance_m for _, tr in coast) > cfg.control.follow_distance_m - 2.0  # inside the band
+    assert any(r.state == "follow" for r in after)  # found again where they stopped
+
+    # off, the same run: the estimate jogs on, the vehicle closes on the person standing
+    # still and has lost the band before the coast ends
+    off = replace(cfg, control=replace(cfg.control, coast_stop_decel_mps2=0.0))
+    coast0, _ = _hidden_as_they_stop(off)
+    assert coast0 and min(math.hypot(*r.est_vel_ne_mps) for r, _ in coast0) > 1.5
+    assert min(tr.distance_m for _, tr in coast0) < cfg.control.follow_distance_m - 3.0
