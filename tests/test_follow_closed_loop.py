@@ -163,6 +163,18 @@ def test_follow_sim_bad_input_exits_2_with_a_clear_message(argv, message, capsys
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("extra", [["--out", "x"], ["--pipeline"], ["--pilot-override", "5"]])
+def test_follow_sim_realtime_refuses_the_lock_step_options_by_name(extra, capsys, tmp_path):
+    from follow.cli import main
+
+    # refused before any port is opened (a port in use would fail differently)
+    argv = [str(tmp_path / a) if a == "x" else a for a in extra]
+    assert main(["sim", "--realtime", *argv]) == 2
+    err = capsys.readouterr().err
+    assert extra[0].split("/")[0] in err and "not used with --realtime" in err
+    assert not (tmp_path / "x").exists()
+
+
 def test_follow_sim_rejects_a_configuration_with_an_unknown_key(tmp_path, capsys):
     from follow.cli import main
 

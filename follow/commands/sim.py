@@ -366,6 +366,14 @@ def _serve_realtime(args, opts, config, fault=None) -> int:
 
     if not (0 <= args.mavlink_port <= 65535 and 0 <= args.http_port <= 65535):
         return _err("ports must be in 0..65535")
+    # options of the lock-step runner that the server would otherwise ignore without a word
+    unused = [flag for flag, given in (("--out", args.out is not None),
+                                       ("--pipeline/--no-pipeline", args.pipeline is not None),
+                                       ("--pilot-override", args.pilot_override is not None))
+              if given]
+    if unused:
+        return _err(f"{', '.join(unused)}: not used with --realtime (the server writes no run "
+                    "folder and has no simulated pilot; the run folder is follow run's --out)")
     try:
         server = RealtimeSimServer(opts, config, args.mavlink_port, args.http_port,
                                    time.monotonic, time.sleep)
