@@ -157,9 +157,10 @@ class _HiddenAt(FaultLockstepSim):
     layer's frame faults run on the link clock, which starts ahead of the scenario's)."""
 
     hide_s = show_s = 0.0
+    _armed = False
 
     def _render(self, t, world_t):
-        if not getattr(self, "_armed", False):
+        if not self._armed:
             self._armed = True
             self.faulty_frames.add(FrameFault("occlude", t - world_t + self.hide_s, t - world_t + self.show_s))
         return super()._render(t, world_t)
